@@ -1,0 +1,126 @@
+"""``consensus_annotation`` processor step: per-frame demonstration quality looked up by frame ``index``.
+
+LeRobot's ``batch_to_transition`` drops per-frame ``quality.*`` columns but keeps ``index`` in the
+complementary data, and ``transition_to_batch`` returns every complementary key to the batch. This step
+therefore holds the dataset's quality table (``index`` -> label, normalised score, strength) as tensors,
+re-attaches the three values to each training batch, and is saved with the preprocessor (safetensors),
+so the table survives ``--resume``. LeRobot's RA-BC weighting looks per-frame annotations up by
+``index`` in the same way.
+"""
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+import torch
+import pyarrow as pa
+from lerobot.configs import PipelineFeatureType, PolicyFeature
+from lerobot.lerobot_types import EnvTransition, TransitionKey
+from lerobot.processor.pipeline import ProcessorStep, ProcessorStepRegistry
+
+QUALITY_KEYS = ("quality.label", "quality.score", "quality.strength")
+
+
+def _column_numpy(column: pa.ChunkedArray) -> np.ndarray:
+    """A scalar or shape-(1,) list parquet column as a flat numpy array (F,)."""
+    array = column.combine_chunks()
+    while pa.types.is_list(array.type) or pa.types.is_fixed_size_list(array.type):
+        array = array.flatten()
+    return array.to_numpy(zero_copy_only=False)
+
+
+def _empty_table() -> dict[str, torch.Tensor]:
+    return {"index": torch.empty(0, dtype=torch.int64)} | {k: torch.empty(0) for k in QUALITY_KEYS}
+
+
+@ProcessorStepRegistry.register("consensus_annotation")
+@dataclass
+class ConsensusAnnotationStep(ProcessorStep):
+    """Adds ``quality.label`` / ``quality.score`` / ``quality.strength`` (float32, shape (B,)) to a batch.
+
+    ``table`` maps ``"index"`` (int64, (F,), sorted, unique global frame indices) and each quality key
+    (float32, (F,)) to tensors. An empty table (dataset without annotations) makes the step a no-op, as
+    does a transition without ``index`` (inference).
+    """
+
+    table: dict[str, torch.Tensor] = field(default_factory=_empty_table)
+
+    def __post_init__(self) -> None:
+        self.load_state_dict(self.table)
+
+    @classmethod
+    def from_dataset_root(cls, root: Path | str) -> "ConsensusAnnotationStep":
+        """Reads ``index`` and the ``quality.*`` columns of ``root/data/**/*.parquet``; absent -> empty table."""
+        files = sorted(Path(root).glob("data/**/*.parquet"))
+        columns: dict[str, list[np.ndarray]] = {k: [] for k in ("index", *QUALITY_KEYS)}
+        for path in files:
+            names = pq.read_schema(path).names
+            if not all(k in names for k in columns):
+                return cls()
+            frame = pq.read_table(path, columns=list(columns))
+            for k in columns:
+                columns[k].append(_column_numpy(frame.column(k)))
+        if not files:
+            return cls()
+        table = {k: torch.from_numpy(np.concatenate(v)) for k, v in columns.items()}
+        return cls(table=table)
+
+    def has_labels(self) -> bool:
+        """True when the table holds at least one annotated frame."""
+        return self._index.numel() > 0
+
+    def __call__(self, transition: EnvTransition) -> EnvTransition:
+        complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
+        if "index" not in complementary or not self.has_labels():
+            return transition
+        index = torch.as_tensor(complementary["index"]).reshape(-1)
+        action = transition.get(TransitionKey.ACTION)
+        device = action.device if isinstance(action, torch.Tensor) else index.device
+        query = index.detach().to("cpu", torch.int64)
+        pos = torch.searchsorted(self._index, query).clamp(max=self._index.numel() - 1)
+        unknown = self._index[pos] != query
+        if unknown.any():
+            raise KeyError(
+                f"consensus_annotation: frame index {query[unknown][:5].tolist()} not in the quality table "
+                f"({self._index.numel()} frames, index {int(self._index[0])}..{int(self._index[-1])}); "
+                "was the preprocessor built from a different dataset?"
+            )
+        complementary = dict(complementary)
+        for key in QUALITY_KEYS:
+            complementary[key] = self._values[key][pos].to(device=device, dtype=torch.float32)
+        transition = dict(transition)
+        transition[TransitionKey.COMPLEMENTARY_DATA] = complementary
+        return transition
+
+    def get_config(self) -> dict[str, Any]:
+        # The table is state (safetensors), not JSON config.
+        return {}
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        if not self.has_labels():
+            return {}
+        return {"index": self._index.clone()} | {k: v.clone() for k, v in self._values.items()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        state = state or _empty_table()
+        missing = [k for k in ("index", *QUALITY_KEYS) if k not in state]
+        if missing:
+            raise KeyError(f"consensus_annotation state lacks {missing}")
+        index = torch.as_tensor(state["index"]).to("cpu", torch.int64).reshape(-1)
+        order = torch.argsort(index)
+        index = index[order]
+        if index.numel() > 1 and bool((index[1:] == index[:-1]).any()):
+            raise ValueError("consensus_annotation: duplicate frame indices in the quality table")
+        self._index = index
+        self._values = {
+            k: torch.as_tensor(state[k]).to("cpu", torch.float32).reshape(-1)[order] for k in QUALITY_KEYS
+        }
+        self.table = {"index": self._index} | self._values
+
+    def transform_features(
+        self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]
+    ) -> dict[PipelineFeatureType, dict[str, PolicyFeature]]:
+        # Adds complementary data only; observation and action features are unchanged.
+        return features
