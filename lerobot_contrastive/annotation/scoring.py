@@ -1,0 +1,157 @@
+"""Consensus score of Push-T demonstrations (paper 3.3) and its binary / continuous labels.
+
+``score = coverage + (1 - alignment / 180)`` per demonstration, from the block pose at its last frame
+(or its best frame): coverage in [0, 1] of the goal T (gym-pusht geometry), alignment = absolute wrapped
+angle error to the goal in degrees, so score is in [0, 2].
+"""
+
+import logging
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from lerobot_contrastive.annotation.pusht import (
+    SUCCESS_COVERAGE,
+    alignment_error_deg,
+    block_pose_from_keypoints,
+    goal_coverage,
+)
+
+logger = logging.getLogger(__name__)
+
+SIM_STATE = "simulator.state"
+KEYPOINTS = "observation.environment_state"
+REWARD = "next.reward"
+RULES = ("lower_outliers", "paper_upper")
+FRAMES = ("last", "best")
+DEFAULT_K = 1.6
+
+
+@dataclass(frozen=True)
+class EpisodeScores:
+    """Per-demonstration scores, all arrays of shape (E,) in episode order.
+
+    ``alignment_deg`` is NaN when only ``next.reward`` was available (``source == "next.reward"``);
+    the score then takes the alignment term as 1.
+    """
+
+    episode_index: np.ndarray
+    coverage: np.ndarray
+    alignment_deg: np.ndarray
+    score: np.ndarray
+    source: str
+
+
+@dataclass(frozen=True)
+class Threshold:
+    """A binary labelling: ``good`` (E,) bool, and the mean, population std and cut it came from."""
+
+    good: np.ndarray
+    mu: float
+    sigma: float
+    threshold: float
+    rule: str
+    k: float
+
+
+def score_from_poses(block_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 3) block poses (px, px, rad) -> coverage (N,), alignment (N,) degrees, score (N,)."""
+    coverage = goal_coverage(block_pose)
+    alignment = alignment_error_deg(np.asarray(block_pose)[:, 2])
+    return coverage, alignment, coverage + (1.0 - alignment / 180.0)
+
+
+def _check_finite(episode_index: np.ndarray, values: np.ndarray, name: str) -> None:
+    bad = ~np.isfinite(values.reshape(len(values), -1)).all(axis=1)
+    if bad.any():
+        episodes = np.unique(episode_index[bad])
+        raise ValueError(f"non-finite (NaN/inf) {name} in episode(s) {episodes[:10].tolist()}")
+
+
+def score_episodes(frames: Mapping[str, np.ndarray], frame: str = "last") -> EpisodeScores:
+    """Scores every demonstration of a dataset.
+
+    Args:
+        frames: per-frame columns, each (N, ...), frames of one episode contiguous and in time order:
+            ``episode_index`` (N,) and at least one of ``simulator.state`` (N, 5: agent x, y, block x, y,
+            angle), ``observation.environment_state`` (N, 16: gym-pusht keypoints), ``next.reward`` (N,).
+        frame: ``"last"`` scores each episode's last frame, ``"best"`` its highest-scoring frame.
+    """
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+    if "episode_index" not in frames:
+        raise KeyError("frames lack 'episode_index'")
+    episode_index = np.asarray(frames["episode_index"]).reshape(-1)
+    episodes, starts = np.unique(episode_index, return_index=True)
+    order = np.argsort(starts)
+    episodes, starts = episodes[order], starts[order]
+    ends = np.append(starts[1:], len(episode_index))
+    # "last" only needs one pose per episode; "best" needs every frame.
+    rows = ends - 1 if frame == "last" else np.arange(len(episode_index))
+
+    if SIM_STATE in frames or KEYPOINTS in frames:
+        source = SIM_STATE if SIM_STATE in frames else KEYPOINTS
+        values = np.asarray(frames[source], dtype=np.float64)
+        _check_finite(episode_index, values, source)
+        poses = values[rows, 2:5] if source == SIM_STATE else block_pose_from_keypoints(values[rows])
+        coverage, alignment, score = score_from_poses(poses)
+    elif REWARD in frames:
+        source = REWARD
+        reward = np.asarray(frames[REWARD], dtype=np.float64).reshape(-1)
+        _check_finite(episode_index, reward, REWARD)
+        warnings.warn(
+            f"no {SIM_STATE} or {KEYPOINTS}: coverage from {REWARD} (reward * {SUCCESS_COVERAGE}); "
+            "alignment is unavailable and counted as perfect",
+            stacklevel=2,
+        )
+        coverage = reward[rows] * SUCCESS_COVERAGE
+        alignment = np.full_like(coverage, np.nan)
+        score = coverage + 1.0
+    else:
+        raise KeyError(
+            f"cannot score: the dataset has none of the features {SIM_STATE!r} (block pose), "
+            f"{KEYPOINTS!r} (16-D keypoints) or {REWARD!r}"
+        )
+
+    if frame == "best":
+        # Per-episode argmax over contiguous frame ranges.
+        best = np.array([s + np.argmax(score[s:e]) for s, e in zip(starts, ends, strict=True)])
+        coverage, alignment, score = coverage[best], alignment[best], score[best]
+    return EpisodeScores(episodes, coverage, alignment, score, source)
+
+
+def threshold(values: np.ndarray, k: float = DEFAULT_K, rule: str = "lower_outliers") -> Threshold:
+    """Binary labels from (E,) values (higher is better), mean mu and population std sigma.
+
+    ``lower_outliers``: good iff value >= mu - k sigma (most demos good, low outliers bad);
+    ``paper_upper``: good iff value > mu + k sigma (the paper's D_consensus).
+    sigma = 0 labels every demo good (with a warning); no good demo raises, suggesting a k.
+    """
+    if not k > 0:
+        raise ValueError(f"k must be > 0, got {k}")
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    values = np.asarray(values, dtype=np.float64)
+    mu, sigma = float(values.mean()), float(values.std())
+    cut = mu - k * sigma if rule == "lower_outliers" else mu + k * sigma
+    if sigma == 0.0:
+        warnings.warn("all scores are equal (sigma = 0): every demonstration is labelled good", stacklevel=2)
+        return Threshold(np.ones(len(values), dtype=bool), mu, sigma, cut, rule, k)
+    good = values >= cut if rule == "lower_outliers" else values > cut
+    if not good.any():
+        # Largest k that keeps the best demo: (max - mu) / sigma for paper_upper.
+        suggestion = 0.9 * (values.max() - mu) / sigma
+        raise ValueError(
+            f"no demonstration is good under rule {rule!r} with k={k} (mu={mu:.4f}, sigma={sigma:.4f}, "
+            f"max={values.max():.4f}); try k <= {suggestion:.2f} or rule='lower_outliers'"
+        )
+    return Threshold(good, mu, sigma, cut, rule, k)
+
+
+def normalise(score: np.ndarray) -> np.ndarray:
+    """Min-max normalised score (E,) in [0, 1] (paper's score_norm); all equal -> all 1."""
+    score = np.asarray(score, dtype=np.float64)
+    span = score.max() - score.min()
+    return np.ones_like(score) if span == 0 else (score - score.min()) / span
