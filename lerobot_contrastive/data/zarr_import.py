@@ -1,0 +1,214 @@
+"""Diffusion Policy Push-T zarr -> LeRobotDataset v3.0 (features as the hub's `lerobot/pusht_keypoints`).
+
+Feature layout follows LeRobot's own Push-T port script (examples/port_datasets/pusht_zarr.py):
+`observation.state` = agent (x, y) px, `observation.environment_state` = gym-pusht's 8 block
+keypoints flattened (16,) px, `action` = agent target (x, y) px, `next.reward` / `next.success`
+from the goal coverage of the NEXT frame (the last frame uses its own), plus `next.done`
+(True on the last frame) and the exact 5-D simulator state under `simulator.state` (not an
+`observation.*` key, so LeRobot policies never take it as an input).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import shutil
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+import zarr
+from lerobot.datasets import dataset_writer
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from tqdm import tqdm
+
+from lerobot_contrastive.annotation.pusht import (
+    SUCCESS_COVERAGE,
+    block_keypoints,
+    block_pose_from_keypoints,
+    goal_coverage,
+    reward_from_coverage,
+)
+
+FPS = 10
+ROBOT_TYPE = "2d pointer"  # as LeRobot's Push-T port
+PUSHT_TASK = "Push the T-shaped block onto the T-shaped target."
+STATE_NAMES = ["agent_x", "agent_y", "block_x", "block_y", "block_angle"]
+IMAGE_KEY = "observation.image"
+SIM_STATE_KEY = "simulator.state"
+
+PUSHT_FEATURES = {
+    "observation.state": {"dtype": "float32", "shape": (2,), "names": {"axes": ["x", "y"]}},
+    "observation.environment_state": {"dtype": "float32", "shape": (16,), "names": ["keypoints"]},
+    "action": {"dtype": "float32", "shape": (2,), "names": {"axes": ["x", "y"]}},
+    "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+    "next.done": {"dtype": "bool", "shape": (1,), "names": None},
+    "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+    SIM_STATE_KEY: {"dtype": "float32", "shape": (5,), "names": STATE_NAMES},
+}
+IMAGE_FEATURE = {"dtype": "image", "shape": (96, 96, 3), "names": ["height", "width", "channels"]}
+
+
+@dataclass
+class Episode:
+    """One demonstration at 10 Hz: states (T, 5) px/rad, actions (T, 2) px, images (T, 96, 96, 3) uint8 or None."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    images: np.ndarray | None = None
+
+
+def read_zarr_episodes(zarr_path, episodes: Sequence[int] | None = None, images: bool = False) -> list[Episode]:
+    """Read episodes (all when `episodes` is None) of a Diffusion Policy replay zarr (v2 store)."""
+    zarr_path = Path(zarr_path)
+    if not zarr_path.exists():
+        raise FileNotFoundError(f"zarr store not found: {zarr_path}")
+    root = zarr.open_group(str(zarr_path), mode="r", zarr_format=2)
+    needed = ["data/state", "data/action", "meta/episode_ends"] + (["data/img"] if images else [])
+    for name in needed:
+        if name not in root:
+            raise KeyError(f"{zarr_path} has no array '{name}' (needed: {needed})")
+    ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+    starts = np.concatenate([[0], ends[:-1]])
+    indices = range(len(ends)) if episodes is None else list(episodes)
+    bad = [i for i in indices if not 0 <= i < len(ends)]
+    if bad:
+        raise IndexError(f"episode indices {bad} out of range: {zarr_path} has {len(ends)} episodes")
+    states, actions = root["data/state"][:], root["data/action"][:]
+    out = []
+    for i in indices:
+        sl = slice(starts[i], ends[i])
+        ep_states = np.asarray(states[sl], dtype=np.float32)
+        if not np.isfinite(ep_states).all():
+            raise ValueError(f"episode {i} of {zarr_path} has NaN/inf states")
+        ep_images = np.asarray(root["data/img"][sl]).astype(np.uint8) if images else None
+        out.append(Episode(ep_states, np.asarray(actions[sl], dtype=np.float32), ep_images))
+    return out
+
+
+def _extra_feature_spec(name: str, values: list[np.ndarray]) -> dict:
+    first = np.asarray(values[0])
+    dtype = "bool" if first.dtype == bool else "int64" if np.issubdtype(first.dtype, np.integer) else "float32"
+    shape = first.shape[1:] or (1,)
+    return {"dtype": dtype, "shape": tuple(shape), "names": None}
+
+
+def write_pusht_dataset(
+    episodes: Sequence[Episode],
+    repo_id: str,
+    root,
+    images: bool = False,
+    push_to_hub: bool = False,
+    extra_frame_features: dict[str, list[np.ndarray]] | None = None,
+) -> LeRobotDataset:
+    """Write `episodes` as a LeRobotDataset v3.0 at `root` (must not exist) and return it loaded from disk.
+
+    extra_frame_features: feature name -> one array per episode, shape (T,) or (T, d), dtype bool/int/float
+    (e.g. {"quality.corrupted": [np.full(T, flag) ...]}); stored as extra per-frame columns.
+    The dataset is built in a temporary sibling folder and renamed into place only when complete.
+    `images=True` stores `observation.image` as PNG image frames (episodes must carry images).
+    """
+    root = Path(root)
+    if root.exists():
+        raise FileExistsError(f"refusing to overwrite existing dataset folder {root}")
+    extra = extra_frame_features or {}
+    for name, values in extra.items():
+        if len(values) != len(episodes):
+            raise ValueError(f"extra feature '{name}' has {len(values)} episodes, expected {len(episodes)}")
+    if images and any(ep.images is None for ep in episodes):
+        raise ValueError("images=True but some episodes carry no images")
+    features = dict(PUSHT_FEATURES)
+    if images:
+        features[IMAGE_KEY] = IMAGE_FEATURE
+    features.update({name: _extra_feature_spec(name, values) for name, values in extra.items()})
+
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = root.parent / f".{root.name}.tmp-{uuid.uuid4().hex[:8]}"
+    # LeRobot 0.6.1 runs `embed_images` (a per-row `datasets.map`, ~3 ms/frame) on every saved episode,
+    # even without image features, where it is a no-op; skipping it then makes the 206-episode import
+    # ~4x faster. With images it is needed and left alone.
+    skip_embed = (
+        mock.patch.object(dataset_writer, "embed_images", lambda d: d) if not images else contextlib.nullcontext()
+    )
+    try:
+        ds = LeRobotDataset.create(
+            repo_id=repo_id,
+            fps=FPS,
+            features=features,
+            root=tmp,
+            robot_type=ROBOT_TYPE,
+            use_videos=False,
+            image_writer_threads=2 if images else 0,
+        )
+        with skip_embed:
+            for ep_index, ep in enumerate(tqdm(episodes, desc="writing episodes", unit="ep")):
+                _add_episode(ds, ep, {name: np.asarray(v[ep_index]) for name, v in extra.items()}, features)
+                ds.save_episode()
+            ds.finalize()
+        tmp.rename(root)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    dataset = LeRobotDataset(repo_id, root=root)
+    if push_to_hub:
+        dataset.push_to_hub()
+    return dataset
+
+
+def _add_episode(ds: LeRobotDataset, ep: Episode, extra: dict[str, np.ndarray], features: dict) -> None:
+    states = np.asarray(ep.states, dtype=np.float32)
+    n = len(states)
+    keypoints = block_keypoints(states[:, 2:]).reshape(n, 16).astype(np.float32)
+    coverage = goal_coverage(states[:, 2:])
+    nxt = np.minimum(np.arange(n) + 1, n - 1)  # shift by +1 until the last frame, as LeRobot's port
+    reward = reward_from_coverage(coverage[nxt]).astype(np.float32)
+    success = coverage[nxt] > SUCCESS_COVERAGE
+    for t in range(n):
+        frame = {
+            "observation.state": states[t, :2],
+            "observation.environment_state": keypoints[t],
+            "action": np.asarray(ep.actions[t], dtype=np.float32),
+            "next.reward": reward[t : t + 1],
+            "next.done": np.array([t == n - 1]),
+            "next.success": success[t : t + 1],
+            SIM_STATE_KEY: states[t],
+            "task": PUSHT_TASK,
+        }
+        if IMAGE_KEY in features:
+            frame[IMAGE_KEY] = ep.images[t]
+        for name, values in extra.items():
+            frame[name] = values[t].reshape(features[name]["shape"]).astype(np.dtype(features[name]["dtype"]))
+        ds.add_frame(frame)
+
+
+def import_zarr(
+    zarr_path, repo_id: str, root, episodes: Sequence[int] | None = None, images: bool = False, push_to_hub: bool = False
+) -> LeRobotDataset:
+    """Read the zarr and write it as a LeRobotDataset at `root` (see `write_pusht_dataset`)."""
+    eps = read_zarr_episodes(zarr_path, episodes=episodes, images=images)
+    return write_pusht_dataset(eps, repo_id, root, images=images, push_to_hub=push_to_hub)
+
+
+def read_dataset_episodes(root, repo_id: str) -> list[Episode]:
+    """Episodes (images=None) of a Push-T LeRobotDataset at `root`.
+
+    States come from `simulator.state` when present, otherwise from the agent position plus the
+    block pose fitted to the 8 keypoints (`block_pose_from_keypoints`).
+    """
+    ds = LeRobotDataset(repo_id, root=root)
+    cols = ["episode_index", "observation.state", "observation.environment_state", "action"]
+    has_sim = SIM_STATE_KEY in ds.meta.features
+    hf = ds.hf_dataset.select_columns(cols + ([SIM_STATE_KEY] if has_sim else [])).with_format("numpy")
+    data = hf[:]
+    ep_index = np.asarray(data["episode_index"])
+    if has_sim:
+        states = np.stack(data[SIM_STATE_KEY])
+    else:
+        pose = block_pose_from_keypoints(np.stack(data["observation.environment_state"]))
+        states = np.concatenate([np.stack(data["observation.state"]), pose], axis=1)
+    actions = np.stack(data["action"])
+    return [
+        Episode(states[ep_index == e].astype(np.float32), actions[ep_index == e].astype(np.float32))
+        for e in np.unique(ep_index)
+    ]
