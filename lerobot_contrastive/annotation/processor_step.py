@@ -15,20 +15,13 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 import torch
-import pyarrow as pa
 from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.processor.pipeline import ProcessorStep, ProcessorStepRegistry
 
+from lerobot_contrastive.annotation.annotate import data_files, read_columns
+
 QUALITY_KEYS = ("quality.label", "quality.score", "quality.strength")
-
-
-def _column_numpy(column: pa.ChunkedArray) -> np.ndarray:
-    """A scalar or shape-(1,) list parquet column as a flat numpy array (F,)."""
-    array = column.combine_chunks()
-    while pa.types.is_list(array.type) or pa.types.is_fixed_size_list(array.type):
-        array = array.flatten()
-    return array.to_numpy(zero_copy_only=False)
 
 
 def _empty_table() -> dict[str, torch.Tensor]:
@@ -52,19 +45,13 @@ class ConsensusAnnotationStep(ProcessorStep):
 
     @classmethod
     def from_dataset_root(cls, root: Path | str) -> "ConsensusAnnotationStep":
-        """Reads ``index`` and the ``quality.*`` columns of ``root/data/**/*.parquet``; absent -> empty table."""
-        files = sorted(Path(root).glob("data/**/*.parquet"))
-        columns: dict[str, list[np.ndarray]] = {k: [] for k in ("index", *QUALITY_KEYS)}
-        for path in files:
-            names = pq.read_schema(path).names
-            if not all(k in names for k in columns):
-                return cls()
-            frame = pq.read_table(path, columns=list(columns))
-            for k in columns:
-                columns[k].append(_column_numpy(frame.column(k)))
-        if not files:
+        """Reads ``index`` and the ``quality.*`` columns of ``root/data/*/*.parquet``; absent -> empty table."""
+        names = ["index", *QUALITY_KEYS]
+        files = data_files(root)
+        if not files or not set(names) <= set(pq.read_schema(files[0]).names):
             return cls()
-        table = {k: torch.from_numpy(np.concatenate(v)) for k, v in columns.items()}
+        columns = read_columns(root, names)
+        table = {k: torch.from_numpy(np.asarray(v).reshape(len(v), -1)[:, 0]) for k, v in columns.items()}
         return cls(table=table)
 
     def has_labels(self) -> bool:

@@ -1,0 +1,290 @@
+"""Consensus annotation of a Push-T LeRobotDataset into a NEW dataset with per-frame ``quality.*`` features.
+
+Every frame gets float32 shape-(1,) ``quality.label`` (1 good / 0 bad), ``quality.score`` (min-max
+normalised consensus score of its demonstration) and ``quality.strength`` (trajectory consensus strength).
+The new dataset's ``meta/quality/`` holds ``episodes.parquet`` (per-episode table), ``good_episodes.json``
+(for ``lerobot-train --dataset.episodes=[...]``), ``histogram.png`` and ``summary.txt``.
+
+Labelling modes (the per-demonstration value that the binary ``rule`` thresholds, higher = better):
+
+- ``score``: the consensus score (paper 3.3);
+- ``consensus``: minus the trajectory consensus distance (neighbour-consensus outliers are bad);
+- ``combined``: z(score) - z(consensus distance), both standardised over the dataset.
+"""
+
+import json
+import logging
+import shutil
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+from lerobot.datasets.dataset_tools import add_features
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.datasets.utils import create_lerobot_dataset_card
+from lerobot.utils.constants import HF_LEROBOT_HOME
+from tqdm import tqdm
+
+from lerobot_contrastive.annotation.consensus import (
+    DEFAULT_LENGTH,
+    DEFAULT_NEIGHBORS,
+    consensus,
+    embed_trajectories,
+)
+from lerobot_contrastive.annotation.pusht import block_pose_from_keypoints
+from lerobot_contrastive.annotation.scoring import (
+    DEFAULT_K,
+    KEYPOINTS,
+    REWARD,
+    SIM_STATE,
+    Threshold,
+    normalise,
+    score_episodes,
+    threshold,
+)
+
+logger = logging.getLogger(__name__)
+
+MODES = ("score", "consensus", "combined")
+AGENT = "observation.state"
+QUALITY_DIR = "meta/quality"
+QUALITY_FEATURE = {"dtype": "float32", "shape": (1,), "names": None}
+
+
+def data_files(root: Path | str) -> list[Path]:
+    """The dataset's data parquet files in the order LeRobot's dataset tools process them."""
+    return sorted((Path(root) / "data").glob("*/*.parquet"))
+
+
+def read_columns(root: Path | str, names: list[str]) -> dict[str, np.ndarray]:
+    """Columns of all data parquet files as numpy arrays (N,) or (N, D), in ``data_files`` order.
+
+    Names absent from the files are skipped; fixed-size list columns are stacked to 2-D.
+    """
+    files = data_files(root)
+    if not files:
+        raise FileNotFoundError(f"no data parquet files under {Path(root) / 'data'}")
+    present = [n for n in names if n in pq.read_schema(files[0]).names]
+    table = pa.concat_tables([pq.read_table(f, columns=present) for f in files])
+    out = {}
+    for name in present:
+        array = table.column(name).combine_chunks()
+        if pa.types.is_list(array.type) or pa.types.is_fixed_size_list(array.type):
+            width = len(array[0]) if len(array) else 0
+            out[name] = array.flatten().to_numpy(zero_copy_only=False).reshape(len(array), width)
+        else:
+            out[name] = array.to_numpy(zero_copy_only=False)
+    return out
+
+
+def annotate_frames(
+    frames: dict[str, np.ndarray],
+    mode: str = "score",
+    rule: str = "lower_outliers",
+    k: float = DEFAULT_K,
+    frame: str = "last",
+    n_neighbors: int = DEFAULT_NEIGHBORS,
+    length: int = DEFAULT_LENGTH,
+) -> tuple[pd.DataFrame, Threshold]:
+    """Per-episode annotation of per-frame columns (see ``scoring.score_episodes``; ``observation.state``
+    (N, 2) is also needed for the trajectory consensus).
+
+    Returns a table with one row per episode (episode_index, score, coverage, alignment_deg, score_norm,
+    consensus_distance, strength, value, label) and the threshold applied to ``value`` (the mode's
+    per-demonstration value, see the module docstring).
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if AGENT not in frames:
+        raise KeyError(f"trajectory consensus needs the agent path {AGENT!r}")
+    scores = score_episodes(frames, frame=frame)
+    score_norm = normalise(scores.score)
+    if SIM_STATE in frames:
+        block_pose = np.asarray(frames[SIM_STATE], dtype=np.float64)[:, 2:5]
+    elif KEYPOINTS in frames:
+        block_pose = block_pose_from_keypoints(np.asarray(frames[KEYPOINTS], dtype=np.float64))
+    else:
+        block_pose = None
+    embedding = embed_trajectories(frames["episode_index"], block_pose, frames[AGENT], length=length)
+    score_good = threshold(scores.score, k=k, rule=rule).good
+    cons = consensus(embedding, score_good, score_norm, n_neighbors=n_neighbors)
+    if mode == "score":
+        value = scores.score
+    elif mode == "consensus":
+        value = -cons.distance
+    else:
+        value = _zscore(scores.score) - _zscore(cons.distance)
+    thr = threshold(value, k=k, rule=rule)
+    table = pd.DataFrame(
+        {
+            "episode_index": scores.episode_index.astype(np.int64),
+            "score": scores.score,
+            "coverage": scores.coverage,
+            "alignment_deg": scores.alignment_deg,
+            "score_norm": score_norm,
+            "consensus_distance": cons.distance,
+            "strength": cons.strength,
+            "value": value,
+            "label": thr.good.astype(np.int64),
+        }
+    )
+    return table, thr
+
+
+def _zscore(x: np.ndarray) -> np.ndarray:
+    std = x.std()
+    return (x - x.mean()) / std if std > 0 else np.zeros_like(x)
+
+
+@dataclass(frozen=True)
+class AnnotationResult:
+    """What ``annotate_dataset`` wrote: the new dataset's root and repo id, per-episode table, threshold."""
+
+    repo_id: str
+    root: Path
+    episodes: pd.DataFrame
+    threshold: Threshold
+    mode: str
+    summary: str
+
+    @property
+    def good_episodes(self) -> list[int]:
+        return self.episodes.loc[self.episodes["label"] == 1, "episode_index"].tolist()
+
+
+def annotate_dataset(
+    repo_id: str,
+    root: Path | str | None = None,
+    new_repo_id: str | None = None,
+    new_root: Path | str | None = None,
+    mode: str = "score",
+    rule: str = "lower_outliers",
+    k: float = DEFAULT_K,
+    frame: str = "last",
+    n_neighbors: int = DEFAULT_NEIGHBORS,
+    length: int = DEFAULT_LENGTH,
+    push_to_hub: bool = False,
+) -> AnnotationResult:
+    """Annotate the dataset at ``root`` into a new dataset at ``new_root`` (must not exist).
+
+    Written into a temporary sibling of ``new_root`` and renamed when complete, so an interrupted or
+    failed run leaves nothing behind. Paths default to ``$HF_LEROBOT_HOME/<repo id>`` as in
+    ``lerobot-edit-dataset``; ``new_repo_id`` defaults to ``<repo_id>_annotated``.
+    """
+    new_repo_id = new_repo_id or f"{repo_id}_annotated"
+    root = (Path(root) if root else HF_LEROBOT_HOME / repo_id).resolve()
+    new_root = (Path(new_root) if new_root else HF_LEROBOT_HOME / new_repo_id).resolve()
+    if new_root == root:
+        raise ValueError(f"annotation never works in place: new_root equals root ({root})")
+    if new_root.exists():
+        raise FileExistsError(f"{new_root} already exists; choose another --new_root")
+
+    steps = tqdm(total=5, desc="annotate", unit="step")
+    steps.set_postfix_str("read")
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    if any(name.startswith("quality.") and name != "quality.corrupted" for name in meta.features):
+        raise ValueError(f"{root} is already annotated (has quality.* features)")
+    frames = read_columns(root, ["index", "episode_index", AGENT, SIM_STATE, KEYPOINTS, REWARD])
+    steps.update()
+
+    steps.set_postfix_str("score")
+    table, thr = annotate_frames(frames, mode, rule, k, frame, n_neighbors, length)
+    row = pd.Index(table["episode_index"]).get_indexer(frames["episode_index"])
+    per_frame = {
+        "quality.label": table["label"].to_numpy(np.float32)[row],
+        "quality.score": table["score_norm"].to_numpy(np.float32)[row],
+        "quality.strength": table["strength"].to_numpy(np.float32)[row],
+    }
+    summary = _summary(table, thr, mode, source=score_source(frames))
+    steps.update()
+
+    tmp = new_root.parent / f".{new_root.name}.partial-{uuid.uuid4().hex[:8]}"
+    new_root.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        steps.set_postfix_str("write")
+        dataset = LeRobotDataset(repo_id, root=root)
+        add_features(
+            dataset,
+            {name: (values[:, None], dict(QUALITY_FEATURE)) for name, values in per_frame.items()},
+            output_dir=tmp,
+            repo_id=new_repo_id,
+        )
+        steps.update()
+        steps.set_postfix_str("report")
+        _write_reports(tmp / QUALITY_DIR, table, thr, mode, summary)
+        steps.update()
+        tmp.rename(new_root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    steps.set_postfix_str("push" if push_to_hub else "done")
+    if push_to_hub:
+        push_dataset(new_root, new_repo_id)
+    steps.update()
+    steps.close()
+    return AnnotationResult(new_repo_id, new_root, table, thr, mode, summary)
+
+
+def score_source(frames: dict[str, np.ndarray]) -> str:
+    """Which feature the block pose / coverage comes from."""
+    return next((name for name in (SIM_STATE, KEYPOINTS, REWARD) if name in frames), "none")
+
+
+def _summary(table: pd.DataFrame, thr: Threshold, mode: str, source: str) -> str:
+    good = int(table["label"].sum())
+    score = table["score"]
+    return "\n".join(
+        [
+            f"demonstrations: {len(table)}  good: {good}  bad: {len(table) - good}",
+            f"mode: {mode}  rule: {thr.rule}  k: {thr.k}  source: {source}",
+            f"labelled value: mu={thr.mu:.4f}  sigma={thr.sigma:.4f}  threshold={thr.threshold:.4f}",
+            f"score: mean={score.mean():.4f}  std={score.std(ddof=0):.4f}  min={score.min():.4f}  "
+            f"max={score.max():.4f}",
+            f"strength: mean={table['strength'].mean():.3f}  min={table['strength'].min():.3f}",
+        ]
+    )
+
+
+def train_episodes_flag(episodes: list[int]) -> str:
+    """The ``lerobot-train`` option that trains on these episodes only."""
+    return f"--dataset.episodes=[{','.join(str(e) for e in episodes)}]"
+
+
+def _write_reports(out: Path, table: pd.DataFrame, thr: Threshold, mode: str, summary: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_parquet(out / "episodes.parquet", index=False)
+    good = table.loc[table["label"] == 1, "episode_index"].tolist()
+    (out / "good_episodes.json").write_text(json.dumps(good))
+    (out / "summary.txt").write_text(summary + "\n")
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(table["value"], bins=40, color="0.6")
+    ax.axvline(thr.mu, color="k", label=f"mu = {thr.mu:.3f}")
+    ax.axvline(thr.threshold, color="r", ls="--", label=f"threshold ({thr.rule}, k={thr.k}) = {thr.threshold:.3f}")
+    ax.set_xlabel("score" if mode == "score" else f"{mode} value")
+    ax.set_ylabel("demonstrations")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "histogram.png", dpi=100)
+    plt.close(fig)
+
+
+def push_dataset(root: Path, repo_id: str, private: bool = False) -> None:
+    """Upload the dataset folder to the Hub (dataset card written into the folder first)."""
+    from huggingface_hub import HfApi
+
+    info = json.loads((root / "meta" / "info.json").read_text())
+    create_lerobot_dataset_card(tags=["LeRobot", "consensus-annotation"], dataset_info=info, repo_id=repo_id).save(
+        root / "README.md"
+    )
+    api = HfApi()
+    api.create_repo(repo_id=repo_id, repo_type="dataset", private=private, exist_ok=True)
+    api.upload_folder(repo_id=repo_id, folder_path=root, repo_type="dataset", ignore_patterns=["images/"])
