@@ -11,6 +11,7 @@ from the goal coverage of the NEXT frame (the last frame uses its own), plus `ne
 from __future__ import annotations
 
 import contextlib
+import json
 import shutil
 import uuid
 from collections.abc import Sequence
@@ -102,11 +103,13 @@ def write_pusht_dataset(
     images: bool = False,
     push_to_hub: bool = False,
     extra_frame_features: dict[str, list[np.ndarray]] | None = None,
+    meta_json: dict[str, object] | None = None,
 ) -> LeRobotDataset:
     """Write `episodes` as a LeRobotDataset v3.0 at `root` (must not exist) and return it loaded from disk.
 
     extra_frame_features: feature name -> one array per episode, shape (T,) or (T, d), dtype bool/int/float
     (e.g. {"quality.corrupted": [np.full(T, flag) ...]}); stored as extra per-frame columns.
+    meta_json: file name -> JSON-serialisable object, written into the dataset's `meta/` folder.
     The dataset is built in a temporary sibling folder and renamed into place only when complete.
     `images=True` stores `observation.image` as PNG image frames (episodes must carry images).
     """
@@ -147,6 +150,8 @@ def write_pusht_dataset(
                 _add_episode(ds, ep, {name: np.asarray(v[ep_index]) for name, v in extra.items()}, features)
                 ds.save_episode()
             ds.finalize()
+        for name, obj in (meta_json or {}).items():
+            (tmp / "meta" / name).write_text(json.dumps(obj, indent=2))
         tmp.rename(root)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -1,0 +1,87 @@
+"""`lerobot-contrastive-corrupt`: a NEW Push-T dataset with temporally correlated action noise (paper 3.4).
+
+Input is a Push-T LeRobotDataset (`--repo_id`/`--root`) or the Diffusion Policy zarr (`--zarr_path`).
+Corrupted episodes are re-simulated in gym-pusht; the output carries per-frame `quality.corrupted`
+(ground truth) and `meta/corruption.json` (per-episode flags and the noise settings).
+
+Example:
+    lerobot-contrastive-corrupt --root=outputs/pusht_keypoints --repo_id=local/pusht_keypoints \\
+        --new_repo_id=local/pusht_noisy --new_root=outputs/pusht_noisy --p=0.3 --seed=0 --kind=ou
+"""
+
+
+import logging
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from lerobot.configs import parser
+
+from lerobot_contrastive.annotation.noise import corrupt_episodes
+from lerobot_contrastive.cli.import_zarr import default_root
+from lerobot_contrastive.data.zarr_import import read_dataset_episodes, read_zarr_episodes, write_pusht_dataset
+
+CORRUPTION_JSON = "corruption.json"
+
+
+@dataclass
+class CorruptConfig:
+    # Id of the output dataset.
+    new_repo_id: str
+    # Output folder; must not exist (defaults to $HF_LEROBOT_HOME/<new_repo_id>).
+    new_root: Path | None = None
+    # Input LeRobotDataset id (with --root), used when --zarr_path is not given.
+    repo_id: str | None = None
+    # Input LeRobotDataset folder (defaults to $HF_LEROBOT_HOME/<repo_id>).
+    root: Path | None = None
+    # Alternative input: Diffusion Policy replay zarr.
+    zarr_path: Path | None = None
+    # Zarr episode indices to read ('[0,1,2]'); all when omitted (zarr input only).
+    episodes: list[int] | None = None
+    # Probability that an episode is corrupted, in [0, 1].
+    p: float = 0.3
+    # Seed of the corruption draws (which episodes, and their noise).
+    seed: int = 0
+    # "ou" (Ornstein-Uhlenbeck) or "bias" (random offset held for `duration` steps).
+    kind: str = "ou"
+    # OU stationary std (px) and per-step mean reversion.
+    sigma: float = 20.0
+    theta: float = 0.15
+    # Held-bias offset length (px) and hold time (steps at 10 Hz).
+    magnitude: float = 25.0
+    duration: int = 10
+    # Upload the new dataset with LeRobotDataset.push_to_hub.
+    push_to_hub: bool = False
+
+
+@parser.wrap()
+def main(cfg: CorruptConfig) -> None:
+    logging.basicConfig(level=logging.INFO)
+    if cfg.zarr_path is not None:
+        episodes = read_zarr_episodes(cfg.zarr_path, cfg.episodes)
+    elif cfg.repo_id is not None:
+        episodes = read_dataset_episodes(cfg.root or default_root(cfg.repo_id), cfg.repo_id)
+    else:
+        raise ValueError("give an input: --zarr_path, or --repo_id (and --root)")
+    new_eps, corrupted = corrupt_episodes(
+        episodes, cfg.p, cfg.seed, cfg.kind, cfg.sigma, cfg.theta, cfg.magnitude, cfg.duration
+    )
+    report = {
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
+        "episodes": [{"episode_index": i, "corrupted": bool(c)} for i, c in enumerate(corrupted)],
+    }
+    flags = [np.full((len(ep.actions), 1), bool(c)) for ep, c in zip(new_eps, corrupted)]
+    new_root = cfg.new_root or default_root(cfg.new_repo_id)
+    write_pusht_dataset(
+        new_eps,
+        cfg.new_repo_id,
+        new_root,
+        push_to_hub=cfg.push_to_hub,
+        extra_frame_features={"quality.corrupted": flags},
+        meta_json={CORRUPTION_JSON: report},
+    )
+    logging.info("corrupted %d of %d episodes -> %s", int(corrupted.sum()), len(corrupted), new_root)
+
+
+if __name__ == "__main__":
+    main()
