@@ -1,0 +1,128 @@
+"""Zarr -> LeRobotDataset import, read-back, error cases and push_to_hub (with the upload call replaced)."""
+
+import shutil
+
+import numpy as np
+import pytest
+import zarr
+from huggingface_hub import HfApi
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+from lerobot_contrastive.annotation.pusht import goal_coverage, reward_from_coverage
+from lerobot_contrastive.data.simulated import simulate_episodes
+from lerobot_contrastive.data.zarr_import import (
+    import_zarr,
+    read_dataset_episodes,
+    read_zarr_episodes,
+    write_pusht_dataset,
+)
+
+
+@pytest.fixture(scope="module")
+def sim_episodes():
+    return simulate_episodes(2, 30, seed=0)
+
+
+def test_simulated_episodes_are_deterministic_and_shaped(sim_episodes):
+    again = simulate_episodes(2, 30, seed=0)
+    other = simulate_episodes(2, 30, seed=1)
+    assert sim_episodes[0].states.shape == (30, 5) and sim_episodes[0].actions.shape == (30, 2)
+    assert all(np.array_equal(a.states, b.states) for a, b in zip(sim_episodes, again))
+    assert not np.array_equal(sim_episodes[0].states, other[0].states)
+    assert np.abs(np.diff(sim_episodes[0].states[:, :2], axis=0)).max() > 1.0  # the pusher moves
+
+
+def test_write_simulated_dataset_features_and_values(tmp_path, sim_episodes):
+    flags = [np.full(len(ep.actions), i == 1) for i, ep in enumerate(sim_episodes)]
+    ds = write_pusht_dataset(
+        sim_episodes, "local/sim", tmp_path / "ds", extra_frame_features={"quality.corrupted": flags}
+    )
+    f = ds.meta.features
+    assert f["observation.state"]["shape"] == (2,) and f["observation.environment_state"]["shape"] == (16,)
+    assert f["simulator.state"]["names"] == ["agent_x", "agent_y", "block_x", "block_y", "block_angle"]
+    assert f["next.done"]["dtype"] == "bool" and f["quality.corrupted"]["dtype"] == "bool"
+    assert {k for k in f if k.startswith("observation.")} == {"observation.state", "observation.environment_state"}
+    assert ds.fps == 10 and ds.num_episodes == 2 and ds.num_frames == 60
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folder left
+    last = ds[29]
+    assert bool(last["next.done"]) and not bool(ds[28]["next.done"])
+    assert bool(ds[30]["quality.corrupted"]) and not bool(ds[0]["quality.corrupted"])
+    states = sim_episodes[0].states
+    expected = reward_from_coverage(goal_coverage(states[[6], 2:]))[0]  # reward of frame 5 = coverage after action 5
+    assert float(ds[5]["next.reward"]) == pytest.approx(expected, abs=1e-6)
+    back = read_dataset_episodes(tmp_path / "ds", "local/sim")
+    np.testing.assert_array_equal(back[1].states, sim_episodes[1].states)
+    np.testing.assert_array_equal(back[1].actions, sim_episodes[1].actions)
+
+
+def test_refuses_existing_root(tmp_path, sim_episodes):
+    (tmp_path / "ds").mkdir()
+    with pytest.raises(FileExistsError):
+        write_pusht_dataset(sim_episodes, "local/sim", tmp_path / "ds")
+
+
+def test_failed_write_leaves_nothing(tmp_path, sim_episodes):
+    bad = [np.zeros(3)] * len(sim_episodes)  # wrong length: frame lookup fails mid-write
+    with pytest.raises(Exception):
+        write_pusht_dataset(sim_episodes, "local/sim", tmp_path / "ds", extra_frame_features={"q": bad})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_import_real_episodes(pusht_zarr, tmp_path):
+    ds = import_zarr(pusht_zarr, "local/pusht", tmp_path / "ds", episodes=[0, 5])
+    ref = read_zarr_episodes(pusht_zarr, episodes=[0, 5])
+    assert ds.num_episodes == 2 and ds.num_frames == sum(len(e.states) for e in ref)
+    item = ds[0]
+    np.testing.assert_allclose(item["observation.state"].numpy(), ref[0].states[0, :2])
+    np.testing.assert_allclose(item["simulator.state"].numpy(), ref[0].states[0])
+    back = read_dataset_episodes(tmp_path / "ds", "local/pusht")
+    np.testing.assert_array_equal(back[1].states, ref[1].states)
+
+
+def test_import_real_episodes_with_images(pusht_zarr, tmp_path):
+    ds = import_zarr(pusht_zarr, "local/pusht_img", tmp_path / "ds", episodes=[0], images=True)
+    raw = zarr.open_group(str(pusht_zarr), mode="r", zarr_format=2)["data/img"][0]
+    img = ds[0]["observation.image"]  # (3, 96, 96) float in [0, 1]
+    assert tuple(img.shape) == (3, 96, 96)
+    np.testing.assert_allclose(img.permute(1, 2, 0).numpy() * 255, raw, atol=1)
+
+
+def test_read_zarr_errors(pusht_zarr, tmp_path):
+    with pytest.raises(IndexError, match="out of range"):
+        read_zarr_episodes(pusht_zarr, episodes=[999])
+    broken = tmp_path / "broken.zarr"
+    shutil.copytree(pusht_zarr / "meta", broken / "meta")
+    shutil.copy(pusht_zarr / ".zgroup", broken / ".zgroup")
+    with pytest.raises(KeyError, match="data/state"):
+        read_zarr_episodes(broken)
+
+
+def test_nan_state_names_episode(tmp_path):
+    path = tmp_path / "nan.zarr"
+    root = zarr.open_group(str(path), mode="w", zarr_format=2)
+    state = np.zeros((6, 5), np.float32)
+    state[4, 2] = np.nan
+    root.create_array("data/state", data=state)
+    root.create_array("data/action", data=np.zeros((6, 2), np.float32))
+    root.create_array("meta/episode_ends", data=np.array([3, 6]))
+    assert len(read_zarr_episodes(path, episodes=[0])) == 1
+    with pytest.raises(ValueError, match="episode 1"):
+        read_zarr_episodes(path)
+
+
+def test_push_to_hub_uploads_a_loadable_dataset(tmp_path, monkeypatch, sim_episodes):
+    uploaded = {}
+
+    def fake_upload_folder(self, *, folder_path, ignore_patterns=None, **kwargs):
+        shutil.copytree(folder_path, tmp_path / "uploaded", ignore=shutil.ignore_patterns(*ignore_patterns or []))
+        uploaded.update(kwargs)
+
+    monkeypatch.setattr(HfApi, "create_repo", lambda self, **kw: None)
+    monkeypatch.setattr(HfApi, "upload_folder", fake_upload_folder)
+    monkeypatch.setattr(HfApi, "create_tag", lambda self, *a, **kw: None)
+    monkeypatch.setattr(HfApi, "delete_tag", lambda self, *a, **kw: None)
+    monkeypatch.setattr("huggingface_hub.DatasetCard.push_to_hub", lambda self, **kw: None)
+    write_pusht_dataset(sim_episodes, "local/sim_hub", tmp_path / "ds", push_to_hub=True)
+    assert uploaded["repo_id"] == "local/sim_hub"
+    ds = LeRobotDataset("local/sim_hub", root=tmp_path / "uploaded")
+    assert ds.num_frames == 60 and "simulator.state" in ds.meta.features
