@@ -51,7 +51,7 @@ class ConsensusAnnotationStep(ProcessorStep):
         if not files or not set(names) <= set(pq.read_schema(files[0]).names):
             return cls()
         columns = read_columns(root, names)
-        table = {k: torch.from_numpy(np.asarray(v).reshape(len(v), -1)[:, 0]) for k, v in columns.items()}
+        table = {k: torch.as_tensor(np.array(v).reshape(len(v), -1)[:, 0]) for k, v in columns.items()}
         return cls(table=table)
 
     def has_labels(self) -> bool:
