@@ -281,10 +281,9 @@ def push_dataset(root: Path, repo_id: str, private: bool = False) -> None:
     """Upload the dataset folder to the Hub (dataset card written into the folder first)."""
     from huggingface_hub import HfApi
 
-    info = json.loads((root / "meta" / "info.json").read_text())
-    create_lerobot_dataset_card(tags=["LeRobot", "consensus-annotation"], dataset_info=info, repo_id=repo_id).save(
-        root / "README.md"
-    )
+    info = LeRobotDatasetMetadata(repo_id, root=root).info
+    card = create_lerobot_dataset_card(tags=["LeRobot", "consensus-annotation"], dataset_info=info, repo_id=repo_id)
+    card.save(root / "README.md")
     api = HfApi()
     api.create_repo(repo_id=repo_id, repo_type="dataset", private=private, exist_ok=True)
     api.upload_folder(repo_id=repo_id, folder_path=root, repo_type="dataset", ignore_patterns=["images/"])
