@@ -13,7 +13,6 @@ Labelling modes (the per-demonstration value that the binary ``rule`` thresholds
 """
 
 import json
-import logging
 import shutil
 import uuid
 from dataclasses import dataclass
@@ -47,7 +46,6 @@ from lerobot_contrastive.annotation.scoring import (
     threshold,
 )
 
-logger = logging.getLogger(__name__)
 
 MODES = ("score", "consensus", "combined")
 AGENT = "observation.state"

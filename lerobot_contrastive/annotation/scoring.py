@@ -5,7 +5,6 @@
 angle error to the goal in degrees, so score is in [0, 2].
 """
 
-import logging
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -19,7 +18,6 @@ from lerobot_contrastive.annotation.pusht import (
     goal_coverage,
 )
 
-logger = logging.getLogger(__name__)
 
 SIM_STATE = "simulator.state"
 KEYPOINTS = "observation.environment_state"
