@@ -176,6 +176,8 @@ def annotate_dataset(
     new_repo_id = new_repo_id or f"{repo_id}_annotated"
     root = (Path(root) if root else HF_LEROBOT_HOME / repo_id).resolve()
     new_root = (Path(new_root) if new_root else HF_LEROBOT_HOME / new_repo_id).resolve()
+    if not (root / "meta" / "info.json").exists():
+        raise FileNotFoundError(f"no LeRobotDataset at {root} (meta/info.json missing); import it first")
     if new_root == root:
         raise ValueError(f"annotation never works in place: new_root equals root ({root})")
     if new_root.exists():
