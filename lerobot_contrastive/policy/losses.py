@@ -1,0 +1,74 @@
+"""Loss terms: EDM denoising (DSM), consistency trajectory matching (CTM), contrastive critic losses.
+
+Every loss returns one value per sample, (B,), so callers can mask, weight by quality and average.
+"""
+
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F  # noqa: N812
+from torch import Tensor
+
+from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step, pseudo_huber
+
+XPredictor = Callable[[Tensor, Tensor, Tensor], Tensor]
+"""g(x_t, t, s) -> x_0 estimate; x_t: (B, H, A), t, s: (B,)."""
+
+
+def dsm_loss(g: XPredictor, x0: Tensor, sigma: Tensor, huber_c: float, schedule: KarrasSchedule) -> Tensor:
+    """EDM denoising loss with Karras weights: pseudo-Huber of sqrt(lambda(sigma)) (g(x_sigma, sigma, sigma) - x0).
+
+    x0: (B, H, A) clean normalised chunks; sigma: (B,). Scaling the residual by sqrt(lambda) = 1 / c_out makes
+    this the pseudo-Huber distance of the network output to its effective target, as in EDM. Returns (B,).
+    """
+    x_sigma = x0 + sigma.reshape(-1, 1, 1) * torch.randn_like(x0)
+    residual = (g(x_sigma, sigma, sigma) - x0) * schedule.loss_weight(sigma).sqrt().reshape(-1, 1, 1)
+    return pseudo_huber(residual, huber_c)
+
+
+def ctm_loss(
+    student: XPredictor,
+    target: XPredictor,
+    teacher: Callable[[Tensor, Tensor], Tensor],
+    x0: Tensor,
+    schedule: KarrasSchedule,
+    huber_c: float,
+) -> Tensor:
+    """Consistency trajectory matching (Kim et al. 2024; Consistency Policy's distillation). Returns (B,).
+
+    With t > u >= s on the Karras grid: the student jumps G_theta(x_t, t, s); the target first takes one Heun
+    step of the teacher ODE t -> u, then jumps with the EMA network G_ema(x_u, u, s). Both are mapped to
+    sigma_min with the EMA network and compared. Gradients flow through the student jump AND through the EMA
+    network's map of it (its parameters are frozen, its input is not): the public Consistency Policy code ran
+    this whole computation under no_grad until July 2024, which silently made the CTM term a no-op.
+    """
+    t, u, s = schedule.sample_ctm_triplet(x0.shape[0], device=x0.device)
+    s_min = torch.full_like(s, schedule.sigma_min)
+    x_t = x0 + t.reshape(-1, 1, 1) * torch.randn_like(x0)
+
+    x_s_student = ctm_transition(x_t, student(x_t, t, s), t, s)
+    prediction = ctm_transition(x_s_student, target(x_s_student, s, s_min), s, s_min)
+    with torch.no_grad():
+        x_u = heun_step(teacher, x_t, t, u)
+        x_s_target = ctm_transition(x_u, target(x_u, u, s), u, s)
+        reference = ctm_transition(x_s_target, target(x_s_target, s, s_min), s, s_min)
+    return pseudo_huber(prediction - reference, huber_c)
+
+
+def quality_contrastive_loss(logits: Tensor, quality: Tensor) -> Tensor:
+    """Binary / continuous contrastive loss of paper eq. 3.5; logits[i, j] = f(s_i, a_j), positive a_i at j = i.
+
+    loss_i = -[q_i log softmax(+f(s_i, .))_i + (1 - q_i) log softmax(-f(s_i, .))_i]
+    q = 1 (good) pulls f(s_i, a_i) above the other candidates, q = 0 (bad) pushes it below; continuous q
+    weights both terms. logits: (B, M) with M >= B (extra columns: generator negatives); quality: (B,) in
+    [0, 1]. Returns (B,).
+    """
+    positive = torch.arange(logits.shape[0], device=logits.device)
+    pull = F.cross_entropy(logits, positive, reduction="none")
+    push = F.cross_entropy(-logits, positive, reduction="none")
+    return quality * pull + (1 - quality) * push
+
+
+def infonce_loss(logits: Tensor) -> Tensor:
+    """InfoNCE (paper eq. 3.5, first form): -log exp f(s_i, a_i) / sum_j exp f(s_i, a_j). (B, M) -> (B,)."""
+    return quality_contrastive_loss(logits, torch.ones(logits.shape[0], device=logits.device))

@@ -1,0 +1,55 @@
+"""Pre/post-processors of the ``contrastive_consistency`` policy.
+
+Input:  rename -> add batch dim -> consensus_annotation (quality by frame index) -> device -> normalise.
+Output: unnormalise -> cpu. The annotation step reads the `quality.*` columns of the training dataset,
+which LeRobot's `make_policy` records on the config as `_runtime_dataset_meta` before the processors are
+made; it is saved with the preprocessor, so `--resume` and evaluation need no dataset.
+"""
+
+import logging
+from typing import Any
+
+import torch
+from lerobot.processor import PolicyAction, PolicyProcessorPipeline
+from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
+
+from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
+from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
+
+
+def make_annotation_step(config: ContrastiveConsistencyConfig) -> ConsensusAnnotationStep:
+    """The quality table of the training dataset; an error before training when a mode needs it and it is absent."""
+    meta = getattr(config, "_runtime_dataset_meta", None)
+    step = ConsensusAnnotationStep.from_dataset_root(meta.root) if meta is not None else ConsensusAnnotationStep()
+    if not config.uses_labels:
+        return step
+    if not step.has_labels():
+        where = f"dataset at {meta.root}" if meta is not None else "the dataset (none was given)"
+        raise ValueError(
+            f"`contrastive.mode={config.contrastive.mode}` needs quality labels, but {where} has no `quality.*` "
+            "columns: annotate it with `lerobot-contrastive-annotate --repo_id=... --root=... --new_repo_id=... "
+            "--new_root=...` and train on the new dataset."
+        )
+    labels = step.table["quality.label"]
+    if labels.min() == labels.max():
+        logging.warning(
+            "Only one class in `quality.label` (all %s): the contrastive loss is defined but cannot "
+            "separate good from bad demonstrations.", "good" if labels[0] > 0.5 else "bad",
+        )  # fmt: skip
+    return step
+
+
+def make_contrastive_consistency_pre_post_processors(
+    config: ContrastiveConsistencyConfig,
+    dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
+) -> tuple[
+    PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+    PolicyProcessorPipeline[PolicyAction, PolicyAction],
+]:
+    """Builds the policy's (preprocessor, postprocessor) pair, LeRobot's default steps plus quality labels."""
+    steps = make_default_policy_processor_steps(config, dataset_stats)
+    return make_policy_processor_pipelines(
+        input_steps=[steps.rename_observations, steps.add_batch_dim, make_annotation_step(config), steps.to_device,
+                     steps.normalize],
+        output_steps=[steps.unnormalize, steps.to_cpu],
+    )  # fmt: skip
