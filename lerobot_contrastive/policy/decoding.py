@@ -11,17 +11,17 @@ from torch import Tensor
 
 
 def consensus_density(candidates: Tensor) -> Tensor:
-    """Kernel density of each candidate among the N samples of its observation.
+    """Leave-one-out kernel density of each candidate among the other N - 1 samples of its observation.
 
-    candidates: (B, N, H, A) -> (B, N), in (0, 1]; equal for all when N = 1 or all candidates coincide.
+    candidates: (B, N, H, A) -> (B, N), in [0, 1]; all ones when N = 1 or all candidates coincide.
     """
     flat = candidates.flatten(2)
-    dist = torch.cdist(flat, flat)  # (B, N, N)
-    n = flat.shape[1]
+    b, n = flat.shape[:2]
     if n == 1:
-        return torch.ones(flat.shape[:2], device=flat.device)
-    off_diagonal = dist[:, ~torch.eye(n, dtype=torch.bool, device=flat.device)].reshape(flat.shape[0], -1)
-    bandwidth = off_diagonal.median(dim=1).values.clamp_min(1e-6).reshape(-1, 1, 1)
+        return torch.ones(b, n, device=flat.device)
+    others = ~torch.eye(n, dtype=torch.bool, device=flat.device)
+    dist = torch.cdist(flat, flat)[:, others].reshape(b, n, n - 1)  # distances to the other candidates
+    bandwidth = dist.flatten(1).median(dim=1).values.clamp_min(1e-6).reshape(-1, 1, 1)
     return torch.exp(-0.5 * (dist / bandwidth) ** 2).mean(dim=2)
 
 

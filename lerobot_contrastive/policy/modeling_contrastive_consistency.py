@@ -296,10 +296,14 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def generate_chunk(self, batch: dict[str, Tensor]) -> Tensor:
-        """Full (B, horizon, A) normalised chunk: N candidates, consensus filter, contrastive pick."""
+        """Full (B, horizon, A) normalised chunk: N candidates, consensus filter, contrastive pick.
+
+        Chunks are clipped to [-1, 1], the range of min-max normalised actions (as Diffusion Policy's
+        `clip_sample`).
+        """
         obs = self._observation(batch)
         n = self.config.decoding.num_candidates
-        candidates = self._sample_chunks(obs, n)
+        candidates = self._sample_chunks(obs, n).clamp(-1, 1)
         if n == 1:
             self.last_decoding = {}
             return candidates[:, 0]

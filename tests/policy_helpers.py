@@ -1,0 +1,59 @@
+"""Builders shared by the policy tests: configs, policies and batches without any dataset."""
+
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_contrastive.policy.configuration_contrastive_consistency import (
+    ContrastiveConfig,
+    ContrastiveConsistencyConfig,
+    DecodingConfig,
+)
+from lerobot_contrastive.policy.modeling_contrastive_consistency import (
+    _LOADING_CHECKPOINT,
+    ContrastiveConsistencyPolicy,
+)
+
+STATE_DIM, ENV_DIM, ACTION_DIM = 2, 16, 2
+
+
+def features() -> tuple[dict, dict]:
+    inputs = {
+        "observation.state": PolicyFeature(FeatureType.STATE, (STATE_DIM,)),
+        "observation.environment_state": PolicyFeature(FeatureType.ENV, (ENV_DIM,)),
+    }
+    return inputs, {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
+
+
+def make_config(mode: str = "off", num_candidates: int = 1, score: str = "critic", **kwargs):
+    """A small CPU config (tiny U-Net) so each test runs in well under a second."""
+    inputs, outputs = features()
+    contrastive = ContrastiveConfig(mode=mode, critic_hidden_dims=(32,), **kwargs.pop("contrastive", {}))
+    kwargs = {"down_dims": (16, 32), "diffusion_step_embed_dim": 16, "n_groups": 4, "noise_samples_per_item": 2} | kwargs
+    return ContrastiveConsistencyConfig(
+        input_features=inputs, output_features=outputs, device="cpu", contrastive=contrastive,
+        decoding=DecodingConfig(num_candidates=num_candidates, score=score), **kwargs,
+    )  # fmt: skip
+
+
+def make_policy(stage: str = "teacher", **kwargs) -> ContrastiveConsistencyPolicy:
+    """A policy with random weights; a distill policy is built as if loaded from a checkpoint (no teacher)."""
+    torch.manual_seed(0)
+    config = make_config(stage=stage, **kwargs)
+    token = _LOADING_CHECKPOINT.set(stage == "distill")
+    try:
+        return ContrastiveConsistencyPolicy(config)
+    finally:
+        _LOADING_CHECKPOINT.reset(token)
+
+
+def make_batch(batch_size: int = 8, seed: int = 0, horizon: int = 16, n_obs: int = 2) -> dict[str, torch.Tensor]:
+    """A normalised training batch with quality labels (half good)."""
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "observation.state": torch.rand(batch_size, n_obs, STATE_DIM, generator=g) * 2 - 1,
+        "observation.environment_state": torch.rand(batch_size, n_obs, ENV_DIM, generator=g) * 2 - 1,
+        "action": torch.rand(batch_size, horizon, ACTION_DIM, generator=g) * 2 - 1,
+        "quality.label": (torch.arange(batch_size) % 2).float(),
+        "quality.score": torch.linspace(0, 1, batch_size),
+        "quality.strength": torch.linspace(1, 0, batch_size),
+    }

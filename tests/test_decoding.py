@@ -1,0 +1,88 @@
+"""Contrastive decoding: consensus filter, contrastive pick, one generator call, determinism."""
+
+import pytest
+import torch
+
+from lerobot_contrastive.policy.decoding import consensus_density, contrastive_pick, plausible_mask
+from tests.policy_helpers import make_batch, make_config, make_policy
+
+
+def _cluster_with_outlier(n: int = 8) -> torch.Tensor:
+    g = torch.Generator().manual_seed(0)
+    candidates = torch.randn(1, n, 16, 2, generator=g) * 0.05
+    candidates[0, -1] += 3.0  # far from the consensus of the others
+    return candidates
+
+
+def test_critic_preference_picks_that_candidate():
+    candidates = _cluster_with_outlier()
+    scores = torch.zeros(1, 8)
+    scores[0, 3] = 5.0
+    picked, info = contrastive_pick(candidates, scores, alpha=0.1)
+    assert info["chosen"].item() == 3
+    assert torch.equal(picked[0], candidates[0, 3])
+
+
+def test_plausibility_constraint_removes_an_outlier_the_critic_likes():
+    candidates = _cluster_with_outlier()
+    scores = torch.zeros(1, 8)
+    scores[0, -1] = 100.0  # the critic loves the outlier
+    scores[0, 2] = 1.0
+    mask, density = plausible_mask(candidates, alpha=0.1)
+    assert not mask[0, -1] and mask[0, :-1].all()
+    _, info = contrastive_pick(candidates, scores, alpha=0.1)
+    assert info["chosen"].item() == 2
+
+
+def test_density_is_uniform_for_identical_candidates_and_single_sample():
+    same = torch.ones(2, 5, 4, 2)
+    assert torch.allclose(consensus_density(same), torch.ones(2, 5))
+    assert torch.equal(consensus_density(torch.randn(3, 1, 4, 2)), torch.ones(3, 1))
+
+
+def _count_generator_calls(policy) -> list[int]:
+    calls = []
+    policy.ema.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
+    return calls
+
+
+@pytest.mark.parametrize("score", ["critic", "expert_amateur", "both"])
+def test_n_candidates_cost_one_generator_call(score):
+    policy = make_policy(stage="distill", mode="binary", num_candidates=16, score=score)
+    policy.eval()
+    calls = _count_generator_calls(policy)
+    chunk = policy.generate_chunk(make_batch(1))
+    assert chunk.shape == (1, 16, 2)
+    # one batched pass draws all 16 candidates; expert_amateur adds one batched pass (expert + amateur).
+    assert calls[0] == 16
+    assert len(calls) == (1 if score == "critic" else 2)
+    assert set(policy.last_decoding) == {"scores", "density", "plausible", "chosen"}
+    assert policy.last_decoding["scores"].shape == (1, 16)
+
+
+def test_decoding_is_deterministic_under_a_seed():
+    policy = make_policy(stage="distill", mode="binary", num_candidates=16)
+    policy.eval()
+    batch = make_batch(2)
+    torch.manual_seed(7)
+    a = policy.generate_chunk(batch)
+    torch.manual_seed(7)
+    b = policy.generate_chunk(batch)
+    torch.manual_seed(8)
+    c = policy.generate_chunk(batch)
+    assert torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_decoding_argument_errors():
+    with pytest.raises(ValueError, match="num_candidates"):
+        make_config(mode="binary", num_candidates=0)
+    with pytest.raises(ValueError, match="alpha"):
+        from lerobot_contrastive.policy.configuration_contrastive_consistency import DecodingConfig
+
+        cfg = make_config(mode="binary")
+        cfg.decoding = DecodingConfig(alpha=1.5)
+        cfg.__post_init__()
+    with pytest.raises(ValueError, match="critic of a contrastive mode"):
+        make_config(mode="off", num_candidates=4)
+    with pytest.raises(ValueError, match="quality-conditioned"):
+        make_config(mode="infonce", num_candidates=4, score="expert_amateur")

@@ -1,0 +1,122 @@
+"""Loss terms on hand-made tensors, and the gradients that must (not) flow."""
+
+import math
+
+import pytest
+import torch
+
+from lerobot_contrastive.policy.losses import ctm_loss, infonce_loss, quality_contrastive_loss
+from lerobot_contrastive.policy.networks import Critic
+from tests.policy_helpers import make_batch, make_policy
+
+
+def _log_softmax_diag(logits: list[list[float]]) -> list[float]:
+    out = []
+    for i, row in enumerate(logits):
+        out.append(row[i] - math.log(sum(math.exp(v) for v in row)))
+    return out
+
+
+LOGITS = [[2.0, 0.0, -1.0], [0.5, 1.0, 0.0], [0.0, 3.0, -2.0]]
+
+
+def test_infonce_matches_hand_computation():
+    expected = [-v for v in _log_softmax_diag(LOGITS)]
+    assert infonce_loss(torch.tensor(LOGITS)).tolist() == pytest.approx(expected, rel=1e-6)
+
+
+def test_binary_loss_pulls_good_and_pushes_bad():
+    pull = [-v for v in _log_softmax_diag(LOGITS)]
+    push = [-v for v in _log_softmax_diag([[-v for v in row] for row in LOGITS])]
+    got = quality_contrastive_loss(torch.tensor(LOGITS), torch.tensor([1.0, 0.0, 1.0]))
+    assert got.tolist() == pytest.approx([pull[0], push[1], pull[2]], rel=1e-6)
+
+
+def test_continuous_loss_weights_both_terms_by_the_score():
+    pull = [-v for v in _log_softmax_diag(LOGITS)]
+    push = [-v for v in _log_softmax_diag([[-v for v in row] for row in LOGITS])]
+    q = [0.25, 0.5, 0.9]
+    got = quality_contrastive_loss(torch.tensor(LOGITS), torch.tensor(q))
+    assert got.tolist() == pytest.approx([qi * a + (1 - qi) * b for qi, a, b in zip(q, pull, push)], rel=1e-6)
+
+
+def test_binary_loss_is_lower_when_f_is_high_on_good_and_low_on_bad():
+    good = torch.tensor([1.0, 1.0, 0.0, 0.0])
+    aligned = torch.diag(torch.tensor([3.0, 3.0, -3.0, -3.0]))  # f high on own good chunks, low on own bad
+    reversed_ = -aligned
+    assert quality_contrastive_loss(aligned, good).mean() < quality_contrastive_loss(reversed_, good).mean()
+
+
+def test_flipping_labels_flips_the_gradient_sign_of_the_critics_last_layer():
+    torch.manual_seed(0)
+    critic = Critic(obs_dim=4, chunk_dim=6, hidden_dims=(8,))
+    obs, chunks = torch.randn(5, 4), torch.randn(5, 3, 2)
+    candidates = chunks.unsqueeze(0).expand(5, 5, 3, 2)
+
+    def last_layer_grad(labels: torch.Tensor) -> torch.Tensor:
+        critic.zero_grad()
+        quality_contrastive_loss(critic(obs, candidates), labels).sum().backward()
+        return critic.net[-1].weight.grad.flatten().clone()
+
+    # On the critic's output: a good label pushes every f(s_i, a_i) up, a bad one pushes it down.
+    logits = critic(obs, candidates).detach().requires_grad_(True)
+    for labels, sign in ((torch.ones(5), -1), (torch.zeros(5), 1)):
+        (grad,) = torch.autograd.grad(quality_contrastive_loss(logits, labels).sum(), logits)
+        assert bool((grad.diagonal().sign() == sign).all())
+    # While f is constant over the candidates (zero last layer), push is exactly pull with f -> -f.
+    torch.nn.init.zeros_(critic.net[-1].weight)
+    good, bad = last_layer_grad(torch.ones(5)), last_layer_grad(torch.zeros(5))
+    assert torch.allclose(good, -bad, atol=1e-6) and good.abs().sum() > 0
+
+
+def test_ctm_term_changes_the_student_weights():
+    """The Consistency Policy code once computed CTM under no_grad (a no-op); here gradients must flow."""
+    policy = make_policy(stage="distill")
+    batch = make_batch(4)
+    obs, x0, cond = policy._observation(batch), batch["action"], torch.zeros(4, 2)
+    loss = ctm_loss(
+        lambda x, t, s: policy.generator(x, t, s, obs, cond),
+        lambda x, t, s: policy.ema(x, t, s, obs, cond),
+        lambda x, sigma: policy.teacher(x, sigma, sigma, obs, cond),
+        x0, policy.schedule, policy.huber_c,
+    ).mean()  # fmt: skip
+    loss.backward()
+    grads = [p.grad for p in policy.generator.parameters() if p.grad is not None]
+    assert grads and sum(g.abs().sum() for g in grads) > 0
+    assert all(p.grad is None for p in policy.ema.parameters())  # the EMA target is not trained
+    assert all(p.grad is None for p in policy.teacher.parameters())
+
+    before = [p.detach().clone() for p in policy.generator.parameters()]
+    torch.optim.SGD(policy.generator.parameters(), lr=1e-2).step()
+    assert any(not torch.equal(b, p) for b, p in zip(before, policy.generator.parameters()))
+
+
+def test_mode_off_ignores_labels():
+    policy = make_policy(mode="off")
+    batch = make_batch(8)
+    flipped = dict(batch, **{"quality.label": 1 - batch["quality.label"], "quality.score": 1 - batch["quality.score"]})
+    torch.manual_seed(1)
+    loss_a, _ = policy.forward(batch)
+    torch.manual_seed(1)
+    loss_b, _ = policy.forward(flipped)
+    assert torch.equal(loss_a, loss_b)
+
+
+@pytest.mark.parametrize("mode", ["binary", "continuous"])
+def test_contrastive_modes_depend_on_labels(mode):
+    policy = make_policy(mode=mode)
+    batch = make_batch(8)
+    flipped = dict(batch, **{"quality.label": 1 - batch["quality.label"], "quality.score": 1 - batch["quality.score"]})
+    torch.manual_seed(1)
+    loss_a, logs = policy.forward(batch)
+    torch.manual_seed(1)
+    loss_b, _ = policy.forward(flipped)
+    assert not torch.allclose(loss_a, loss_b)
+    assert {"dsm_loss", "critic_loss", "critic_accuracy"} <= set(logs)
+
+
+def test_forward_reduction_none_gives_one_loss_per_sample():
+    policy = make_policy(stage="distill", mode="binary")
+    per_sample, logs = policy.forward(make_batch(6), reduction="none")
+    assert per_sample.shape == (6,)
+    assert {"dsm_loss", "ctm_loss", "critic_loss"} <= set(logs)

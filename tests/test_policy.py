@@ -1,0 +1,188 @@
+"""The policy contract: shapes, learning, save/load, stages, and errors before any training step."""
+
+import logging
+
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
+from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
+from lerobot_contrastive.policy.processor_contrastive_consistency import make_annotation_step
+from tests.policy_helpers import features, make_batch, make_config, make_policy
+
+
+def _observation(batch_size: int = 3) -> dict[str, torch.Tensor]:
+    batch = make_batch(batch_size)
+    return {k: batch[k][:, -1] for k in ("observation.state", "observation.environment_state")}
+
+
+@pytest.mark.parametrize(("stage", "steps"), [("distill", 1), ("distill", 3), ("teacher", 2)])
+def test_chunk_shape_and_range(stage, steps):
+    policy = make_policy(stage=stage, inference_steps=steps, teacher_inference_steps=steps)
+    policy.eval()
+    chunk = policy.predict_action_chunk(make_batch(3))
+    assert chunk.shape == (3, policy.config.n_action_steps, 2)
+    assert bool(torch.isfinite(chunk).all()) and chunk.abs().max() <= 1.0
+
+
+def test_select_action_replans_every_n_action_steps():
+    policy = make_policy(stage="distill")
+    policy.eval()
+    calls = []
+    policy.ema.register_forward_hook(lambda *_: calls.append(1))
+    actions = [policy.select_action(_observation()) for _ in range(2 * policy.config.n_action_steps)]
+    assert all(a.shape == (3, 2) for a in actions)
+    assert len(calls) == 2  # one generator pass per chunk of n_action_steps actions
+    policy.reset()
+    policy.select_action(_observation())
+    assert len(calls) == 3
+
+
+def test_teacher_training_reduces_denoising_error_on_a_fixed_batch():
+    policy = make_policy(stage="teacher")
+    batch = make_batch(16)
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=3e-3)
+
+    def fixed_error() -> float:
+        generator = torch.Generator().manual_seed(123)
+        x0 = batch["action"]
+        sigma = torch.full((16,), 0.5)
+        noisy = x0 + sigma.reshape(-1, 1, 1) * torch.randn(x0.shape, generator=generator)
+        with torch.no_grad():
+            denoised = policy.generator(noisy, sigma, sigma, policy._observation(batch), torch.zeros(16, 2))
+        return (denoised - x0).pow(2).mean().item()
+
+    before = fixed_error()
+    for _ in range(60):
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert fixed_error() < 0.5 * before
+
+
+def test_ema_follows_the_generator_after_update():
+    policy = make_policy(stage="teacher")
+    with torch.no_grad():
+        for p in policy.generator.parameters():
+            p.add_(1.0)
+    before = [p.clone() for p in policy.ema.parameters()]
+    policy.update()
+    moved = [not torch.equal(b, p) for b, p in zip(before, policy.ema.parameters())]
+    assert all(moved) and policy.ema_updates.item() == 1
+    assert not any(p.requires_grad for p in policy.ema.parameters())
+    assert all(p.requires_grad for p in policy.get_optim_params())
+
+
+@pytest.mark.parametrize("stage", ["teacher", "distill"])
+def test_save_pretrained_round_trip_gives_the_same_actions(tmp_path, stage):
+    policy = make_policy(stage=stage, mode="binary", num_candidates=4)
+    policy.save_pretrained(tmp_path)
+    loaded = ContrastiveConsistencyPolicy.from_pretrained(tmp_path)
+    for p in (policy, loaded):
+        p.eval()
+    batch = make_batch(2)
+    torch.manual_seed(5)
+    expected = policy.predict_action_chunk(batch)
+    torch.manual_seed(5)
+    assert torch.equal(loaded.predict_action_chunk(batch), expected)
+    assert loaded.config.decoding.num_candidates == 4 and loaded.config.contrastive.mode == "binary"
+
+
+def test_distill_loads_teacher_and_warm_starts_the_student(tmp_path):
+    teacher = make_policy(stage="teacher", mode="binary")
+    teacher.update()
+    teacher.save_pretrained(tmp_path)
+    student = ContrastiveConsistencyPolicy(make_config(stage="distill", mode="binary", teacher_path=str(tmp_path)))
+    for name in ("teacher", "generator", "ema"):
+        for a, b in zip(getattr(student, name).state_dict().values(), teacher.ema.state_dict().values()):
+            assert torch.equal(a, b)
+    for a, b in zip(student.critic.state_dict().values(), teacher.critic.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_distill_without_a_loadable_teacher_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="teacher_path"):
+        ContrastiveConsistencyPolicy(make_config(stage="distill"))
+    with pytest.raises(ValueError, match="No loadable teacher"):
+        ContrastiveConsistencyPolicy(make_config(stage="distill", teacher_path=str(tmp_path / "missing")))
+
+
+def test_mismatched_teacher_is_a_clear_error(tmp_path):
+    make_policy(stage="teacher", down_dims=(16, 16)).save_pretrained(tmp_path)
+    with pytest.raises(ValueError, match="down_dims"):
+        ContrastiveConsistencyPolicy(make_config(stage="distill", teacher_path=str(tmp_path)))
+
+
+def test_a_distill_checkpoint_is_not_a_teacher(tmp_path):
+    make_policy(stage="distill").save_pretrained(tmp_path)
+    with pytest.raises(ValueError, match="not a contrastive_consistency teacher-stage"):
+        ContrastiveConsistencyPolicy(make_config(stage="distill", teacher_path=str(tmp_path)))
+
+
+def test_unknown_stage_and_mode_are_errors():
+    with pytest.raises(ValueError, match="stage"):
+        make_config(stage="pretrain")
+    with pytest.raises(ValueError, match="contrastive.mode"):
+        make_config(mode="sometimes")
+
+
+@pytest.mark.parametrize("missing", ["observation.state", "observation.environment_state", "action"])
+def test_missing_features_are_named(missing):
+    inputs, outputs = features()
+    inputs.pop(missing, None)
+    outputs.pop(missing, None)
+    config = ContrastiveConsistencyConfig(input_features=inputs, output_features=outputs, device="cpu")
+    with pytest.raises(ValueError, match=missing):
+        ContrastiveConsistencyPolicy(config)
+
+
+def test_wrong_feature_shape_is_an_error():
+    inputs, outputs = features()
+    inputs["observation.environment_state"] = PolicyFeature(FeatureType.ENV, (8, 2))
+    config = ContrastiveConsistencyConfig(input_features=inputs, output_features=outputs, device="cpu")
+    with pytest.raises(ValueError, match="flat vector"):
+        ContrastiveConsistencyPolicy(config)
+
+
+def test_contrastive_mode_without_labels_in_batch_names_the_annotator():
+    policy = make_policy(mode="binary")
+    batch = make_batch(4)
+    del batch["quality.label"]
+    with pytest.raises(ValueError, match="lerobot-contrastive-annotate"):
+        policy.forward(batch)
+
+
+def test_contrastive_mode_on_an_unannotated_dataset_fails_before_training(tmp_path):
+    class Meta:  # what make_policy records on the config: only `root` is read
+        root = tmp_path
+
+    config = make_config(mode="continuous")
+    config._runtime_dataset_meta = Meta()
+    with pytest.raises(ValueError, match="lerobot-contrastive-annotate"):
+        make_annotation_step(config)
+    config = make_config(mode="off")
+    config._runtime_dataset_meta = Meta()
+    assert not make_annotation_step(config).has_labels()  # off needs no labels
+
+
+def test_one_class_of_labels_warns_and_the_loss_stays_defined(tmp_path, monkeypatch, caplog):
+    from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
+
+    table = {"index": torch.arange(4), "quality.label": torch.ones(4), "quality.score": torch.ones(4),
+             "quality.strength": torch.ones(4)}  # fmt: skip
+    monkeypatch.setattr(ConsensusAnnotationStep, "from_dataset_root", classmethod(lambda cls, root: cls(table=table)))
+
+    class Meta:
+        root = tmp_path
+
+    config = make_config(mode="binary")
+    config._runtime_dataset_meta = Meta()
+    with caplog.at_level(logging.WARNING):
+        make_annotation_step(config)
+    assert "Only one class" in caplog.text
+    batch = make_batch(4)
+    batch["quality.label"] = torch.ones(4)
+    loss, _ = make_policy(mode="binary").forward(batch)
+    assert torch.isfinite(loss)
