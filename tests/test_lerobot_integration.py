@@ -1,0 +1,134 @@
+"""The plugin through stock LeRobot console scripts: discovery, both training stages, resume, eval, hub push.
+
+Runs on a tiny dataset made on the fly in gym-pusht (no ../shared data needed).
+"""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.compute  # noqa: F401  (registers pa.compute)
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from lerobot_contrastive.annotation.annotate import annotate_dataset, data_files
+from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
+from lerobot_contrastive.data.simulated import simulate_episodes
+from lerobot_contrastive.data.zarr_import import write_pusht_dataset
+from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
+from tests.policy_helpers import make_batch, make_policy
+
+BIN = Path(sys.executable).parent
+FAKE_HUB = Path(__file__).parent / "fake_hub"
+SMALL = ["--policy.down_dims=[16,32]", "--policy.diffusion_step_embed_dim=16", "--policy.n_groups=4",
+         "--policy.noise_samples_per_item=2", "--policy.device=cpu", "--batch_size=8", "--num_workers=0",
+         "--wandb.enable=false", "--log_freq=1"]  # fmt: skip
+
+
+def run(script: str, *args: str, env: dict | None = None) -> str:
+    """Runs an installed console script; returns its combined output, failing the test with it on error."""
+    full_env = os.environ | {"HF_HUB_OFFLINE": "1"} | (env or {})
+    proc = subprocess.run([str(BIN / script), *args], capture_output=True, text=True, env=full_env, timeout=300)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0, f"{script} failed:\n{output[-4000:]}"
+    return output
+
+
+@pytest.fixture(scope="module")
+def annotated(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("data")
+    write_pusht_dataset(simulate_episodes(6, 48, seed=0), "local/sim", root / "raw")
+    annotate_dataset("local/sim", root / "raw", "local/sim_annotated", root / "annotated")
+    return root / "annotated"
+
+
+def train_args(dataset: Path, out: Path, *extra: str) -> list[str]:
+    return ["--policy.type=contrastive_consistency", "--dataset.repo_id=local/sim_annotated",
+            f"--dataset.root={dataset}", f"--output_dir={out}", *SMALL, *extra]  # fmt: skip
+
+
+def test_stock_console_scripts_discover_the_plugin():
+    output = run("lerobot-train", "--policy.type=contrastive_consistency", "--help")
+    assert "--policy.teacher_path" in output and "--policy.decoding.num_candidates" in output
+
+
+@pytest.fixture(scope="module")
+def trained(annotated, tmp_path_factory) -> Path:
+    """Teacher (4 steps) then distill (4 steps) through lerobot-train, contrastive binary mode."""
+    out = tmp_path_factory.mktemp("runs")
+    log = run("lerobot-train", *train_args(annotated, out / "teacher", "--steps=4", "--save_freq=4",
+              "--policy.contrastive.mode=binary", "--policy.push_to_hub=false"))  # fmt: skip
+    assert "dsm_loss" in log and "critic_loss" in log
+    teacher = out / "teacher/checkpoints/last/pretrained_model"
+    log = run("lerobot-train", *train_args(annotated, out / "distill", "--steps=4", "--save_freq=2",
+              "--policy.contrastive.mode=binary", "--policy.stage=distill", f"--policy.teacher_path={teacher}",
+              "--policy.push_to_hub=false"))  # fmt: skip
+    assert "ctm_loss" in log
+    return out
+
+
+def test_both_stages_train_and_the_checkpoint_loads(trained):
+    model = trained / "distill/checkpoints/last/pretrained_model"
+    policy = ContrastiveConsistencyPolicy.from_pretrained(model)
+    assert policy.config.stage == "distill" and policy.ema_updates.item() == 4
+    preprocessor = json.loads((model / "policy_preprocessor.json").read_text())
+    assert any(step.get("registry_name") == "consensus_annotation" for step in preprocessor["steps"])
+
+
+def test_resume_continues_from_the_last_checkpoint(trained):
+    config = trained / "distill/checkpoints/last/pretrained_model/train_config.json"
+    log = run("lerobot-train", f"--config_path={config}", "--resume=true", "--steps=6")
+    assert "step:6" in log.replace(" ", "")
+    policy = ContrastiveConsistencyPolicy.from_pretrained(trained / "distill/checkpoints/last/pretrained_model")
+    assert policy.ema_updates.item() == 6
+
+
+def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained, tmp_path):
+    run("lerobot-eval", f"--policy.path={trained / 'distill/checkpoints/last/pretrained_model'}",
+        "--env.type=pusht", "--env.obs_type=environment_state_agent_pos", "--eval.n_episodes=2",
+        "--eval.batch_size=2", "--eval.use_async_envs=false", "--policy.device=cpu",
+        "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path}")  # fmt: skip
+    info = json.loads((tmp_path / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2
+    assert 0.0 <= info["overall"]["avg_max_reward"] <= 1.0
+    assert len(info["per_task"][0]["metrics"]["max_rewards"]) == 2
+
+
+def test_hub_push_uploads_a_loadable_policy_with_a_model_card(annotated, tmp_path):
+    env = {"PYTHONPATH": str(FAKE_HUB), "FAKE_HUB_DIR": str(tmp_path / "hub")}
+    run("lerobot-train", *train_args(annotated, tmp_path / "run", "--steps=2", "--save_freq=2",
+        "--policy.push_to_hub=true", "--policy.repo_id=me/pusht_cc"), env=env)  # fmt: skip
+    pushed = tmp_path / "hub/me/pusht_cc"
+    card = (pushed / "README.md").read_text()
+    assert "contrastive_consistency" in card and "lerobot" in card
+    assert (pushed / "policy_preprocessor.json").exists() and (pushed / "train_config.json").exists()
+    policy = ContrastiveConsistencyPolicy.from_pretrained(pushed)
+    assert policy.config.type == "contrastive_consistency"
+
+
+def test_a_label_flipped_in_the_dataset_changes_the_loss(annotated, tmp_path):
+    flipped = tmp_path / "flipped"
+    shutil.copytree(annotated, flipped)
+    path = data_files(flipped)[0]
+    table = pq.read_table(path)
+    col = table.schema.get_field_index("quality.label")
+    episode = pa.compute.equal(table.column("episode_index"), 0)
+    labels = pa.compute.if_else(episode, pa.compute.subtract(1.0, table.column(col)), table.column(col))
+    pq.write_table(table.set_column(col, table.schema.field(col), labels.cast(table.schema.field(col).type)), path)
+    first = table.column("episode_index").to_pylist().index(0)
+
+    index = table.column("index").to_pylist()[first : first + 4]
+    batch = make_batch(4) | {"index": torch.tensor(index)}
+    policy = make_policy(mode="binary")
+    losses = []
+    for root in (annotated, flipped):
+        step = ConsensusAnnotationStep.from_dataset_root(root)
+        transition = step({"complementary_data": {"index": batch["index"]}, "action": batch["action"]})
+        torch.manual_seed(0)
+        losses.append(policy.forward(batch | transition["complementary_data"])[0])
+    assert not torch.allclose(losses[0], losses[1])
