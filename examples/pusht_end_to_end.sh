@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# The whole pipeline on the real Push-T demonstrations, through the installed console scripts:
+#   import (zarr -> LeRobotDataset) -> annotate (consensus labels) -> lerobot-train teacher -> lerobot-train
+#   distill (one-step student) -> lerobot-eval with contrastive decoding -> print the result.
+# Finished stages are skipped on a rerun. Override any of the variables below from the environment.
+set -euo pipefail
+ZARR="${ZARR:-../shared/data/pusht/pusht_cchi_v7_replay.zarr}"
+OUT="${OUT:-outputs/pusht_end_to_end}"
+MODE="${MODE:-binary}"                 # off | infonce | binary | continuous
+TEACHER_STEPS="${TEACHER_STEPS:-2000}"
+DISTILL_STEPS="${DISTILL_STEPS:-500}"
+EVAL_EPISODES="${EVAL_EPISODES:-50}"
+CANDIDATES="${CANDIDATES:-16}"
+export HF_HUB_OFFLINE=1
+
+[ -e "$ZARR" ] || { echo "Push-T demonstrations not found at $ZARR (set ZARR=...)" >&2; exit 1; }
+mkdir -p "$OUT"
+[ -d "$OUT/data/pusht" ] || lerobot-contrastive-import --zarr_path="$ZARR" --repo_id=local/pusht --root="$OUT/data/pusht"
+[ -d "$OUT/data/pusht_annotated" ] || lerobot-contrastive-annotate --repo_id=local/pusht --root="$OUT/data/pusht" \
+  --new_repo_id=local/pusht_annotated --new_root="$OUT/data/pusht_annotated"
+
+train() {  # stage output_dir steps [extra flags]
+  local stage=$1 dir=$2 steps=$3; shift 3
+  [ -f "$dir/checkpoints/last/pretrained_model/model.safetensors" ] && return
+  rm -rf "$dir"
+  lerobot-train --policy.type=contrastive_consistency --policy.stage="$stage" --policy.contrastive.mode="$MODE" \
+    --dataset.repo_id=local/pusht_annotated --dataset.root="$OUT/data/pusht_annotated" \
+    --policy.device=cpu --policy.push_to_hub=false --num_workers=1 --batch_size=64 --steps="$steps" \
+    --save_freq="$steps" --log_freq=100 --wandb.enable=false --output_dir="$dir" "$@"
+}
+train teacher "$OUT/teacher" "$TEACHER_STEPS"
+train distill "$OUT/distill" "$DISTILL_STEPS" \
+  --policy.teacher_path="$OUT/teacher/checkpoints/last/pretrained_model"
+
+decoding=1; [ "$MODE" = off ] || decoding="$CANDIDATES"
+lerobot-eval --policy.path="$OUT/distill/checkpoints/last/pretrained_model" --env.type=pusht \
+  --env.obs_type=environment_state_agent_pos --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=50 \
+  --eval.use_async_envs=false --policy.device=cpu --policy.decoding.num_candidates="$decoding" --seed=1000 \
+  --output_dir="$OUT/eval"
+python - "$OUT/eval/eval_info.json" <<'PY'
+import json, sys
+overall = json.load(open(sys.argv[1]))["overall"]
+print(f"Push-T, {overall['n_episodes']} episodes: pc_success {overall['pc_success']:.1f} %, "
+      f"avg_max_reward {overall['avg_max_reward']:.3f}")
+PY
