@@ -91,27 +91,25 @@ def test_ctm_term_changes_the_student_weights():
     assert any(not torch.equal(b, p) for b, p in zip(before, policy.generator.parameters()))
 
 
-def test_mode_off_ignores_labels():
-    policy = make_policy(mode="off")
+def _losses_for_labels_and_flipped_labels(policy) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """The policy's loss on a batch and on the same batch with every label and score flipped, same noise."""
     batch = make_batch(8)
     flipped = dict(batch, **{"quality.label": 1 - batch["quality.label"], "quality.score": 1 - batch["quality.score"]})
     torch.manual_seed(1)
-    loss_a, _ = policy.forward(batch)
+    loss, logs = policy.forward(batch)
     torch.manual_seed(1)
-    loss_b, _ = policy.forward(flipped)
-    assert torch.equal(loss_a, loss_b)
+    return loss, policy.forward(flipped)[0], logs
+
+
+def test_mode_off_ignores_labels():
+    loss, flipped_loss, _ = _losses_for_labels_and_flipped_labels(make_policy(mode="off"))
+    assert torch.equal(loss, flipped_loss)
 
 
 @pytest.mark.parametrize("mode", ["binary", "continuous"])
 def test_contrastive_modes_depend_on_labels(mode):
-    policy = make_policy(mode=mode)
-    batch = make_batch(8)
-    flipped = dict(batch, **{"quality.label": 1 - batch["quality.label"], "quality.score": 1 - batch["quality.score"]})
-    torch.manual_seed(1)
-    loss_a, logs = policy.forward(batch)
-    torch.manual_seed(1)
-    loss_b, _ = policy.forward(flipped)
-    assert not torch.allclose(loss_a, loss_b)
+    loss, flipped_loss, logs = _losses_for_labels_and_flipped_labels(make_policy(mode=mode))
+    assert not torch.allclose(loss, flipped_loss)
     assert {"dsm_loss", "critic_loss", "critic_accuracy"} <= set(logs)
 
 
