@@ -1,0 +1,126 @@
+"""Training throughput on CPU: this policy's teacher and distill stages vs LeRobot's Diffusion Policy, same U-Net.
+
+Each step is lerobot-train's own `update_policy` (forward, backward, gradient clipping, optimizer step, EMA
+`update`) on one fixed normalised batch of 64, so data loading is excluded. The variants run in one process,
+interleaved round-robin in blocks, so background load hits them alike. Weights are random.
+
+Run: ``.venv/bin/python benchmarks/train_throughput.py`` (``--quick`` for a smoke run). Writes
+``train_throughput.json`` and ``train_throughput.md`` in ``--out``.
+"""
+
+import argparse
+from pathlib import Path
+
+import torch
+from accelerate import Accelerator
+from lerobot.scripts.lerobot_train import update_policy
+from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
+
+from lerobot_contrastive.benchmarking import (
+    UNET_SIZES,
+    contrastive_policy,
+    diffusion_policy,
+    dummy_batch,
+    interleaved_seconds,
+    markdown_table,
+    quantiles,
+    write_results,
+)
+from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig
+
+OUT = Path(__file__).resolve().parent / "results"
+BATCH_SIZE, QUICK_BATCH_SIZE = 64, 8
+DIFFUSION = "diffusion (DDPM)"
+# U-Net forward passes per noise level: teacher DSM 1 (with grad); distill DSM 1 + CTM student 1 + EMA map of
+# the student's jump 1 (with grad) + teacher Heun 2 + EMA target 2 (no grad); diffusion 1 (with grad).
+PASSES = {"teacher": "1 (1 with grad)", "distill": "7 (3 with grad)"}
+
+
+def variants(size: str) -> dict:
+    """Name -> (policy, noise levels per sample, U-Net passes per noise level)."""
+    table = {}
+    for stage, k in (("teacher", 4), ("teacher", 1), ("distill", 4)):
+        table[f"cc {stage}, k={k}"] = (contrastive_policy(size, stage=stage, noise_samples_per_item=k), k, PASSES[stage])
+    table["cc teacher, k=4, binary critic"] = (
+        contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary")), 4, PASSES["teacher"]
+    )
+    table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)")
+    return table
+
+
+def training_step(policy, batch: dict, accelerator: Accelerator):
+    """One lerobot-train `update_policy` call on `batch` with the policy's own optimizer preset."""
+    preset = policy.config.get_optimizer_preset()
+    optimizer = preset.build(policy.get_optim_params())
+    meters = {name: AverageMeter(name) for name in ("loss", "grad_norm", "lr", "update_s")}
+    tracker = MetricsTracker(len(batch["action"]), 1, 1, meters, accelerator=accelerator)
+    return lambda: update_policy(tracker, policy, batch, optimizer, preset.grad_clip_norm, accelerator)
+
+
+def measure(size: str, batch_size: int, rounds: int, block: int, warmup: int) -> dict:
+    accelerator = Accelerator(cpu=True)
+    batch = dummy_batch(batch_size, with_action=True)
+    policies = variants(size)
+    steps = {name: training_step(policy, batch, accelerator) for name, (policy, _, _) in policies.items()}
+    seconds = interleaved_seconds(steps, rounds, block, warmup)
+    rows = {}
+    for name, (_, k, passes) in policies.items():
+        q = quantiles(seconds[name])
+        rows[name] = {"noise_levels_per_sample": k, "unet_passes_per_noise_level": passes, "steps": len(seconds[name]),
+                      "step_s": q, "samples_per_s": batch_size / q["median"],
+                      "noised_samples_per_s": batch_size * k / q["median"]}  # fmt: skip
+    for row in rows.values():
+        row["samples_per_s_vs_diffusion"] = row["samples_per_s"] / rows[DIFFUSION]["samples_per_s"]
+    return {"unet": UNET_SIZES[size], "rows": rows}
+
+
+def markdown(results: dict, args) -> str:
+    parts = [
+        f"Fixed batch of {args.batch_size} (no data loading), one `lerobot.scripts.lerobot_train.update_policy` call per "
+        f"step (forward + backward + clip + optimizer step + EMA update), {args.threads} torch threads, "
+        f"{args.rounds} rounds x {args.block} steps per variant, round-robin, after {args.warmup} warm-up steps each. "
+        "k = noise levels per loaded sample (`noise_samples_per_item`: the batch is repeated k times; LeRobot "
+        "diffusion draws 1). samples/s counts loaded samples (what lerobot-train's `smp/s` counts); noised "
+        "samples/s counts sample x noise level. `cc` = contrastive_consistency, mode=off unless noted. The machine "
+        "was shared with another engineer's training runs (see the load average above): absolute numbers are "
+        "deflated and noisy, ratios within one table are side by side.\n"
+    ]
+    for size, result in results.items():
+        unet = result["unet"]
+        parts.append(f"\n## U-Net {list(unet['down_dims'])}, embed {unet['diffusion_step_embed_dim']} ({size} profile)\n\n")
+        parts.append(markdown_table(
+            ["variant", "k", "U-Net passes per noise level", "median step s", "p10 s", "p90 s", "samples/s",
+             "noised samples/s", "samples/s vs diffusion", "steps"],
+            [[name, r["noise_levels_per_sample"], r["unet_passes_per_noise_level"], f"{r['step_s']['median']:.3f}",
+              f"{r['step_s']['p10']:.3f}", f"{r['step_s']['p90']:.3f}", f"{r['samples_per_s']:.1f}",
+              f"{r['noised_samples_per_s']:.1f}", f"{r['samples_per_s_vs_diffusion']:.2f}x", r["steps"]]
+             for name, r in result["rows"].items()],
+        ))  # fmt: skip
+    return "".join(parts)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--sizes", nargs="+", choices=sorted(UNET_SIZES), default=["cpu"])
+    parser.add_argument("--batch-size", type=int, default=BATCH_SIZE)
+    parser.add_argument("--rounds", type=int, default=4)
+    parser.add_argument("--block", type=int, default=2)
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--quick", action="store_true", help=f"smoke run: batch {QUICK_BATCH_SIZE}, 1 step, no warm-up")
+    parser.add_argument("--out", type=Path, default=OUT)
+    args = parser.parse_args()
+    if args.quick:
+        args.batch_size, args.rounds, args.block, args.warmup = QUICK_BATCH_SIZE, 1, 1, 0
+    torch.set_num_threads(args.threads)
+    results = {size: measure(size, args.batch_size, args.rounds, args.block, args.warmup) for size in args.sizes}
+    for size, result in results.items():
+        print(size, {name: f"{r['samples_per_s']:.1f} smp/s" for name, r in result["rows"].items()})
+    write_results(args.out, "train_throughput", {"threads": args.threads, "batch_size": args.batch_size,
+                                                 "rounds": args.rounds, "block": args.block, "warmup": args.warmup,
+                                                 "results": results},
+                  "Training throughput, CPU", markdown(results, args))  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
