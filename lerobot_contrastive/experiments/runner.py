@@ -1,0 +1,209 @@
+"""Runs the comparison grid: console-script subprocesses with progress lines, resumable by marker files.
+
+Layout under the output folder: `data/` (datasets), `logs/` (one log per command), `runs/<variant>/<stage>/`
+(lerobot-train output dirs), `runs/<variant>/train.json` (marker: the variant is trained), `evals/<variant>_N<n>/`
+(lerobot-eval output dirs; `eval_info.json` is the marker), `results.json` (everything measured so far).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lerobot_contrastive.experiments import results
+from lerobot_contrastive.experiments.datasets import DatasetRef, prepare_datasets
+from lerobot_contrastive.experiments.variants import (
+    EVAL_SEED,
+    SETTING_B,
+    TRAIN_SEED,
+    Profile,
+    Variant,
+    eval_command,
+    setting_a,
+    train_command,
+)
+
+_TQDM = re.compile(r"(\d+)/(\d+) \[")
+_LOG_LINE = re.compile(r"\bstep:\S+ .*")
+PROGRESS_EVERY_S = 30.0
+
+
+def _bin(name: str) -> str:
+    """A console script of this environment (next to the running python), else from PATH."""
+    local = Path(sys.executable).with_name(name)
+    return str(local) if local.exists() else name
+
+
+def shell_line(cmd: list[str]) -> str:
+    return " ".join(shlex.quote(arg) for arg in cmd)
+
+
+@dataclass
+class Clock:
+    """Measured seconds per optimizer step (per stage) and per evaluation, for the grid's eta."""
+
+    step_s: dict[str, float] = field(default_factory=dict)
+    eval_s: float | None = None
+    # Fallbacks before anything is measured: distill steps cost ~4x a teacher step.
+    default_step_s: float = 0.5
+
+    def remaining(self, teacher_steps: int, distill_steps: int, evals: int) -> float:
+        teacher = self.step_s.get("teacher", self.default_step_s)
+        distill = self.step_s.get("distill", 4 * teacher)
+        return teacher_steps * teacher + distill_steps * distill + evals * (self.eval_s or 120.0)
+
+
+def _fmt(seconds: float) -> str:
+    return f"{int(seconds // 60)}m{int(seconds % 60):02d}s"
+
+
+class GridRunner:
+    """Trains and evaluates every variant of a profile; finished work is found on disk and skipped."""
+
+    def __init__(self, profile: Profile, output_dir: Path, zarr_path: Path | None = None,
+                 simulate: tuple[int, int] | None = None, data_seed: int = 0):  # fmt: skip
+        self.profile = profile
+        self.out = Path(output_dir).resolve()
+        self.zarr_path, self.simulate, self.data_seed = zarr_path, simulate, data_seed
+        self.clock = Clock()
+        self.pending: dict[str, int] = {}
+        self.env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+
+    # --------------------------------------------------------------------------------- subprocesses
+    def run(self, cmd: list[str], log_name: str | None = None, label: str = "") -> float:
+        """Runs a console script, logging its output; prints progress lines. Returns its wall time (s)."""
+        cmd = [_bin(cmd[0]), *cmd[1:]]
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        log_path = logs / f"{log_name or Path(cmd[0]).name}.log"
+        print(f"[{label or Path(cmd[0]).name}] $ {shell_line(cmd)}", flush=True)
+        start = last = time.perf_counter()
+        with open(log_path, "w") as log:
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self.env, bufsize=0)
+            buffer = b""
+            while chunk := proc.stdout.read(4096):
+                log.write(chunk.decode(errors="replace"))
+                buffer = (buffer + chunk)[-8192:]
+                now = time.perf_counter()
+                if label and now - last >= PROGRESS_EVERY_S:
+                    last = now
+                    self._progress(label, buffer.decode(errors="replace"), now - start)
+            rc = proc.wait()
+        if rc != 0:
+            tail = log_path.read_text()[-3000:]
+            raise RuntimeError(f"command failed (exit {rc}), log {log_path}:\n{tail}")
+        return time.perf_counter() - start
+
+    def _progress(self, label: str, text: str, elapsed: float) -> None:
+        found = _TQDM.findall(text)
+        if not found:
+            print(f"[{label}] {_fmt(elapsed)} elapsed", flush=True)
+            return
+        done, total = map(int, found[-1])
+        rate = elapsed / max(done, 1)
+        eta = (total - done) * rate
+        grid = self.clock.remaining(**self.pending) - done * rate if self.pending else 0.0
+        print(f"[{label}] {done}/{total}, {rate:.2f} s/it, eta {_fmt(eta)} (grid eta ~{_fmt(max(grid, eta))})",
+              flush=True)  # fmt: skip
+
+    # ------------------------------------------------------------------------------------- training
+    def train(self, variant: Variant, data: dict[str, DatasetRef]) -> dict:
+        """Trains a variant (teacher, then distill if the profile has distill steps) unless already trained."""
+        run_dir = self.out / "runs" / variant.name
+        marker = run_dir / "train.json"
+        if marker.exists():
+            for stage in ("teacher", "distill"):
+                self.pending[f"{stage}_steps"] = max(0, self.pending.get(f"{stage}_steps", 0) - self.profile.steps(stage))
+            return json.loads(marker.read_text())
+        ref = data[variant.dataset]
+        episodes = ref.good_episodes if variant.good_only else None
+        stages = [("teacher", None)]
+        teacher_ckpt = run_dir / "teacher" / "checkpoints" / "last" / "pretrained_model"
+        if self.profile.distill_steps > 0:
+            stages.append(("distill", str(teacher_ckpt)))
+        info = {"variant": variant.name, "dataset": str(ref.root), "episodes": episodes, "stages": {}}
+        for stage, teacher_path in stages:
+            stage_dir = run_dir / stage
+            shutil.rmtree(stage_dir, ignore_errors=True)  # an interrupted stage restarts from scratch
+            cmd = train_command(variant, self.profile, ref.repo_id, str(ref.root), str(stage_dir), stage,
+                                episodes, teacher_path)  # fmt: skip
+            wall = self.run(cmd, f"{variant.name}_{stage}", label=f"{variant.name} {stage}")
+            steps = self.profile.steps(stage)
+            self.clock.step_s[stage] = wall / steps
+            self.pending[f"{stage}_steps"] = max(0, self.pending.get(f"{stage}_steps", 0) - steps)
+            log = (self.out / "logs" / f"{variant.name}_{stage}.log").read_text()
+            info["stages"][stage] = {"steps": steps, "wall_s": wall, "final_losses": results.final_losses(log),
+                                     "command": shell_line(cmd)}  # fmt: skip
+        info["checkpoint"] = str(run_dir / stages[-1][0] / "checkpoints" / "last" / "pretrained_model")
+        info["train_wall_s"] = sum(s["wall_s"] for s in info["stages"].values())
+        marker.write_text(json.dumps(info, indent=2))
+        return info
+
+    # ----------------------------------------------------------------------------------- evaluation
+    def evaluate(self, variant: Variant, checkpoint: str, n: int) -> dict:
+        """lerobot-eval of a checkpoint with N candidates; the eval_info.json it writes is the marker."""
+        eval_dir = self.out / "evals" / f"{variant.name}_N{n}"
+        cmd = eval_command(checkpoint, self.profile, n, str(eval_dir))
+        print(f"[{variant.name} N={n}] evaluate this checkpoint with:\n  {shell_line(cmd)}", flush=True)
+        info_path = eval_dir / "eval_info.json"
+        timing = eval_dir / "wall_s.json"
+        if info_path.exists():
+            self.pending["evals"] = max(0, self.pending.get("evals", 0) - 1)
+        else:
+            shutil.rmtree(eval_dir, ignore_errors=True)
+            wall = self.run(cmd, f"{variant.name}_N{n}_eval", label=f"{variant.name} eval N={n}")
+            timing.write_text(json.dumps({"wall_s": wall}))
+            self.clock.eval_s = wall
+            self.pending["evals"] = max(0, self.pending.get("evals", 0) - 1)
+        return {"eval_info": str(info_path), "eval_wall_s": json.loads(timing.read_text())["wall_s"],
+                "eval_command": shell_line(cmd)}  # fmt: skip
+
+    # ------------------------------------------------------------------------------------------ grid
+    def run_grid(self, best_mode: str | None = None) -> dict:
+        """Setting (b), then setting (a) with the best contrastive mode of (b) (or `best_mode`); writes results.json."""
+        p = self.profile
+        n_variants = len(SETTING_B) + 2
+        n_evals = sum(len(v.decodings) for v in SETTING_B) + 3
+        self.pending = {"teacher_steps": n_variants * p.teacher_steps, "distill_steps": n_variants * p.distill_steps,
+                        "evals": n_evals}  # fmt: skip
+        data = prepare_datasets(self.out / "data", self.run, self.zarr_path, self.simulate, self.data_seed)
+        floor = results.random_floor(p.eval_episodes, EVAL_SEED, self.out / "random_floor.json")
+        print(f"[random policy] avg_max_reward {floor['avg_max_reward']:.3f} over {p.eval_episodes} episodes", flush=True)
+        rows = self._run_variants(SETTING_B, data)
+        best = best_mode or results.best_contrastive_mode(rows)
+        rows += self._run_variants(setting_a(best), data)
+        summary = {
+            "profile": p.name, "profile_settings": results.profile_dict(p), "train_seed": TRAIN_SEED,
+            "eval_seeds": [EVAL_SEED, EVAL_SEED + p.eval_episodes - 1], "eval_episodes": p.eval_episodes,
+            "data": {name: {"root": str(ref.root), "episodes": ref.num_episodes()} for name, ref in data.items()},
+            "corrupted_copies_of": json.loads((data["copies"].root / "meta" / "corruption.json").read_text())
+            ["config"], "best_contrastive_mode": best, "random_floor": floor, "rows": rows,
+        }  # fmt: skip
+        (self.out / "results.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+    def _run_variants(self, variants: tuple[Variant, ...], data: dict[str, DatasetRef]) -> list[dict]:
+        rows = []
+        for variant in variants:
+            info = self.train(variant, data)
+            for n in variant.decodings:
+                ev = self.evaluate(variant, info["checkpoint"], n)
+                row = {"setting": variant.setting, "variant": variant.name, "label": variant.label,
+                       "mode": variant.mode, "decoding_n": n, **results.episode_metrics(ev["eval_info"], EVAL_SEED),
+                       "train_wall_s": info["train_wall_s"], "eval_wall_s": ev["eval_wall_s"],
+                       "final_losses": {s: v["final_losses"] for s, v in info["stages"].items()},
+                       "latency_ms_per_chunk": results.chunk_latency_ms(info["checkpoint"], n),
+                       "episodes_trained": len(info["episodes"]) if info["episodes"] else data[variant.dataset]
+                       .num_episodes(), "checkpoint": info["checkpoint"], "eval_command": ev["eval_command"]}  # fmt: skip
+                print(f"[{variant.name} N={n}] avg_max_reward {row['avg_max_reward']:.3f} "
+                      f"{row['avg_max_reward_ci95']}, pc_success {row['pc_success']:.1f} %", flush=True)  # fmt: skip
+                rows.append(row)
+        return rows
