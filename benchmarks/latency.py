@@ -142,6 +142,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="smoke run: 2 calls per variant, no warm-up")
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--note", default="", help="remark on the run conditions, written into the markdown")
     args = parser.parse_args()
     if args.quick:
         args.rounds, args.block, args.warmup = 1, 2, 0
@@ -151,7 +152,7 @@ def main() -> None:
         print(size, {k: f"{v:.2f}" for k, v in result["ratios"].items()}, result["targets"])
     write_results(args.out, "latency", {"threads": args.threads, "rounds": args.rounds, "block": args.block,
                                         "warmup": args.warmup, "results": results},
-                  "Per-chunk inference latency, batch 1, CPU", markdown(results, args))  # fmt: skip
+                  "Per-chunk inference latency, batch 1, CPU", markdown(results, args), args.note)  # fmt: skip
     plot(results, args.out / "latency.png")
 
 

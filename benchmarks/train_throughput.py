@@ -109,6 +109,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help=f"smoke run: batch {QUICK_BATCH_SIZE}, 1 step, no warm-up")
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--note", default="", help="remark on the run conditions, written into the markdown")
     args = parser.parse_args()
     if args.quick:
         args.batch_size, args.rounds, args.block, args.warmup = QUICK_BATCH_SIZE, 1, 1, 0
@@ -119,7 +120,7 @@ def main() -> None:
     write_results(args.out, "train_throughput", {"threads": args.threads, "batch_size": args.batch_size,
                                                  "rounds": args.rounds, "block": args.block, "warmup": args.warmup,
                                                  "results": results},
-                  "Training throughput, CPU", markdown(results, args))  # fmt: skip
+                  "Training throughput, CPU", markdown(results, args), args.note)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ not depend on them); the distill stage is built as if loaded from a checkpoint, 
 import json
 import os
 import platform
+import shlex
 import statistics
 import sys
 import time
@@ -109,7 +110,7 @@ def quantiles(values: list[float]) -> dict[str, float]:
 def machine_info() -> dict:
     """Command, machine, torch version, threads and load average, for the result files."""
     return {
-        "command": " ".join([".venv/bin/python", _relative(sys.argv[0]), *sys.argv[1:]]),
+        "command": shlex.join([".venv/bin/python", _relative(sys.argv[0]), *sys.argv[1:]]),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, {_cpu_model()}",
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
@@ -132,17 +133,17 @@ def _cpu_model() -> str:
     return next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "unknown CPU")
 
 
-def write_results(out_dir: Path, name: str, payload: dict, title: str, body: str) -> None:
-    """Writes `<name>.json` (machine info + payload) and `<name>.md` (title, machine info, then `body`)."""
+def write_results(out_dir: Path, name: str, payload: dict, title: str, body: str, note: str = "") -> None:
+    """Writes `<name>.json` (machine info + payload) and `<name>.md` (title, machine info, `note`, then `body`)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     info = machine_info()
-    (out_dir / f"{name}.json").write_text(json.dumps({**info, **payload}, indent=2) + "\n")
+    (out_dir / f"{name}.json").write_text(json.dumps({**info, "note": note, **payload}, indent=2) + "\n")
     load = ", ".join(f"{x:.2f}" for x in info["load_average_at_end"])
     header = (
         f"Command: `{info['command']}`  \nMachine: {info['machine']}; torch {info['torch']}, "
         f"{info['torch_threads']} threads; load average (1/5/15 min) at the end: {load}.\n\n"
     )
-    (out_dir / f"{name}.md").write_text(f"# {title}\n\n{header}{body}")
+    (out_dir / f"{name}.md").write_text(f"# {title}\n\n{header}" + (f"{note}\n\n" if note else "") + body)
 
 
 def markdown_table(headers: list[str], rows: list[list]) -> str:
