@@ -28,13 +28,14 @@ def main() -> None:
                         help="use scripted gym-pusht episodes instead of the zarr (tests, no shared data)")
     parser.add_argument("--best_mode", choices=["binary", "continuous"],
                         help="contrastive mode of setting (a); default: the best of setting (b)")
+    parser.add_argument("--only", nargs="+", metavar="VARIANT", help="run only these variants, e.g. b_vanilla a_binary")
     parser.add_argument("--results_dir", type=Path, help="also write comparison.{json,md,png} here")
     args = parser.parse_args()
 
     os.environ["HF_HUB_OFFLINE"] = "1"
     runner = GridRunner(PROFILES[args.profile], args.output_dir, zarr_path=None if args.simulate else args.zarr_path,
                         simulate=tuple(args.simulate) if args.simulate else None)
-    summary = runner.run_grid(args.best_mode)
+    summary = runner.run_grid(args.best_mode, set(args.only) if args.only else None)
     for target in filter(None, (args.output_dir, args.results_dir)):
         results.write_report(summary, target)
     print(results.markdown(summary))

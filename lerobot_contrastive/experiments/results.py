@@ -114,8 +114,10 @@ def random_floor(n_episodes: int, start_seed: int, cache: Path) -> dict:
 
 
 def best_contrastive_mode(rows: list[dict]) -> str:
-    """The contrastive mode of setting (b) with the highest avg_max_reward at its largest N."""
+    """The contrastive mode of setting (b) with the highest avg_max_reward at its largest N (binary if none ran)."""
     contrastive = [r for r in rows if r["setting"] == "b" and r["mode"] != "off"]
+    if not contrastive:
+        return "binary"
     top = max(contrastive, key=lambda r: (r["decoding_n"], r["avg_max_reward"]))
     return top["mode"]
 

@@ -167,19 +167,23 @@ class GridRunner:
                 "eval_command": shell_line(cmd)}  # fmt: skip
 
     # ------------------------------------------------------------------------------------------ grid
-    def run_grid(self, best_mode: str | None = None) -> dict:
-        """Setting (b), then setting (a) with the best contrastive mode of (b) (or `best_mode`); writes results.json."""
+    def run_grid(self, best_mode: str | None = None, only: set[str] | None = None) -> dict:
+        """Setting (b), then setting (a) with the best contrastive mode of (b) (or `best_mode`); writes results.json.
+
+        `only`: names of the variants to run (e.g. {"b_binary"}); setting (a) then runs only when listed.
+        """
         p = self.profile
-        n_variants = len(SETTING_B) + 2
-        n_evals = sum(len(v.decodings) for v in SETTING_B) + 3
+        setting_b = tuple(v for v in SETTING_B if only is None or v.name in only)
+        n_variants = len(setting_b) + 2
+        n_evals = sum(len(v.decodings) for v in setting_b) + 3
         self.pending = {"teacher_steps": n_variants * p.teacher_steps, "distill_steps": n_variants * p.distill_steps,
                         "evals": n_evals}  # fmt: skip
         data = prepare_datasets(self.out / "data", self.run, self.zarr_path, self.simulate, self.data_seed)
         floor = results.random_floor(p.eval_episodes, EVAL_SEED, self.out / "random_floor.json")
         print(f"[random policy] avg_max_reward {floor['avg_max_reward']:.3f} over {p.eval_episodes} episodes", flush=True)
-        rows = self._run_variants(SETTING_B, data)
+        rows = self._run_variants(setting_b, data)
         best = best_mode or results.best_contrastive_mode(rows)
-        rows += self._run_variants(setting_a(best), data)
+        rows += self._run_variants(tuple(v for v in setting_a(best) if only is None or v.name in only), data)
         summary = {
             "profile": p.name, "profile_settings": results.profile_dict(p), "train_seed": TRAIN_SEED,
             "eval_seeds": [EVAL_SEED, EVAL_SEED + p.eval_episodes - 1], "eval_episodes": p.eval_episodes,
