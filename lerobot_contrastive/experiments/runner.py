@@ -75,7 +75,9 @@ class GridRunner:
         self.zarr_path, self.simulate, self.data_seed = zarr_path, simulate, data_seed
         self.clock = Clock()
         self.pending: dict[str, int] = {}
-        self.env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+        # One OpenMP thread per process: on a loaded 2-core machine two spinning threads made a training step
+        # ~30x slower (8 s instead of 0.25 s); the data-loader worker uses the other core.
+        self.env = {"OMP_NUM_THREADS": "1", **os.environ, "HF_HUB_OFFLINE": "1"}
 
     # --------------------------------------------------------------------------------- subprocesses
     def run(self, cmd: list[str], log_name: str | None = None, label: str = "") -> float:

@@ -7,6 +7,7 @@ steps, not wall time, so results do not depend on the machine's load) and is eva
 
 from __future__ import annotations
 
+import shlex
 from dataclasses import dataclass, field
 
 TRAIN_SEED = 1000
@@ -48,12 +49,13 @@ PROFILES = {
                 "teacher_inference_steps": "2", "scheduler_warmup_steps": "1",
                 "contrastive.critic_hidden_dims": "[32]"},
     ),
-    # 2-core CPU: see configs/README.md for the measurements behind these values.
+    # 2-core CPU (configs/README.md has the measurements): a light U-Net, 4 noise levels per loaded sample, the
+    # EDM teacher evaluated directly with 4 Heun steps (a 200-step CTM distillation scored 0.16, the teacher 0.74).
     "cpu": Profile(
-        "cpu", teacher_steps=2000, distill_steps=0, batch_size=64, num_workers=1, eval_episodes=100,
+        "cpu", teacher_steps=600, distill_steps=0, batch_size=64, num_workers=1, eval_episodes=100,
         eval_batch_size=50,
         policy={"down_dims": "[32,64,128]", "noise_samples_per_item": "4", "optimizer_lr": "1e-3",
-                "scheduler_warmup_steps": "200", "teacher_inference_steps": "10"},
+                "scheduler_warmup_steps": "100", "teacher_inference_steps": "4"},
     ),
     # Paper scale: Diffusion Policy's Push-T U-Net, 500 epochs of the setting-(b) dataset at batch 256
     # (~34.2k frames -> 134 steps/epoch), then a consistency distillation of 100 epochs.
@@ -139,3 +141,34 @@ def eval_command(checkpoint: str, profile: Profile, num_candidates: int, output_
         f"--policy.device={profile.device}", f"--seed={EVAL_SEED}", f"--output_dir={output_dir}",
         f"--policy.decoding.num_candidates={num_candidates}",
     ]  # fmt: skip
+
+
+def command_sheet(profile: Profile, data_dir: str = "outputs/pusht_comparison/data", out: str = "outputs/runs") -> str:
+    """Markdown with the exact lerobot-train / lerobot-eval commands of every variant of a profile."""
+    good = "$(python -c \"import json;print(json.load(open('" + data_dir + "/mixed_annotated/meta/quality/good_episodes.json')))\" | tr -d ' ')"
+    lines = [f"# `{profile.name}` profile: one flag set per baseline", "",
+             "Datasets as made by `examples/run_pusht_comparison.py` (see `lerobot_contrastive/experiments/datasets.py`); "
+             "the good-only baseline reads the annotator's good-episode list.", ""]  # fmt: skip
+    for variant in (*SETTING_B, *setting_a("binary")):
+        name = variant.dataset
+        run_dir = f"{out}/{variant.name}"
+        stages = [("teacher", None)] + ([("distill", f"{run_dir}/teacher/checkpoints/last/pretrained_model")]
+                                        if profile.distill_steps else [])  # fmt: skip
+        lines += [f"## {variant.name}: {variant.label}", "", "```bash"]
+        for stage, teacher in stages:
+            cmd = train_command(variant, profile, f"local/cmp_{name}", f"{data_dir}/{name}", f"{run_dir}/{stage}",
+                                stage, None, teacher)  # fmt: skip
+            cmd = [shlex.quote(arg) for arg in cmd] + ([f"--dataset.episodes={good}"] if variant.good_only else [])
+            lines.append(" \\\n    ".join(cmd))
+        checkpoint = f"{run_dir}/{stages[-1][0]}/checkpoints/last/pretrained_model"
+        for n in variant.decodings:
+            cmd = eval_command(checkpoint, profile, n, f"{out}/eval_{variant.name}_N{n}")
+            lines.append(" \\\n    ".join(shlex.quote(arg) for arg in cmd))
+        lines += ["```", ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(command_sheet(PROFILES[sys.argv[1]]))
