@@ -108,3 +108,14 @@ def prepare_datasets(
     _make(refs["clean_annotated"], run, annotate(clean, refs["clean_annotated"]), True)
     _make(refs["mixed_annotated"], run, annotate(mixed, refs["mixed_annotated"]), True)
     return refs
+
+
+def label_agreement(refs: dict[str, DatasetRef]) -> dict:
+    """How the consensus labels of setting (b) match the ground truth (the appended copies are the corrupted ones)."""
+    n_clean = refs["clean"].num_episodes()
+    n_total = refs["mixed_annotated"].num_episodes()
+    bad = set(range(n_total)) - set(refs["mixed_annotated"].good_episodes)
+    corrupted = set(range(n_clean, n_total))
+    hits = len(bad & corrupted)
+    return {"episodes": n_total, "corrupted": len(corrupted), "labelled_bad": len(bad),
+            "bad_precision": hits / len(bad) if bad else None, "bad_recall": hits / len(corrupted) if corrupted else None}  # fmt: skip

@@ -147,6 +147,11 @@ def markdown(summary: dict) -> str:
         f"Random-policy floor (same seeds): avg_max_reward {_interval(floor['avg_max_reward'], floor['avg_max_reward_ci95'], 3)}"
         f", pc_success {floor['pc_success']:.1f} %.",
     ]  # fmt: skip
+    labels = summary.get("labels_vs_ground_truth")
+    if labels:
+        lines += ["", f"Consensus labels of setting (b) vs the ground truth: {labels['labelled_bad']} of "
+                  f"{labels['episodes']} demos labelled bad, {labels['corrupted']} corrupted copies; precision of "
+                  f"'bad' {labels['bad_precision']:.2f}, recall {labels['bad_recall']:.2f}."]  # fmt: skip
     titles = {"b": "Setting (b): 206 demos + corrupted copies of a third of them",
               "a": "Setting (a): 206 clean demos"}  # fmt: skip
     for setting in ("b", "a"):

@@ -19,7 +19,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_contrastive.experiments import results
-from lerobot_contrastive.experiments.datasets import DatasetRef, prepare_datasets
+from lerobot_contrastive.experiments.datasets import (
+    DatasetRef,
+    corrupted_subset,
+    label_agreement,
+    prepare_datasets,
+)
 from lerobot_contrastive.experiments.variants import (
     EVAL_SEED,
     SETTING_B,
@@ -190,8 +195,11 @@ class GridRunner:
             "profile": p.name, "profile_settings": results.profile_dict(p), "train_seed": TRAIN_SEED,
             "eval_seeds": [EVAL_SEED, EVAL_SEED + p.eval_episodes - 1], "eval_episodes": p.eval_episodes,
             "data": {name: {"root": str(ref.root), "episodes": ref.num_episodes()} for name, ref in data.items()},
-            "corrupted_copies_of": json.loads((data["copies"].root / "meta" / "corruption.json").read_text())
-            ["config"], "best_contrastive_mode": best, "random_floor": floor, "rows": rows,
+            "corrupted_copies": {"of_episodes": corrupted_subset(data["clean"].num_episodes(), self.data_seed),
+                                 "appended_as": [data["clean"].num_episodes(), data["mixed"].num_episodes() - 1],
+                                 "noise": json.loads((data["copies"].root / "meta/corruption.json").read_text())["config"]},
+            "labels_vs_ground_truth": label_agreement(data), "best_contrastive_mode": best,
+            "random_floor": floor, "rows": rows,
         }  # fmt: skip
         (self.out / "results.json").write_text(json.dumps(summary, indent=2))
         return summary
