@@ -86,3 +86,10 @@ def test_decoding_argument_errors():
         make_config(mode="off", num_candidates=4)
     with pytest.raises(ValueError, match="quality-conditioned"):
         make_config(mode="infonce", num_candidates=4, score="expert_amateur")
+
+
+def test_default_number_of_candidates_depends_on_the_mode():
+    from lerobot_contrastive.policy.configuration_contrastive_consistency import DEFAULT_NUM_CANDIDATES
+
+    assert make_config(mode="binary", num_candidates=None).decoding.num_candidates == DEFAULT_NUM_CANDIDATES
+    assert make_config(mode="off", num_candidates=None).decoding.num_candidates == 1

@@ -18,6 +18,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 STAGES = ("teacher", "distill")
 CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
 DECODING_SCORES = ("critic", "expert_amateur", "both")
+DEFAULT_NUM_CANDIDATES = 8
 
 
 @dataclass
@@ -64,8 +65,9 @@ class DecodingConfig:
     candidate with the highest contrast score is executed.
     """
 
-    # N; 1 means plain sampling (the default: decoding needs a contrastive mode's critic).
-    num_candidates: int = 1
+    # N; 1 means plain sampling. None: 8 with a contrastive mode (the largest N whose batch-1 CPU latency stayed
+    # within 2x of N = 1 in benchmarks/latency.py at 1 thread), 1 with mode=off (no critic to decode with).
+    num_candidates: int | None = None
     # Plausibility threshold in (0, 1]: keep candidates with density >= alpha * max density.
     alpha: float = 0.1
     # critic: f(s, a); expert_amateur: denoising error under the "bad" condition minus under the "good"
@@ -159,6 +161,8 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
             raise ValueError(f"`contrastive.mode` must be one of {CONTRASTIVE_MODES}, got {self.contrastive.mode!r}.")
         if self.decoding.score not in DECODING_SCORES:
             raise ValueError(f"`decoding.score` must be one of {DECODING_SCORES}, got {self.decoding.score!r}.")
+        if self.decoding.num_candidates is None:
+            self.decoding.num_candidates = DEFAULT_NUM_CANDIDATES if self.uses_critic else 1
         if self.decoding.num_candidates < 1:
             raise ValueError(f"`decoding.num_candidates` must be >= 1, got {self.decoding.num_candidates}.")
         if not 0 < self.decoding.alpha <= 1:
