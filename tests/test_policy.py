@@ -186,3 +186,12 @@ def test_one_class_of_labels_warns_and_the_loss_stays_defined(tmp_path, monkeypa
     batch["quality.label"] = torch.ones(4)
     loss, _ = make_policy(mode="binary").forward(batch)
     assert torch.isfinite(loss)
+
+
+def test_mode_off_from_the_command_line_is_not_a_yaml_boolean():
+    import draccus
+
+    from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig
+
+    assert draccus.parse(ContrastiveConfig, args=["--mode=off"]).mode == "off"
+    assert draccus.parse(ContrastiveConfig, args=["--mode=binary"]).mode == "binary"

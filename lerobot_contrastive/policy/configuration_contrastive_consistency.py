@@ -54,6 +54,11 @@ class ContrastiveConfig:
     # the other chunks of the batch). Costs one no-grad generator pass per training step.
     generator_negatives: int = 0
 
+    def __post_init__(self):
+        # draccus reads command-line values as YAML, where a bare `off` is the boolean false.
+        if self.mode in (False, "False"):
+            self.mode = "off"
+
 
 @dataclass
 class DecodingConfig:
