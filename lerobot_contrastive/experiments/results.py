@@ -59,11 +59,12 @@ def final_losses(train_log: str) -> dict[str, float]:
 
 
 def chunk_latency_ms(checkpoint: str, num_candidates: int, repeats: int = 20) -> float:
-    """Median wall time (ms) of one action chunk at batch 1 on CPU, N candidates (generator + decoding)."""
+    """Median wall time (ms) of one action chunk at batch 1 on CPU, one thread, N candidates (generator + decoding)."""
     import torch
 
     from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 
+    torch.set_num_threads(1)
     policy = ContrastiveConsistencyPolicy.from_pretrained(checkpoint)
     policy.config.decoding.num_candidates = num_candidates
     policy.eval()
