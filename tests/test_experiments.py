@@ -91,8 +91,10 @@ def _summary(rows):
 
 
 def _row(setting, mode, n, reward):
-    return {"setting": setting, "variant": f"{setting}_{mode}", "label": mode, "mode": mode, "decoding_n": n,
-            "avg_max_reward": reward, "avg_max_reward_ci95": [reward - 0.05, reward + 0.05], "pc_success": 10.0,
+    name = f"{setting}_{'vanilla' if mode == 'off' else mode}"
+    rewards = np.clip(reward + np.linspace(-0.2, 0.2, 10), 0, 1).tolist()
+    return {"setting": setting, "variant": name, "label": mode, "mode": mode, "decoding_n": n,
+            "max_rewards": rewards, "avg_max_reward": reward, "avg_max_reward_ci95": [reward - 0.05, reward + 0.05], "pc_success": 10.0,
             "pc_success_ci95": [5.0, 17.0], "final_losses": {"teacher": {"loss": 1.0, "dsm_loss": 1.0}},
             "train_wall_s": 600.0, "latency_ms_per_chunk": 3.0, "episodes_trained": 275}  # fmt: skip
 
@@ -104,6 +106,8 @@ def test_best_mode_and_report(tmp_path):
     results.write_report(_summary(rows), tmp_path)
     md = (tmp_path / "comparison.md").read_text()
     assert "Setting (b)" in md and "Setting (a)" in md and "0.700 [0.650, 0.750]" in md
+    assert "| (b) contrastive beats vanilla | b_continuous N=16 | b_vanilla N=1 | 0.200 [0.200, 0.200] | yes |" in md
+    assert "| (b) decoding adds over no decoding | b_binary N=16 | b_binary N=1 | 0.050" in md
     assert (tmp_path / "comparison.png").stat().st_size > 1000
     assert json.loads((tmp_path / "comparison.json").read_text())["rows"][3]["mode"] == "continuous"
 

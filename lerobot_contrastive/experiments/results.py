@@ -46,7 +46,33 @@ def episode_metrics(eval_info_path: str | Path, start_seed: int) -> dict:
     n = len(task["metrics"]["max_rewards"])
     return {"avg_max_reward": reward, "avg_max_reward_ci95": reward_ci, "pc_success": success,
             "pc_success_ci95": success_ci, "n_episodes": n, "seeds": [start_seed, start_seed + n - 1],
-            "videos": task["metrics"]["video_paths"]}  # fmt: skip
+            "videos": task["metrics"]["video_paths"], "max_rewards": task["metrics"]["max_rewards"]}  # fmt: skip
+
+
+def paired_difference(a: list[float], b: list[float]) -> tuple[float, list[float]]:
+    """Mean of a - b over the same episodes (same env seeds) and its paired Student-t 95 % interval."""
+    return mean_ci95(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
+
+
+def claims(rows: list[dict]) -> list[dict]:
+    """The comparisons issue 5 asks about, as paired differences of max_reward over the same episodes."""
+    by = {(r["variant"], r["decoding_n"]): r for r in rows}
+    out = []
+
+    def add(claim: str, a, b) -> None:
+        if a in by and b in by:
+            diff, ci = paired_difference(by[a]["max_rewards"], by[b]["max_rewards"])
+            out.append({"claim": claim, "a": f"{a[0]} N={a[1]}", "b": f"{b[0]} N={b[1]}", "diff": diff, "ci95": ci})
+
+    contrastive = sorted({r["variant"] for r in rows if r["setting"] == "b" and r["mode"] != "off"})
+    n_max = max(n for _, n in by)
+    for v in contrastive:
+        add("(b) contrastive beats vanilla", (v, n_max), ("b_vanilla", 1))
+        add("(b) decoding adds over no decoding", (v, n_max), (v, 1))
+    add("(b) good-only vs vanilla", ("b_good_only", 1), ("b_vanilla", 1))
+    for v in sorted({r["variant"] for r in rows if r["setting"] == "a" and r["mode"] != "off"}):
+        add("(a) contrastive not worse than vanilla", (v, n_max), ("a_vanilla", 1))
+    return out
 
 
 def final_losses(train_log: str) -> dict[str, float]:
@@ -173,6 +199,14 @@ def markdown(summary: dict) -> str:
                 f"{_interval(r['pc_success'], r['pc_success_ci95'], 1)} | {losses} | {r['train_wall_s'] / 60:.1f} min | "
                 f"{r['latency_ms_per_chunk']:.1f} ms | {r['episodes_trained']} |"
             )
+    found = claims(summary["rows"])
+    if found:
+        lines += ["", "## Paired differences of max_reward (same episodes), 95 % interval", "",
+                  "| claim | a | b | a - b [95 % CI] | holds beyond the interval |", "|---|---|---|---|---|"]  # fmt: skip
+        for c in found:
+            beyond = c["ci95"][0] > 0 if "not worse" not in c["claim"] else c["ci95"][1] > 0
+            verdict = "yes" if beyond else ("no: a is worse" if c["ci95"][1] < 0 else "no: within the interval")
+            lines.append(f"| {c['claim']} | {c['a']} | {c['b']} | {_interval(c['diff'], c['ci95'], 3)} | {verdict} |")
     return "\n".join(lines) + "\n"
 
 
