@@ -179,6 +179,9 @@ def markdown(summary: dict) -> str:
         lines += ["", f"Consensus labels of setting (b) vs the ground truth: {labels['labelled_bad']} of "
                   f"{labels['episodes']} demos labelled bad, {labels['corrupted']} corrupted copies; precision of "
                   f"'bad' {labels['bad_precision']:.2f}, recall {labels['bad_recall']:.2f}."]  # fmt: skip
+    if "best_mode_source" in summary:
+        lines += ["", f"Contrastive mode of setting (a): {summary['best_contrastive_mode']} "
+                  f"({summary['best_mode_source']})."]  # fmt: skip
     titles = {"b": "Setting (b): 206 demos + corrupted copies of a third of them",
               "a": "Setting (a): 206 clean demos"}  # fmt: skip
     for setting in ("b", "a"):

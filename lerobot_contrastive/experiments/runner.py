@@ -199,6 +199,7 @@ class GridRunner:
                                  "appended_as": [data["clean"].num_episodes(), data["mixed"].num_episodes() - 1],
                                  "noise": json.loads((data["copies"].root / "meta/corruption.json").read_text())["config"]},
             "labels_vs_ground_truth": label_agreement(data), "best_contrastive_mode": best,
+            "best_mode_source": "given (--best_mode)" if best_mode else "best of setting (b) at the largest N",
             "random_floor": floor, "rows": rows,
         }  # fmt: skip
         (self.out / "results.json").write_text(json.dumps(summary, indent=2))
