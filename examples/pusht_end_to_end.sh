@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
 # The whole pipeline on the real Push-T demonstrations, through the installed console scripts:
-#   import (zarr -> LeRobotDataset) -> annotate (consensus labels) -> lerobot-train teacher -> lerobot-train
-#   distill (one-step student) -> lerobot-eval with contrastive decoding -> print the result.
+#   import (zarr -> LeRobotDataset) -> annotate (consensus labels) -> lerobot-train teacher -> [lerobot-train
+#   distill (one-step student), when DISTILL_STEPS > 0] -> lerobot-eval with contrastive decoding -> print.
+# The budget is the measured CPU recipe of configs/README.md: 1000 teacher steps of a light U-Net with 4 noise
+# levels per loaded sample, the teacher evaluated with 4 Heun steps (a short CPU distillation does not pay yet).
 # Finished stages are skipped on a rerun. Override any of the variables below from the environment.
 set -euo pipefail
 ZARR="${ZARR:-../shared/data/pusht/pusht_cchi_v7_replay.zarr}"
 OUT="${OUT:-outputs/pusht_end_to_end}"
 MODE="${MODE:-binary}"                 # off | infonce | binary | continuous
-TEACHER_STEPS="${TEACHER_STEPS:-2000}"
-DISTILL_STEPS="${DISTILL_STEPS:-500}"
+TEACHER_STEPS="${TEACHER_STEPS:-1000}"
+DISTILL_STEPS="${DISTILL_STEPS:-0}"
 EVAL_EPISODES="${EVAL_EPISODES:-50}"
 CANDIDATES="${CANDIDATES:-16}"
 export HF_HUB_OFFLINE=1
@@ -26,14 +28,19 @@ train() {  # stage output_dir steps [extra flags]
   lerobot-train --policy.type=contrastive_consistency --policy.stage="$stage" --policy.contrastive.mode="$MODE" \
     --dataset.repo_id=local/pusht_annotated --dataset.root="$OUT/data/pusht_annotated" \
     --policy.device=cpu --policy.push_to_hub=false --num_workers=1 --batch_size=64 --steps="$steps" \
-    --save_freq="$steps" --log_freq=100 --wandb.enable=false --output_dir="$dir" "$@"
+    --save_freq="$steps" --log_freq=100 --wandb.enable=false --output_dir="$dir" \
+    --policy.down_dims='[32,64,128]' --policy.noise_samples_per_item=4 --policy.scheduler_warmup_steps=100 \
+    --policy.teacher_inference_steps=4 "$@"
 }
 train teacher "$OUT/teacher" "$TEACHER_STEPS"
-train distill "$OUT/distill" "$DISTILL_STEPS" \
-  --policy.teacher_path="$OUT/teacher/checkpoints/last/pretrained_model"
+model="$OUT/teacher/checkpoints/last/pretrained_model"
+if [ "$DISTILL_STEPS" -gt 0 ]; then
+  train distill "$OUT/distill" "$DISTILL_STEPS" --policy.teacher_path="$model"
+  model="$OUT/distill/checkpoints/last/pretrained_model"
+fi
 
 decoding=1; [ "$MODE" = off ] || decoding="$CANDIDATES"
-lerobot-eval --policy.path="$OUT/distill/checkpoints/last/pretrained_model" --env.type=pusht \
+lerobot-eval --policy.path="$model" --env.type=pusht \
   --env.obs_type=environment_state_agent_pos --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=50 \
   --eval.use_async_envs=false --policy.device=cpu --policy.decoding.num_candidates="$decoding" --seed=1000 \
   --output_dir="$OUT/eval"
