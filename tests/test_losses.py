@@ -118,3 +118,26 @@ def test_forward_reduction_none_gives_one_loss_per_sample():
     per_sample, logs = policy.forward(make_batch(6), reduction="none")
     assert per_sample.shape == (6,)
     assert {"dsm_loss", "ctm_loss", "critic_loss"} <= set(logs)
+
+
+def test_quality_weighted_loss_downweights_bad_demos():
+    batch = make_batch(8)
+    weighted = make_policy(mode="binary", contrastive={"quality_weighted_loss": True, "label_conditioning": False})
+    weighted.critic = None  # compare the generator's loss alone
+    torch.manual_seed(1)
+    per_sample, _ = weighted.forward(batch, reduction="none")
+    bad = batch["quality.label"] == 0
+    unweighted = make_policy(mode="binary", contrastive={"label_conditioning": False})
+    unweighted.critic = None
+    torch.manual_seed(1)
+    plain, _ = unweighted.forward(batch, reduction="none")
+    assert torch.allclose(per_sample[bad], 0.1 * plain[bad], rtol=1e-4)  # min_sample_weight = 0.1
+    assert torch.allclose(per_sample[~bad], plain[~bad], rtol=1e-4)
+
+
+def test_generator_negatives_join_the_critic_candidates():
+    policy = make_policy(mode="binary", contrastive={"generator_negatives": 3})
+    calls = []
+    policy.ema.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
+    loss, logs = policy.forward(make_batch(4))
+    assert torch.isfinite(loss) and calls == [4 * 3] * policy.config.teacher_inference_steps * 2
