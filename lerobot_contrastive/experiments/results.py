@@ -221,17 +221,18 @@ def bar_chart(summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = sorted(summary["rows"], key=lambda r: r["setting"] != "b")
-    names = [f"({r['setting']}) {r['label']}\nN={r['decoding_n']}" for r in rows]
+    names = [f"{r['variant']}\nN={r['decoding_n']}" for r in rows]
     means = np.array([r["avg_max_reward"] for r in rows])
     ci = np.array([r["avg_max_reward_ci95"] for r in rows])
     fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(rows)), 4.5))
     colors = ["tab:blue" if r["setting"] == "b" else "tab:green" for r in rows]
     ax.bar(range(len(rows)), means, yerr=[means - ci[:, 0], ci[:, 1] - means], capsize=4, color=colors)
     ax.axhline(summary["random_floor"]["avg_max_reward"], ls="--", color="gray", label="random policy")
-    ax.set_xticks(range(len(rows)), names, fontsize=7)
+    ax.set_xticks(range(len(rows)), names, fontsize=8)
     ax.set_ylabel("avg_max_reward (95 % CI)")
     ax.set_ylim(0, 1)
-    ax.set_title(f"Push-T, {summary['profile']} profile, {summary['eval_episodes']} episodes per bar")
+    ax.set_title(f"Push-T, {summary['profile']} profile, {summary['eval_episodes']} episodes per bar "
+                 "(blue: setting b, demos + corrupted copies; green: setting a, clean demos)", fontsize=9)
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)
