@@ -157,6 +157,10 @@ def _interval(value: float, ci: list[float], digits: int) -> str:
     return f"{value:.{digits}f} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
 
 
+def _ratio(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.2f}"
+
+
 def markdown(summary: dict) -> str:
     """Both settings' tables, the random floor and the budget, as markdown."""
     p = summary["profile_settings"]
@@ -178,7 +182,7 @@ def markdown(summary: dict) -> str:
     if labels:
         lines += ["", f"Consensus labels of setting (b) vs the ground truth: {labels['labelled_bad']} of "
                   f"{labels['episodes']} demos labelled bad, {labels['corrupted']} corrupted copies; precision of "
-                  f"'bad' {labels['bad_precision']:.2f}, recall {labels['bad_recall']:.2f}."]  # fmt: skip
+                  f"'bad' {_ratio(labels['bad_precision'])}, recall {_ratio(labels['bad_recall'])}."]  # fmt: skip
     if "best_mode_source" in summary:
         lines += ["", f"Contrastive mode of setting (a): {summary['best_contrastive_mode']} "
                   f"({summary['best_mode_source']})."]  # fmt: skip
