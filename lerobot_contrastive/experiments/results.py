@@ -68,10 +68,12 @@ def claims(rows: list[dict]) -> list[dict]:
     n_max = max(n for _, n in by)
     for v in contrastive:
         add("(b) contrastive beats vanilla", (v, n_max), ("b_vanilla", 1))
+        add("(b) contrastive training alone (N=1) vs vanilla", (v, 1), ("b_vanilla", 1))
         add("(b) decoding adds over no decoding", (v, n_max), (v, 1))
     add("(b) good-only vs vanilla", ("b_good_only", 1), ("b_vanilla", 1))
     for v in sorted({r["variant"] for r in rows if r["setting"] == "a" and r["mode"] != "off"}):
         add("(a) contrastive not worse than vanilla", (v, n_max), ("a_vanilla", 1))
+        add("(a) decoding adds over no decoding", (v, n_max), (v, 1))
     return out
 
 
