@@ -73,7 +73,7 @@ def test_commands_share_seed_budget_and_eval_seeds():
     cmds = [train_command(v, profile, "r", "root", "out", "teacher") for v in SETTING_B + setting_a("binary")]
     for cmd in cmds:
         assert f"--steps={profile.teacher_steps}" in cmd and "--seed=1000" in cmd
-    # `off` is never passed: draccus would parse it as the YAML boolean false.
+    # `off`, the default, is not passed.
     assert not any("contrastive.mode=off" in arg for arg in cmds[0])
     assert "--policy.contrastive.mode=binary" in cmds[2]
     good = train_command(SETTING_B[1], profile, "r", "root", "out", "teacher", episodes=[0, 2])

@@ -123,7 +123,7 @@ def train_command(
         f"--seed={TRAIN_SEED}", f"--log_freq={profile.log_freq}", "--save_freq=1000000000",
         f"--policy.stage={stage}", *profile.policy_flags(),
     ]  # fmt: skip
-    if variant.mode != "off":  # the default; draccus would read a bare `off` as the YAML boolean false
+    if variant.mode != "off":  # off is the default (and a bare `off` is YAML's false to draccus)
         cmd.append(f"--policy.contrastive.mode={variant.mode}")
     if teacher_path:
         cmd.append(f"--policy.teacher_path={teacher_path}")
