@@ -19,10 +19,10 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import Con
 
 def make_annotation_step(config: ContrastiveConsistencyConfig) -> ConsensusAnnotationStep:
     """The quality table of the training dataset; an error before training when a mode needs it and it is absent."""
+    if not config.uses_labels:  # labels would be ignored: don't read them or store them in the preprocessor
+        return ConsensusAnnotationStep()
     meta = getattr(config, "_runtime_dataset_meta", None)
     step = ConsensusAnnotationStep.from_dataset_root(meta.root) if meta is not None else ConsensusAnnotationStep()
-    if not config.uses_labels:
-        return step
     if not step.has_labels():
         where = f"dataset at {meta.root}" if meta is not None else "the dataset (none was given)"
         raise ValueError(
