@@ -2,15 +2,20 @@
 
 Times `predict_action_chunk` on one normalised observation (pre/post-processors excluded for every policy)
 for: the contrastive_consistency student at 1 and 3 steps, its EDM teacher (Heun), contrastive decoding
-with N = 16 candidates (score critic / expert_amateur / both) against N = 1, and `lerobot.policies.diffusion`
-with 100 DDPM and 10 DDIM steps. All variants run in one process, interleaved round-robin in blocks, so
-background load hits them alike. Weights are random (latency does not depend on them).
+with N = 2, 4, 8, 16 candidates (score critic; expert_amateur and both at N = 16) against N = 1, and
+`lerobot.policies.diffusion` with 100 DDPM and 10 DDIM steps. All variants run in one process, interleaved
+round-robin in blocks, so background load hits them alike. Weights are random (latency does not depend on them).
+
+It also writes a roofline for decoding: the U-Net's FLOPs per candidate (torch's FlopCounterMode) and this
+machine's measured fp32 GEMM rate give the least time N - 1 extra candidates can add to the N = 1 latency,
+hence the lowest N = 16 / N = 1 ratio any implementation of batched decoding could reach here.
 
 Run: ``.venv/bin/python benchmarks/latency.py`` (``--quick`` for a smoke run, ``--sizes cpu gpu`` to add the
 GPU-profile U-Net). Writes ``latency.json``, ``latency.md`` and ``latency.png`` in ``--out``.
 """
 
 import argparse
+import time
 from pathlib import Path
 
 import matplotlib
@@ -18,6 +23,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 from lerobot_contrastive.benchmarking import (  # noqa: E402
     UNET_SIZES,
@@ -37,27 +43,58 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import (  
 OUT = Path(__file__).resolve().parent / "results"
 # Critic and quality conditioning present in every contrastive variant, so N = 1 vs N = 16 differ only by decoding.
 BINARY = ContrastiveConfig(mode="binary")
-ONE_STEP, N16, DDPM, DDIM = "cc 1 step", "cc 1 step N=16 critic", "diffusion DDPM 100", "diffusion DDIM 10"
+ONE_STEP, DDPM, DDIM = "cc 1 step", "diffusion DDPM 100", "diffusion DDIM 10"
+CANDIDATES = (2, 4, 8, 16)
+
+
+def decoded_name(n: int, score: str = "critic") -> str:
+    return f"cc 1 step N={n} {score}"
+
+
+N16 = decoded_name(16)
 
 
 def variants(size: str) -> dict:
     """Name -> (policy, U-Net passes per chunk) for one U-Net size."""
 
-    def decoded(score: str):
-        return contrastive_policy(
-            size, stage="distill", contrastive=BINARY, decoding=DecodingConfig(num_candidates=16, score=score)
-        )
+    def policy(n: int = 1, score: str = "critic", **overrides):
+        # N is always explicit: a contrastive mode's default N (8) must not leak into the N = 1 rows.
+        return contrastive_policy(size, contrastive=BINARY, decoding=DecodingConfig(num_candidates=n, score=score),
+                                  **{"stage": "distill", **overrides})  # fmt: skip
 
     return {
-        ONE_STEP: (contrastive_policy(size, stage="distill", contrastive=BINARY), "1"),
-        "cc 3 steps": (contrastive_policy(size, stage="distill", contrastive=BINARY, inference_steps=3), "3"),
-        "cc teacher Heun 10": (contrastive_policy(size, stage="teacher", contrastive=BINARY), "20"),
-        N16: (decoded("critic"), "1 (batch 16) + critic"),
-        "cc 1 step N=16 expert_amateur": (decoded("expert_amateur"), "1 (batch 16) + 1 (batch 32)"),
-        "cc 1 step N=16 both": (decoded("both"), "1 (batch 16) + 1 (batch 32) + critic"),
+        ONE_STEP: (policy(), "1"),
+        "cc 3 steps": (policy(inference_steps=3), "3"),
+        "cc teacher Heun 10": (policy(stage="teacher"), "20"),
+        **{decoded_name(n): (policy(n), f"1 (batch {n}) + critic") for n in CANDIDATES},
+        decoded_name(16, "expert_amateur"): (policy(16, "expert_amateur"), "1 (batch 16) + 1 (batch 32)"),
+        decoded_name(16, "both"): (policy(16, "both"), "1 (batch 16) + 1 (batch 32) + critic"),
         DDPM: (diffusion_policy(size, "DDPM", 100), "100"),
         DDIM: (diffusion_policy(size, "DDIM", 10), "10"),
     }
+
+
+def gemm_gflops(size: int = 1024, calls: int = 30) -> float:
+    """This machine's fp32 matrix-multiply rate (GFLOP/s) at the current torch thread count."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    for _ in range(3):
+        a @ b
+    start = time.perf_counter()
+    for _ in range(calls):
+        a @ b
+    return 2 * size**3 * calls / (time.perf_counter() - start) / 1e9
+
+
+def roofline(policy, batch, one_step_ms: float) -> dict:
+    """Least N = 16 / N = 1 ratio here: N = 1 latency + 15 candidates' FLOPs at the measured GEMM rate."""
+    counter = FlopCounterMode(display=False)
+    with counter:
+        policy.predict_action_chunk(batch)
+    mflop = counter.get_total_flops() / 1e6
+    gflops = gemm_gflops()
+    extra_ms = 15 * mflop / gflops
+    return {"mflop_per_candidate": mflop, "gemm_gflops": gflops, "least_extra_ms_n16": extra_ms,
+            "least_ratio_n16": (one_step_ms + extra_ms) / one_step_ms}  # fmt: skip
 
 
 def measure(size: str, rounds: int, block: int, warmup: int) -> dict:
@@ -69,23 +106,24 @@ def measure(size: str, rounds: int, block: int, warmup: int) -> dict:
         calls[name] = lambda policy=policy: policy.predict_action_chunk(batch)
     with torch.inference_mode():
         seconds = interleaved_seconds(calls, rounds, block, warmup)
-    rows = {
-        name: {"network_passes": passes, "calls": len(seconds[name]),
-               **{k: 1000 * v for k, v in quantiles(seconds[name]).items()}}
-        for name, (_, passes) in policies.items()
-    }  # fmt: skip
-    one_step = rows[ONE_STEP]["median"]
+        rows = {
+            name: {"network_passes": passes, "calls": len(seconds[name]),
+                   **{k: 1000 * v for k, v in quantiles(seconds[name]).items()}}
+            for name, (_, passes) in policies.items()
+        }  # fmt: skip
+        one_step = rows[ONE_STEP]["median"]
+        bound = roofline(policies[ONE_STEP][0], batch, one_step)
     ratios = {
         "one_step_speedup_vs_ddpm100": rows[DDPM]["median"] / one_step,
         "one_step_speedup_vs_ddim10": rows[DDIM]["median"] / one_step,
-        **{f"{name} / N=1": rows[name]["median"] / one_step for name in rows if "N=16" in name},
+        **{f"{name} / N=1": rows[name]["median"] / one_step for name in rows if " N=" in name},
     }
     targets = {
         "one step >= 50x faster than DDPM 100": ratios["one_step_speedup_vs_ddpm100"] >= 50,
         "one step >= 5x faster than DDIM 10": ratios["one_step_speedup_vs_ddim10"] >= 5,
         "N=16 (critic) <= 2x N=1": ratios[f"{N16} / N=1"] <= 2,
     }
-    return {"unet": UNET_SIZES[size], "rows": rows, "ratios": ratios, "targets": targets}
+    return {"unet": UNET_SIZES[size], "rows": rows, "ratios": ratios, "targets": targets, "roofline": bound}
 
 
 def markdown(results: dict, args) -> str:
@@ -93,9 +131,8 @@ def markdown(results: dict, args) -> str:
         f"Batch 1, `predict_action_chunk` (16-step chunk, 8 executed), random weights, {args.threads} torch threads. "
         f"{args.rounds} rounds x {args.block} calls per variant, round-robin, after {args.warmup} warm-up calls each; "
         "ms per chunk. `cc` = contrastive_consistency (distill stage unless noted, contrastive.mode=binary); "
-        "diffusion = `lerobot.policies.diffusion` (state-based) at the same U-Net sizes. The machine was shared with "
-        "another engineer's training runs (see the load average above): absolute numbers are inflated and noisy, "
-        "ratios within one table are side by side.\n"
+        "diffusion = `lerobot.policies.diffusion` (state-based) at the same U-Net sizes. Ratios within one table "
+        "are side by side (same process, interleaved).\n"
     ]
     for size, result in results.items():
         unet = result["unet"]
@@ -112,22 +149,44 @@ def markdown(results: dict, args) -> str:
                                            [[k, f"{v:.2f}"] for k, v in result["ratios"].items()]))  # fmt: skip
         parts.append("\n" + markdown_table(["target", "pass"],
                                            [[k, "PASS" if v else "FAIL"] for k, v in result["targets"].items()]))  # fmt: skip
+        bound = result["roofline"]
+        parts.append(
+            f"\nRoofline of decoding: one candidate is {bound['mflop_per_candidate']:.1f} MFLOP; this machine "
+            f"multiplies fp32 matrices at {bound['gemm_gflops']:.0f} GFLOP/s with {args.threads} threads, so 15 more "
+            f"candidates add at least {bound['least_extra_ms_n16']:.1f} ms to N=1's {result['rows'][ONE_STEP]['median']:.1f} ms: "
+            f"N=16 / N=1 >= {bound['least_ratio_n16']:.2f} for any implementation at full GEMM speed.\n"
+        )
     return "".join(parts)
 
 
 def plot(results: dict, path: Path) -> None:
-    fig, axes = plt.subplots(1, len(results), figsize=(7 * len(results), 4.5), squeeze=False)
-    for ax, (size, result) in zip(axes[0], results.items(), strict=True):
-        names = list(result["rows"])
-        rows = [result["rows"][n] for n in names]
-        medians = [r["median"] for r in rows]
-        errors = [[r["median"] - r["p10"] for r in rows], [r["p90"] - r["median"] for r in rows]]
+    """Left: every variant (log scale). Right: ms per chunk against the number of decoding candidates."""
+    fig, axes = plt.subplots(len(results), 2, figsize=(14, 4.5 * len(results)), squeeze=False)
+    for (bars, curve), (size, result) in zip(axes, results.items(), strict=True):
+        rows, unet = result["rows"], list(result["unet"]["down_dims"])
+        names = list(rows)
+        medians = [rows[n]["median"] for n in names]
+        errors = [[rows[n]["median"] - rows[n]["p10"] for n in names], [rows[n]["p90"] - rows[n]["median"] for n in names]]
         colors = ["tab:gray" if n.startswith("diffusion") else "tab:blue" for n in names]
-        ax.barh(names, medians, xerr=errors, color=colors, capsize=3)
-        ax.set_xscale("log")
-        ax.invert_yaxis()
-        ax.set_xlabel("ms per chunk (median, p10-p90), log scale")
-        ax.set_title(f"batch 1, CPU, U-Net {list(result['unet']['down_dims'])}")
+        bars.barh(names, medians, xerr=errors, color=colors, capsize=3)
+        bars.set_xscale("log")
+        bars.invert_yaxis()
+        bars.set_xlabel("ms per chunk (median, p10-p90), log scale")
+        bars.set_title(f"batch 1, CPU, U-Net {unet}")
+
+        counts = [1, *CANDIDATES]
+        one = rows[ONE_STEP]["median"]
+        measured = [one, *(rows[decoded_name(n)]["median"] for n in CANDIDATES)]
+        per_candidate = result["roofline"]["least_extra_ms_n16"] / 15
+        curve.plot(counts, measured, "o-", label="measured (critic decoding)")
+        curve.plot(counts, [one + (n - 1) * per_candidate for n in counts], "--", label="roofline: N=1 + FLOPs at GEMM speed")
+        curve.axhline(2 * one, color="tab:red", linestyle=":", label="2 x N=1 (target at N=16)")
+        curve.set_xscale("log", base=2)
+        curve.set_xticks(counts, [str(n) for n in counts])
+        curve.set_xlabel("candidates N (one batched U-Net pass)")
+        curve.set_ylabel("ms per chunk (median)")
+        curve.set_title(f"decoding cost against N, U-Net {unet}")
+        curve.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

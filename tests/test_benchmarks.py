@@ -8,7 +8,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 LATENCY_ROWS = {
-    "cc 1 step", "cc 3 steps", "cc teacher Heun 10", "cc 1 step N=16 critic", "cc 1 step N=16 expert_amateur",
+    "cc 1 step", "cc 3 steps", "cc teacher Heun 10", "cc 1 step N=2 critic", "cc 1 step N=4 critic",
+    "cc 1 step N=8 critic", "cc 1 step N=16 critic", "cc 1 step N=16 expert_amateur",
     "cc 1 step N=16 both", "diffusion DDPM 100", "diffusion DDIM 10",
 }  # fmt: skip
 THROUGHPUT_ROWS = {"cc teacher, k=4", "cc teacher, k=1", "cc distill, k=4", "cc teacher, k=4, binary critic",
@@ -38,9 +39,35 @@ def test_latency_quick(tmp_path):
     assert set(result["results"]["cpu"]["targets"]) == {
         "one step >= 50x faster than DDPM 100", "one step >= 5x faster than DDIM 10", "N=16 (critic) <= 2x N=1",
     }  # fmt: skip
+    # The N = 1 row is one U-Net [64,128,256] pass at batch 1 (~38 MFLOP), not a contrastive mode's default N = 8.
+    bound = result["results"]["cpu"]["roofline"]
+    assert 20 < bound["mflop_per_candidate"] < 60
+    assert bound["gemm_gflops"] > 0 and bound["least_ratio_n16"] > 1
+    assert "Roofline of decoding" in (tmp_path / "latency.md").read_text()
 
 
 def test_train_throughput_quick(tmp_path):
     result = _run("train_throughput.py", tmp_path)
     _check(tmp_path, result, THROUGHPUT_ROWS, "train_throughput.md")
     assert all(row["samples_per_s"] > 0 for row in result["results"]["cpu"]["rows"].values())
+
+
+def test_distillation_micro(tmp_path, pusht_zarr):
+    """The CTM-target benchmark end to end on the real demos at the micro budget: flags reach lerobot-train/eval."""
+    results = tmp_path / "results"
+    cmd = [sys.executable, str(REPO / "benchmarks" / "distillation.py"), "--profile=micro", "--distill_steps=2",
+           f"--zarr_path={pusht_zarr}", f"--output_dir={tmp_path / 'out'}", f"--results_dir={results}",
+           "--targets", "neighbour:1", "uniform:3"]  # fmt: skip
+    subprocess.run(cmd, check=True, cwd=REPO, env={**os.environ, "HF_HUB_OFFLINE": "1"}, timeout=600)
+    payload = json.loads((results / "distillation.json").read_text())
+    rows = {row["name"]: row for row in payload["rows"]}
+    assert set(rows) == {"teacher, 1 Heun steps", "teacher, 4 Heun steps", "student_neighbour_1", "student_uniform_3"}
+    assert "--policy.ctm_jump=uniform --policy.ctm_teacher_steps=3" in rows["student_uniform_3"]["train_command"]
+    assert "--policy.teacher_inference_steps=4" in rows["teacher, 4 Heun steps"]["eval_command"]
+    assert rows["student_neighbour_1"]["difference_vs_baseline"] == 0
+    assert all(row["n_episodes"] == 2 for row in rows.values())
+    saved = json.loads((tmp_path / "out" / "runs" / "student_uniform_3" / "checkpoints" / "last" / "pretrained_model"
+                        / "config.json").read_text())  # fmt: skip
+    assert (saved["ctm_jump"], saved["ctm_teacher_steps"]) == ("uniform", 3)
+    assert (results / "distillation.png").read_bytes().startswith(b"\x89PNG")
+    assert "| student_uniform_3 | 1 |" in (results / "distillation.md").read_text()

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step, pseudo_huber
+from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_solve, heun_step, pseudo_huber
 from tests.policy_helpers import make_batch, make_policy
 
 
@@ -31,13 +31,28 @@ def test_edm_scalings(schedule):
     assert torch.allclose(schedule.loss_weight(sigma), 1 / c_out**2)
 
 
+def _grid_index(schedule: KarrasSchedule, sigmas: torch.Tensor) -> torch.Tensor:
+    return (sigmas.unsqueeze(1) - schedule.sigmas.unsqueeze(0)).abs().argmin(dim=1)
+
+
 def test_ctm_triplets_are_ordered_on_the_grid(schedule):
-    t, u, s = schedule.sample_ctm_triplet(5000)
-    grid = schedule.sigmas
-    assert bool((t > u).all()) and bool((u >= s).all())
-    index = {round(v, 5): i for i, v in enumerate(grid.tolist())}
-    assert all(index[round(b, 5)] == index[round(a, 5)] + 1 for a, b in zip(t.tolist(), u.tolist()))
-    assert s.min().item() == pytest.approx(0.02)  # s reaches sigma_min
+    t, u, s = (_grid_index(schedule, v) for v in schedule.sample_ctm_triplet(5000))
+    assert bool((t < u).all()) and bool((u <= s).all())  # indices grow as sigma falls: t > u >= s
+    assert torch.equal(u, t + 1)  # neighbour: one teacher step
+    assert s.max().item() == len(schedule.sigmas) - 1  # s reaches sigma_min
+
+
+def test_uniform_ctm_jump_lands_anywhere_between_s_and_t(schedule):
+    t, u, s = (_grid_index(schedule, v) for v in schedule.sample_ctm_triplet(20000, "uniform"))
+    assert bool((t < u).all()) and bool((u <= s).all())
+    jump = u - t
+    assert jump.max().item() > 40  # long teacher solves occur ...
+    assert (u == s).any() and (jump == 1).any()  # ... as do u = s (pure teacher target) and one-bin steps
+    # Given t and s, u is uniform on [t + 1, s]: its mean position is the middle of that span.
+    middle = (u - t - 1).float() / (s - t - 1).clamp_min(1).float()
+    assert middle[s - t > 10].mean().item() == pytest.approx(0.5, abs=0.02)
+    with pytest.raises(ValueError, match="CTM jump"):
+        schedule.sample_ctm_triplet(4, "far")
 
 
 def test_ctm_transition_boundary_conditions():
@@ -63,6 +78,23 @@ def test_heun_step_is_exact_for_a_constant_denoiser():
     t, u = torch.full((3,), 5.0), torch.full((3,), 1.5)
     x_u = heun_step(lambda x, sigma: x0.expand_as(x), x_t, t, u)
     assert torch.allclose(x_u, x0 + (x_t - x0) * 1.5 / 5.0, atol=1e-5)
+
+
+def test_heun_solve_converges_to_the_exact_ode_solution_of_gaussian_data():
+    # x0 ~ N(0, sd^2): the ideal denoiser is D = sd^2 / (sigma^2 + sd^2) x and the probability-flow ODE
+    # solution is x(u) = x(t) sqrt(u^2 + sd^2) / sqrt(t^2 + sd^2); Heun is not exact here, so more steps help.
+    sd = 0.5
+    x_t = torch.randn(3, 16, 2) * 20
+    t, u = torch.tensor([80.0, 10.0, 2.0]), torch.tensor([0.02, 0.5, 1.0])
+
+    def denoiser(x, sigma):
+        return sd**2 / (sigma**2 + sd**2).reshape(-1, 1, 1) * x
+
+    exact = x_t * ((u**2 + sd**2) / (t**2 + sd**2)).sqrt().reshape(-1, 1, 1)
+    errors = {n: (heun_solve(denoiser, x_t, t, u, n, rho=7.0) - exact).abs().max().item() for n in (1, 2, 8)}
+    assert errors[8] < errors[2] < errors[1]
+    assert errors[8] < 1e-2 * exact.abs().max().item()
+    assert torch.equal(heun_solve(denoiser, x_t, t, u, 1, rho=7.0), heun_step(denoiser, x_t, t, u))
 
 
 def test_pseudo_huber_is_quadratic_near_zero_and_linear_far():

@@ -91,6 +91,20 @@ def test_ctm_term_changes_the_student_weights():
     assert any(not torch.equal(b, p) for b, p in zip(before, policy.generator.parameters()))
 
 
+@pytest.mark.parametrize(("jump", "steps"), [("neighbour", 1), ("uniform", 3)])
+def test_ctm_target_solves_the_teacher_ode_with_the_configured_steps(jump, steps):
+    policy = make_policy(stage="distill", ctm_jump=jump, ctm_teacher_steps=steps)
+    calls = []
+    policy.teacher.register_forward_hook(lambda module, args, out: calls.append(args[1].clone()))
+    policy.forward(make_batch(4))
+    assert len(calls) == 2 * steps  # Heun: two teacher passes per step
+    first, last = calls[0], calls[-1]
+    index = {round(v, 4): i for i, v in enumerate(policy.schedule.sigmas.tolist())}
+    if jump == "neighbour":  # the target's one step lands on the next grid bin
+        assert all(round(v, 4) in index for v in last.tolist())
+    assert bool((last < first).all())
+
+
 def _losses_for_labels_and_flipped_labels(policy) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """The policy's loss on a batch and on the same batch with every label and score flipped, same noise."""
     batch = make_batch(8)

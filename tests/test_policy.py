@@ -126,6 +126,10 @@ def test_unknown_stage_and_mode_are_errors():
         make_config(stage="pretrain")
     with pytest.raises(ValueError, match="contrastive.mode"):
         make_config(mode="sometimes")
+    with pytest.raises(ValueError, match="ctm_jump"):
+        make_config(ctm_jump="far")
+    with pytest.raises(ValueError, match="ctm_teacher_steps"):
+        make_config(ctm_teacher_steps=0)
 
 
 @pytest.mark.parametrize("missing", ["observation.state", "observation.environment_state", "action"])

@@ -16,6 +16,7 @@ from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 STAGES = ("teacher", "distill")
+CTM_JUMPS = ("neighbour", "uniform")
 CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
 DECODING_SCORES = ("critic", "expert_amateur", "both")
 DEFAULT_NUM_CANDIDATES = 8
@@ -139,6 +140,12 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
     # Distillation (CTM loss + DSM loss) and the EMA target network.
     ctm_weight: float = 1.0
     dsm_weight: float = 1.0
+    # CTM intermediate time u between the student's t and s: "neighbour" = the next grid bin below t (one
+    # teacher step, as Consistency Policy); "uniform" = anywhere on the grid in [s, t) (CTM paper), so the
+    # target is more of the teacher's own ODE solution and less of the EMA network's bootstrap.
+    ctm_jump: str = "neighbour"
+    # Heun steps of the teacher ODE solve t -> u in the CTM target (2 teacher passes each, no gradients).
+    ctm_teacher_steps: int = 1
     ema_decay: float = 0.999
 
     # Inference: student steps (1 = one network pass sigma_max -> sigma_min; more = chaining).
@@ -186,6 +193,10 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
             raise ValueError(f"`contrastive.label_dropout` must be in [0, 1), got {self.contrastive.label_dropout}.")
         if self.inference_steps < 1 or self.teacher_inference_steps < 1:
             raise ValueError("`inference_steps` and `teacher_inference_steps` must be >= 1.")
+        if self.ctm_jump not in CTM_JUMPS:
+            raise ValueError(f"`ctm_jump` must be one of {CTM_JUMPS}, got {self.ctm_jump!r}.")
+        if self.ctm_teacher_steps < 1:
+            raise ValueError(f"`ctm_teacher_steps` must be >= 1, got {self.ctm_teacher_steps}.")
         if self.noise_samples_per_item < 1:
             raise ValueError(f"`noise_samples_per_item` must be >= 1, got {self.noise_samples_per_item}.")
         if not 0 < self.sigma_min < self.sigma_max:

@@ -12,6 +12,8 @@ import torch
 from diffusers import EDMEulerScheduler
 from torch import Tensor
 
+from lerobot_contrastive.policy.configuration_contrastive_consistency import CTM_JUMPS
+
 Denoiser = Callable[[Tensor, Tensor], Tensor]
 """D(x_sigma, sigma) -> estimate of x_0; x: (B, ...), sigma: (B,)."""
 
@@ -37,7 +39,7 @@ class KarrasSchedule:
         )
         # diffusers appends a final sigma to the num_train_timesteps + 1 ramp values; drop it.
         self.sigmas = self._edm.sigmas[:num_bins].to(torch.float32)
-        self.sigma_min, self.sigma_max, self.sigma_data = sigma_min, sigma_max, sigma_data
+        self.sigma_min, self.sigma_max, self.sigma_data, self.rho = sigma_min, sigma_max, sigma_data, rho
 
     def c_in(self, sigma: Tensor) -> Tensor:
         return self._edm.precondition_inputs(torch.ones_like(sigma), sigma)
@@ -62,16 +64,19 @@ class KarrasSchedule:
         sigma = (torch.randn(n, device=device) * p_std + p_mean).exp()
         return sigma.clamp(self.sigma_min, self.sigma_max)
 
-    def sample_ctm_triplet(self, n: int, device=None) -> tuple[Tensor, Tensor, Tensor]:
-        """CTM times t > u >= s on the grid: u is t's neighbour (one Heun teacher step), s is uniform in [u, sigma_min].
+    def sample_ctm_triplet(self, n: int, jump: str = "neighbour", device=None) -> tuple[Tensor, Tensor, Tensor]:
+        """CTM times t > u >= s on the grid; three (n,) tensors of sigmas. s is uniform on the grid below t.
 
-        Returns three (n,) tensors of sigmas.
+        jump="neighbour": u is t's neighbour (one teacher step, Consistency Policy's choice);
+        jump="uniform": u is uniform on the grid in [s, t) (Kim et al. 2024), so the teacher ODE is solved
+        over up to the whole span and u = s makes the target the teacher's solution itself.
         """
-        num_bins = len(self.sigmas)
-        t_idx = torch.randint(0, num_bins - 1, (n,), device=device)
-        u_idx = t_idx + 1
-        span = (num_bins - u_idx).to(torch.float32)  # number of choices for s in [u_idx, num_bins - 1]
-        s_idx = u_idx + (torch.rand(n, device=device) * span).long().clamp(max=num_bins - 1 - u_idx)
+        if jump not in CTM_JUMPS:
+            raise ValueError(f"CTM jump must be one of {CTM_JUMPS}, got {jump!r}")
+        last = len(self.sigmas) - 1
+        t_idx = torch.randint(0, last, (n,), device=device)
+        s_idx = _uniform_int(t_idx + 1, last, device)
+        u_idx = t_idx + 1 if jump == "neighbour" else _uniform_int(t_idx + 1, s_idx, device)
         sig = self.sigmas.to(device)
         return sig[t_idx], sig[u_idx], sig[s_idx]
 
@@ -79,6 +84,12 @@ class KarrasSchedule:
         """steps + 1 sigmas from sigma_max to sigma_min, evenly spaced on the grid."""
         idx = torch.linspace(0, len(self.sigmas) - 1, steps + 1).round().long()
         return self.sigmas[idx]
+
+
+def _uniform_int(low: Tensor, high: Tensor | int, device=None) -> Tensor:
+    """One integer uniform in [low_i, high_i] (inclusive) per element of `low`."""
+    span = (high - low + 1).to(torch.float32)
+    return low + (torch.rand(low.shape, device=device) * span).long().clamp(max=span.long() - 1)
 
 
 def ctm_transition(x_t: Tensor, g: Tensor, t: Tensor, s: Tensor) -> Tensor:
@@ -96,6 +107,15 @@ def heun_step(denoiser: Denoiser, x_t: Tensor, t: Tensor, u: Tensor) -> Tensor:
     x_euler = x_t + _expand(u - t, x_t) * d_t
     d_u = (x_euler - denoiser(x_euler, u)) / _expand(u, x_t)
     return x_t + _expand(u - t, x_t) * (d_t + d_u) / 2
+
+
+def heun_solve(denoiser: Denoiser, x_t: Tensor, t: Tensor, u: Tensor, steps: int, rho: float) -> Tensor:
+    """`steps` Heun steps from t to u (per-sample sigmas, (B,)), spaced evenly in sigma^(1/rho) as the Karras grid."""
+    ramp_t, ramp_u = t ** (1 / rho), u ** (1 / rho)
+    levels = [t, *((ramp_t + i / steps * (ramp_u - ramp_t)) ** rho for i in range(1, steps)), u]
+    for start, end in zip(levels[:-1], levels[1:], strict=True):
+        x_t = heun_step(denoiser, x_t, start, end)
+    return x_t
 
 
 def pseudo_huber(residual: Tensor, c: float) -> Tensor:

@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor
 
-from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step, pseudo_huber
+from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_solve, pseudo_huber
 
 XPredictor = Callable[[Tensor, Tensor, Tensor], Tensor]
 """g(x_t, t, s) -> x_0 estimate; x_t: (B, H, A), t, s: (B,)."""
@@ -33,23 +33,26 @@ def ctm_loss(
     x0: Tensor,
     schedule: KarrasSchedule,
     huber_c: float,
+    jump: str = "neighbour",
+    teacher_steps: int = 1,
 ) -> Tensor:
     """Consistency trajectory matching (Kim et al. 2024; Consistency Policy's distillation). Returns (B,).
 
-    With t > u >= s on the Karras grid: the student jumps G_theta(x_t, t, s); the target first takes one Heun
-    step of the teacher ODE t -> u, then jumps with the EMA network G_ema(x_u, u, s). Both are mapped to
+    With t > u >= s on the Karras grid (`jump`: see `KarrasSchedule.sample_ctm_triplet`): the student jumps
+    G_theta(x_t, t, s); the target first solves the teacher ODE t -> u with `teacher_steps` Heun steps, then
+    jumps with the EMA network G_ema(x_u, u, s). Both are mapped to
     sigma_min with the EMA network and compared. Gradients flow through the student jump AND through the EMA
     network's map of it (its parameters are frozen, its input is not): the public Consistency Policy code ran
     this whole computation under no_grad until July 2024, which silently made the CTM term a no-op.
     """
-    t, u, s = schedule.sample_ctm_triplet(x0.shape[0], device=x0.device)
+    t, u, s = schedule.sample_ctm_triplet(x0.shape[0], jump, device=x0.device)
     s_min = torch.full_like(s, schedule.sigma_min)
     x_t = x0 + t.reshape(-1, 1, 1) * torch.randn_like(x0)
 
     x_s_student = ctm_transition(x_t, student(x_t, t, s), t, s)
     prediction = ctm_transition(x_s_student, target(x_s_student, s, s_min), s, s_min)
     with torch.no_grad():
-        x_u = heun_step(teacher, x_t, t, u)
+        x_u = heun_solve(teacher, x_t, t, u, teacher_steps, schedule.rho)
         x_s_target = ctm_transition(x_u, target(x_u, u, s), u, s)
         reference = ctm_transition(x_s_target, target(x_s_target, s, s_min), s, s_min)
     return pseudo_huber(prediction - reference, huber_c)

@@ -186,7 +186,10 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             def teacher(x, sigma):
                 return self.teacher(x, sigma, sigma, obs_k, cond_k)
 
-            terms["ctm_loss"] = ctm_loss(g, target, teacher, x0_k, self.schedule, self.huber_c).reshape(b, k).mean(1)
+            terms["ctm_loss"] = ctm_loss(
+                g, target, teacher, x0_k, self.schedule, self.huber_c, self.config.ctm_jump,
+                self.config.ctm_teacher_steps,
+            ).reshape(b, k).mean(1)  # fmt: skip
             generator_loss = generator_loss + self.config.ctm_weight * terms["ctm_loss"]
         if quality is not None and self.config.contrastive.quality_weighted_loss:
             generator_loss = generator_loss * quality.clamp_min(self.config.contrastive.min_sample_weight)
