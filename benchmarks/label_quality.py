@@ -77,7 +77,11 @@ def timings(episodes, tmp: Path) -> list[dict]:
         result = annotate_dataset(f"bench/pusht_x{scale}", src, f"bench/pusht_x{scale}_ann", tmp / f"ann_x{scale}")
         seconds = time.perf_counter() - start
         rows.append(
-            {"episodes": len(result.episodes), "frames": int(sum(len(e.states) for e in episodes) * scale), "seconds": seconds}
+            {
+                "episodes": len(result.episodes),
+                "frames": int(sum(len(e.states) for e in episodes) * scale),
+                "seconds": seconds,
+            }
         )
         print(rows[-1])
     return rows

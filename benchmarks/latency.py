@@ -162,11 +162,14 @@ def markdown(results: dict, args) -> str:
 def plot(results: dict, path: Path) -> None:
     """Left: every variant (log scale). Right: ms per chunk against the number of decoding candidates."""
     fig, axes = plt.subplots(len(results), 2, figsize=(14, 4.5 * len(results)), squeeze=False)
-    for (bars, curve), (size, result) in zip(axes, results.items(), strict=True):
+    for (bars, curve), result in zip(axes, results.values(), strict=True):
         rows, unet = result["rows"], list(result["unet"]["down_dims"])
         names = list(rows)
         medians = [rows[n]["median"] for n in names]
-        errors = [[rows[n]["median"] - rows[n]["p10"] for n in names], [rows[n]["p90"] - rows[n]["median"] for n in names]]
+        errors = [
+            [rows[n]["median"] - rows[n]["p10"] for n in names],
+            [rows[n]["p90"] - rows[n]["median"] for n in names],
+        ]
         colors = ["tab:gray" if n.startswith("diffusion") else "tab:blue" for n in names]
         bars.barh(names, medians, xerr=errors, color=colors, capsize=3)
         bars.set_xscale("log")
@@ -179,7 +182,9 @@ def plot(results: dict, path: Path) -> None:
         measured = [one, *(rows[decoded_name(n)]["median"] for n in CANDIDATES)]
         per_candidate = result["roofline"]["least_extra_ms_n16"] / 15
         curve.plot(counts, measured, "o-", label="measured (critic decoding)")
-        curve.plot(counts, [one + (n - 1) * per_candidate for n in counts], "--", label="roofline: N=1 + FLOPs at GEMM speed")
+        curve.plot(
+            counts, [one + (n - 1) * per_candidate for n in counts], "--", label="roofline: N=1 + FLOPs at GEMM speed"
+        )
         curve.axhline(2 * one, color="tab:red", linestyle=":", label="2 x N=1 (target at N=16)")
         curve.set_xscale("log", base=2)
         curve.set_xticks(counts, [str(n) for n in counts])

@@ -40,9 +40,15 @@ def variants(size: str) -> dict:
     """Name -> (policy, noise levels per sample, U-Net passes per noise level)."""
     table = {}
     for stage, k in (("teacher", 4), ("teacher", 1), ("distill", 4)):
-        table[f"cc {stage}, k={k}"] = (contrastive_policy(size, stage=stage, noise_samples_per_item=k), k, PASSES[stage])
+        table[f"cc {stage}, k={k}"] = (
+            contrastive_policy(size, stage=stage, noise_samples_per_item=k),
+            k,
+            PASSES[stage],
+        )
     table["cc teacher, k=4, binary critic"] = (
-        contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary")), 4, PASSES["teacher"]
+        contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary")),
+        4,
+        PASSES["teacher"],
     )
     table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)")
     return table
@@ -87,7 +93,9 @@ def markdown(results: dict, args) -> str:
     ]
     for size, result in results.items():
         unet = result["unet"]
-        parts.append(f"\n## U-Net {list(unet['down_dims'])}, embed {unet['diffusion_step_embed_dim']} ({size} profile)\n\n")
+        parts.append(
+            f"\n## U-Net {list(unet['down_dims'])}, embed {unet['diffusion_step_embed_dim']} ({size} profile)\n\n"
+        )
         parts.append(markdown_table(
             ["variant", "k", "U-Net passes per noise level", "median step s", "p10 s", "p90 s", "samples/s",
              "noised samples/s", "samples/s vs diffusion", "steps"],

@@ -1,16 +1,17 @@
 #!/usr/bin/env bash
 # The whole pipeline on the real Push-T demonstrations, through the installed console scripts:
-#   import (zarr -> LeRobotDataset) -> annotate (consensus labels) -> lerobot-train teacher -> [lerobot-train
-#   distill (one-step student), when DISTILL_STEPS > 0] -> lerobot-eval with contrastive decoding -> print.
+#   import (zarr -> LeRobotDataset) -> annotate (consensus labels) -> lerobot-train teacher -> lerobot-train
+#   distill (one-step student) -> lerobot-eval of the student with contrastive decoding -> print.
 # The budget is the measured CPU recipe of configs/README.md: 1000 teacher steps of a light U-Net with 4 noise
-# levels per loaded sample, the teacher evaluated with 4 Heun steps (a short CPU distillation does not pay yet).
+# levels per loaded sample, then 200 CTM steps with one noise level (benchmarks/results/distillation.md).
+# DISTILL_STEPS=0 evaluates the teacher instead (4 Heun steps, 8 network passes per chunk).
 # Finished stages are skipped on a rerun. Override any of the variables below from the environment.
 set -euo pipefail
 ZARR="${ZARR:-../shared/data/pusht/pusht_cchi_v7_replay.zarr}"
 OUT="${OUT:-outputs/pusht_end_to_end}"
 MODE="${MODE:-binary}"                 # off | infonce | binary | continuous
 TEACHER_STEPS="${TEACHER_STEPS:-1000}"
-DISTILL_STEPS="${DISTILL_STEPS:-0}"
+DISTILL_STEPS="${DISTILL_STEPS:-200}"
 EVAL_EPISODES="${EVAL_EPISODES:-50}"
 CANDIDATES="${CANDIDATES:-16}"
 export HF_HUB_OFFLINE=1
@@ -21,21 +22,21 @@ mkdir -p "$OUT"
 [ -d "$OUT/data/pusht_annotated" ] || lerobot-contrastive-annotate --repo_id=local/pusht --root="$OUT/data/pusht" \
   --new_repo_id=local/pusht_annotated --new_root="$OUT/data/pusht_annotated"
 
-train() {  # stage output_dir steps [extra flags]
-  local stage=$1 dir=$2 steps=$3; shift 3
+train() {  # stage output_dir steps noise_levels_per_sample warmup_steps [extra flags]
+  local stage=$1 dir=$2 steps=$3 noise=$4 warmup=$5; shift 5
   [ -f "$dir/checkpoints/last/pretrained_model/model.safetensors" ] && return
   rm -rf "$dir"
   lerobot-train --policy.type=contrastive_consistency --policy.stage="$stage" --policy.contrastive.mode="$MODE" \
     --dataset.repo_id=local/pusht_annotated --dataset.root="$OUT/data/pusht_annotated" \
     --policy.device=cpu --policy.push_to_hub=false --num_workers=1 --batch_size=64 --steps="$steps" \
     --save_freq="$steps" --log_freq=100 --wandb.enable=false --output_dir="$dir" \
-    --policy.down_dims='[32,64,128]' --policy.noise_samples_per_item=4 --policy.scheduler_warmup_steps=100 \
+    --policy.down_dims='[32,64,128]' --policy.noise_samples_per_item="$noise" --policy.scheduler_warmup_steps="$warmup" \
     --policy.teacher_inference_steps=4 "$@"
 }
-train teacher "$OUT/teacher" "$TEACHER_STEPS"
+train teacher "$OUT/teacher" "$TEACHER_STEPS" 4 100
 model="$OUT/teacher/checkpoints/last/pretrained_model"
 if [ "$DISTILL_STEPS" -gt 0 ]; then
-  train distill "$OUT/distill" "$DISTILL_STEPS" --policy.teacher_path="$model"
+  train distill "$OUT/distill" "$DISTILL_STEPS" 1 20 --policy.teacher_path="$model"
   model="$OUT/distill/checkpoints/last/pretrained_model"
 fi
 

@@ -28,7 +28,12 @@ def make_config(mode: str = "off", num_candidates: int = 1, score: str = "critic
     """A small CPU config (tiny U-Net) so each test runs in well under a second."""
     inputs, outputs = features()
     contrastive = ContrastiveConfig(mode=mode, critic_hidden_dims=(32,), **kwargs.pop("contrastive", {}))
-    kwargs = {"down_dims": (16, 32), "diffusion_step_embed_dim": 16, "n_groups": 4, "noise_samples_per_item": 2} | kwargs
+    kwargs = {
+        "down_dims": (16, 32),
+        "diffusion_step_embed_dim": 16,
+        "n_groups": 4,
+        "noise_samples_per_item": 2,
+    } | kwargs
     return ContrastiveConsistencyConfig(
         input_features=inputs, output_features=outputs, device="cpu", contrastive=contrastive,
         decoding=DecodingConfig(num_candidates=num_candidates, score=score), **kwargs,

@@ -29,9 +29,17 @@ def small_dataset(pusht_zarr, tmp_path_factory) -> Path:
 def test_cli_end_to_end(small_dataset, tmp_path):
     out = tmp_path / "annotated"
     proc = subprocess.run(
-        [str(CLI), "--repo_id=test/pusht6", f"--root={small_dataset}", "--new_repo_id=test/pusht6_ann",
-         f"--new_root={out}", "--k=1.0"],
-        capture_output=True, text=True, timeout=120,
+        [
+            str(CLI),
+            "--repo_id=test/pusht6",
+            f"--root={small_dataset}",
+            "--new_repo_id=test/pusht6_ann",
+            f"--new_root={out}",
+            "--k=1.0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     table = pd.read_parquet(out / "meta/quality/episodes.parquet")
@@ -77,8 +85,13 @@ def test_push_to_hub_uploads_a_loadable_dataset(small_dataset, tmp_path, monkeyp
 
     uploaded = tmp_path / "uploaded"
     monkeypatch.setattr(HfApi, "create_repo", lambda self, **kw: None)  # network call before the upload
-    monkeypatch.setattr(HfApi, "upload_folder", lambda self, folder_path, ignore_patterns, **kw:
-                        shutil.copytree(folder_path, uploaded, ignore=shutil.ignore_patterns(*ignore_patterns)))
+    monkeypatch.setattr(
+        HfApi,
+        "upload_folder",
+        lambda self, folder_path, ignore_patterns, **kw: shutil.copytree(
+            folder_path, uploaded, ignore=shutil.ignore_patterns(*ignore_patterns)
+        ),
+    )
     annotate_dataset("test/pusht6", small_dataset, "user/pusht6_ann", tmp_path / "out", push_to_hub=True)
     ds = LeRobotDataset("user/pusht6_ann", root=uploaded)
     assert "quality.label" in ds.meta.features and (uploaded / "README.md").exists()
@@ -91,8 +104,11 @@ def test_corrupt_then_annotate_catches_ruined_episode(pusht_zarr):
     assert flags.all()
     episodes[3] = ruined[0]
     states = np.concatenate([ep.states for ep in episodes]).astype(np.float64)
-    frames = {"episode_index": np.repeat(np.arange(12), [len(ep.states) for ep in episodes]),
-              "simulator.state": states, "observation.state": states[:, :2]}
+    frames = {
+        "episode_index": np.repeat(np.arange(12), [len(ep.states) for ep in episodes]),
+        "simulator.state": states,
+        "observation.state": states[:, :2],
+    }
     table, _ = annotate_frames(frames)
     assert table["score"].idxmin() == 3
     assert table["label"].tolist() == [1, 1, 1, 0] + [1] * 8

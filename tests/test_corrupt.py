@@ -26,7 +26,7 @@ def episodes():
 def test_corruption_is_resimulated_and_physically_consistent(episodes, kind):
     new, corrupted = corrupt_episodes(episodes, p=1.0, seed=0, kind=kind)
     assert corrupted.all()
-    for old, ep in zip(episodes, new):
+    for old, ep in zip(episodes, new, strict=False):
         np.testing.assert_array_equal(ep.states[0], old.states[0])
         assert np.abs(ep.actions - old.actions).mean() > 5.0  # the noise is there (px)
         np.testing.assert_allclose(replay(ep.states[0], ep.actions), ep.states, atol=1e-3)
@@ -34,7 +34,7 @@ def test_corruption_is_resimulated_and_physically_consistent(episodes, kind):
 
 def test_noise_is_temporally_correlated(episodes):
     new, _ = corrupt_episodes(episodes, p=1.0, seed=0, kind="ou")
-    noise = np.concatenate([(n.actions - o.actions)[:, 0] for n, o in zip(new, episodes)])
+    noise = np.concatenate([(n.actions - o.actions)[:, 0] for n, o in zip(new, episodes, strict=False)])
     lag1 = np.corrcoef(noise[:-1], noise[1:])[0, 1]
     assert lag1 > 0.6
 
@@ -44,11 +44,11 @@ def test_same_seed_same_corruption_and_p_extremes(episodes):
     b, cb = corrupt_episodes(episodes, p=0.5, seed=7)
     c, _ = corrupt_episodes(episodes, p=1.0, seed=8)
     np.testing.assert_array_equal(ca, cb)
-    assert all(np.array_equal(x.actions, y.actions) for x, y in zip(a, b))
+    assert all(np.array_equal(x.actions, y.actions) for x, y in zip(a, b, strict=False))
     d, _ = corrupt_episodes(episodes, p=1.0, seed=7)
-    assert not any(np.array_equal(x.actions, y.actions) for x, y in zip(c, d))
+    assert not any(np.array_equal(x.actions, y.actions) for x, y in zip(c, d, strict=False))
     clean, none = corrupt_episodes(episodes, p=0.0, seed=7)
-    assert not none.any() and all(x is y for x, y in zip(clean, episodes))
+    assert not none.any() and all(x is y for x, y in zip(clean, episodes, strict=False))
 
 
 @pytest.mark.parametrize("p", [-0.1, 1.5])
@@ -73,11 +73,24 @@ def run_cli(name, *args):
 @pytest.mark.slow
 def test_cli_import_then_corrupt_end_to_end(pusht_zarr, tmp_path):
     src, dst = tmp_path / "src", tmp_path / "dst"
-    run_cli("lerobot-contrastive-import", f"--zarr_path={pusht_zarr}", "--repo_id=local/src", f"--root={src}",
-            "--episodes=[0,1,2]")
+    run_cli(
+        "lerobot-contrastive-import",
+        f"--zarr_path={pusht_zarr}",
+        "--repo_id=local/src",
+        f"--root={src}",
+        "--episodes=[0,1,2]",
+    )
     assert LeRobotDataset("local/src", root=src).num_episodes == 3
-    run_cli("lerobot-contrastive-corrupt", "--repo_id=local/src", f"--root={src}", "--new_repo_id=local/dst",
-            f"--new_root={dst}", "--p=1.0", "--seed=0", "--kind=bias")
+    run_cli(
+        "lerobot-contrastive-corrupt",
+        "--repo_id=local/src",
+        f"--root={src}",
+        "--new_repo_id=local/dst",
+        f"--new_root={dst}",
+        "--p=1.0",
+        "--seed=0",
+        "--kind=bias",
+    )
     ds = LeRobotDataset("local/dst", root=dst)
     assert ds.num_episodes == 3 and bool(ds[0]["quality.corrupted"])
     report = json.loads((dst / "meta" / "corruption.json").read_text())

@@ -36,7 +36,7 @@ def _grid_index(schedule: KarrasSchedule, sigmas: torch.Tensor) -> torch.Tensor:
 
 
 def test_ctm_triplets_are_ordered_on_the_grid(schedule):
-    t, u, s = (_grid_index(schedule, v) for v in schedule.sample_ctm_triplet(5000))
+    t, u, s = (_grid_index(schedule, v) for v in schedule.sample_ctm_triplet(5000, "neighbour"))
     assert bool((t < u).all()) and bool((u <= s).all())  # indices grow as sigma falls: t > u >= s
     assert torch.equal(u, t + 1)  # neighbour: one teacher step
     assert s.max().item() == len(schedule.sigmas) - 1  # s reaches sigma_min

@@ -37,7 +37,9 @@ def test_continuous_loss_weights_both_terms_by_the_score():
     push = [-v for v in _log_softmax_diag([[-v for v in row] for row in LOGITS])]
     q = [0.25, 0.5, 0.9]
     got = quality_contrastive_loss(torch.tensor(LOGITS), torch.tensor(q))
-    assert got.tolist() == pytest.approx([qi * a + (1 - qi) * b for qi, a, b in zip(q, pull, push)], rel=1e-6)
+    assert got.tolist() == pytest.approx(
+        [qi * a + (1 - qi) * b for qi, a, b in zip(q, pull, push, strict=False)], rel=1e-6
+    )
 
 
 def test_binary_loss_is_lower_when_f_is_high_on_good_and_low_on_bad():
@@ -78,7 +80,7 @@ def test_ctm_term_changes_the_student_weights():
         lambda x, t, s: policy.generator(x, t, s, obs, cond),
         lambda x, t, s: policy.ema(x, t, s, obs, cond),
         lambda x, sigma: policy.teacher(x, sigma, sigma, obs, cond),
-        x0, policy.schedule, policy.huber_c,
+        x0, policy.schedule, policy.huber_c, "uniform", 2,
     ).mean()  # fmt: skip
     loss.backward()
     grads = [p.grad for p in policy.generator.parameters() if p.grad is not None]
@@ -88,7 +90,7 @@ def test_ctm_term_changes_the_student_weights():
 
     before = [p.detach().clone() for p in policy.generator.parameters()]
     torch.optim.SGD(policy.generator.parameters(), lr=1e-2).step()
-    assert any(not torch.equal(b, p) for b, p in zip(before, policy.generator.parameters()))
+    assert any(not torch.equal(b, p) for b, p in zip(before, policy.generator.parameters(), strict=False))
 
 
 @pytest.mark.parametrize(("jump", "steps"), [("neighbour", 1), ("uniform", 3)])

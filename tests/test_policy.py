@@ -69,7 +69,7 @@ def test_ema_follows_the_generator_after_update():
             p.add_(1.0)
     before = [p.clone() for p in policy.ema.parameters()]
     policy.update()
-    moved = [not torch.equal(b, p) for b, p in zip(before, policy.ema.parameters())]
+    moved = [not torch.equal(b, p) for b, p in zip(before, policy.ema.parameters(), strict=False)]
     assert all(moved) and policy.ema_updates.item() == 1
     assert not any(p.requires_grad for p in policy.ema.parameters())
     assert all(p.requires_grad for p in policy.get_optim_params())
@@ -96,9 +96,9 @@ def test_distill_loads_teacher_and_warm_starts_the_student(tmp_path):
     teacher.save_pretrained(tmp_path)
     student = ContrastiveConsistencyPolicy(make_config(stage="distill", mode="binary", teacher_path=str(tmp_path)))
     for name in ("teacher", "generator", "ema"):
-        for a, b in zip(getattr(student, name).state_dict().values(), teacher.ema.state_dict().values()):
+        for a, b in zip(getattr(student, name).state_dict().values(), teacher.ema.state_dict().values(), strict=False):
             assert torch.equal(a, b)
-    for a, b in zip(student.critic.state_dict().values(), teacher.critic.state_dict().values()):
+    for a, b in zip(student.critic.state_dict().values(), teacher.critic.state_dict().values(), strict=False):
         assert torch.equal(a, b)
 
 

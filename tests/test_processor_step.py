@@ -23,7 +23,9 @@ def _pipeline(step):
 
 def test_registered_and_looks_up_by_index():
     assert ProcessorStepRegistry.get("consensus_annotation") is ConsensusAnnotationStep
-    out = _pipeline(ConsensusAnnotationStep(table=TABLE))({"action": torch.zeros(3, 2), "index": torch.tensor([13, 10, 12])})
+    out = _pipeline(ConsensusAnnotationStep(table=TABLE))(
+        {"action": torch.zeros(3, 2), "index": torch.tensor([13, 10, 12])}
+    )
     assert out["quality.label"].tolist() == [0.0, 0.0, 1.0]
     assert out["quality.score"].tolist() == pytest.approx([0.2, 0.1, 0.9])
     assert out["quality.strength"].dtype == torch.float32 and out["quality.strength"].shape == (3,)
@@ -45,8 +47,10 @@ def test_survives_save_and_load(tmp_path):
     _pipeline(ConsensusAnnotationStep(table=TABLE)).save_pretrained(tmp_path)
     assert list(tmp_path.glob("*consensus_annotation.safetensors"))
     loaded = DataProcessorPipeline.from_pretrained(
-        tmp_path, config_filename="dataprocessorpipeline.json",
-        to_transition=batch_to_transition, to_output=transition_to_batch,
+        tmp_path,
+        config_filename="dataprocessorpipeline.json",
+        to_transition=batch_to_transition,
+        to_output=transition_to_batch,
     )
     out = loaded({"action": torch.zeros(2, 2), "index": torch.tensor([11, 12])})
     assert out["quality.score"].tolist() == pytest.approx([0.8, 0.9])
@@ -55,8 +59,14 @@ def test_survives_save_and_load(tmp_path):
 def test_from_dataset_root_reads_quality_columns(tmp_path):
     data = tmp_path / "data" / "chunk-000"
     data.mkdir(parents=True)
-    pd.DataFrame({"index": [0, 1, 2], "quality.label": [1.0, 0.0, 1.0], "quality.score": [0.5, 0.0, 1.0],
-                  "quality.strength": [0.9, 0.2, 0.8]}).to_parquet(data / "file-000.parquet")
+    pd.DataFrame(
+        {
+            "index": [0, 1, 2],
+            "quality.label": [1.0, 0.0, 1.0],
+            "quality.score": [0.5, 0.0, 1.0],
+            "quality.strength": [0.9, 0.2, 0.8],
+        }
+    ).to_parquet(data / "file-000.parquet")
     step = ConsensusAnnotationStep.from_dataset_root(tmp_path)
     assert step.has_labels()
     out = _pipeline(step)({"action": torch.zeros(1, 2), "index": torch.tensor([1])})

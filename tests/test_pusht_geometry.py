@@ -29,7 +29,7 @@ def test_keypoints_and_coverage_match_gym_pusht_env():
     poses = random_poses(20)
     kp = P.block_keypoints(poses)
     assert kp.shape == (20, 8, 2)
-    for pose, k, cov in zip(poses, kp, P.goal_coverage(poses)):
+    for pose, k, cov in zip(poses, kp, P.goal_coverage(poses), strict=False):
         P.set_state_exact(env, np.r_[100.0, 100.0, pose])
         np.testing.assert_allclose(k, env.get_keypoints(env._block_shapes), atol=1e-9)
         assert cov == pytest.approx(env._get_coverage(), abs=1e-12)

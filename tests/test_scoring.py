@@ -31,8 +31,10 @@ def test_last_and_best_frame_and_keypoint_source_agree():
     best = score_episodes(frames, frame="best")
     assert last.score[0] < 1.9 and best.score[0] == pytest.approx(2.0, abs=1e-6)
     assert best.score[1] == pytest.approx(last.score[1])
-    kp = {"episode_index": frames["episode_index"],
-          "observation.environment_state": block_keypoints(frames["simulator.state"][:, 2:]).reshape(-1, 16)}
+    kp = {
+        "episode_index": frames["episode_index"],
+        "observation.environment_state": block_keypoints(frames["simulator.state"][:, 2:]).reshape(-1, 16),
+    }
     from_kp = score_episodes(kp)
     assert from_kp.source == "observation.environment_state"
     np.testing.assert_allclose(from_kp.score, last.score, atol=1e-6)

@@ -27,7 +27,7 @@ def test_simulated_episodes_are_deterministic_and_shaped(sim_episodes):
     again = simulate_episodes(2, 30, seed=0)
     other = simulate_episodes(2, 30, seed=1)
     assert sim_episodes[0].states.shape == (30, 5) and sim_episodes[0].actions.shape == (30, 2)
-    assert all(np.array_equal(a.states, b.states) for a, b in zip(sim_episodes, again))
+    assert all(np.array_equal(a.states, b.states) for a, b in zip(sim_episodes, again, strict=False))
     assert not np.array_equal(sim_episodes[0].states, other[0].states)
     assert np.abs(np.diff(sim_episodes[0].states[:, :2], axis=0)).max() > 1.0  # the pusher moves
 
@@ -63,7 +63,7 @@ def test_refuses_existing_root(tmp_path, sim_episodes):
 
 def test_failed_write_leaves_nothing(tmp_path, sim_episodes):
     bad = [np.zeros(3)] * len(sim_episodes)  # wrong length: frame lookup fails mid-write
-    with pytest.raises(Exception):
+    with pytest.raises(IndexError):
         write_pusht_dataset(sim_episodes, "local/sim", tmp_path / "ds", extra_frame_features={"q": bad})
     assert list(tmp_path.iterdir()) == []
 

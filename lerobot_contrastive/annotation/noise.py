@@ -33,9 +33,7 @@ def ou_noise(n_steps: int, rng: np.random.Generator, sigma: float = 20.0, theta:
     return out
 
 
-def held_bias_noise(
-    n_steps: int, rng: np.random.Generator, magnitude: float = 25.0, duration: int = 10
-) -> np.ndarray:
+def held_bias_noise(n_steps: int, rng: np.random.Generator, magnitude: float = 25.0, duration: int = 10) -> np.ndarray:
     """(n_steps, 2) piecewise-constant noise (px): a random direction of length `magnitude` held `duration` steps."""
     n_blocks = -(-n_steps // duration)
     angle = rng.uniform(0.0, 2 * np.pi, n_blocks)
@@ -69,7 +67,7 @@ def corrupt_episodes(
     corrupted = rng.random(len(episodes)) < p
     env = make_env()
     out = []
-    for ep, bad in zip(episodes, corrupted):
+    for ep, bad in zip(episodes, corrupted, strict=False):
         if not bad:
             out.append(ep)
             continue

@@ -101,9 +101,7 @@ class ConsensusAnnotationStep(ProcessorStep):
         if index.numel() > 1 and bool((index[1:] == index[:-1]).any()):
             raise ValueError("consensus_annotation: duplicate frame indices in the quality table")
         self._index = index
-        self._values = {
-            k: torch.as_tensor(state[k]).to("cpu", torch.float32).reshape(-1)[order] for k in QUALITY_KEYS
-        }
+        self._values = {k: torch.as_tensor(state[k]).to("cpu", torch.float32).reshape(-1)[order] for k in QUALITY_KEYS}
         self.table = {"index": self._index} | self._values
 
     def transform_features(

@@ -41,7 +41,11 @@ class AnnotateConfig:
     length: int = DEFAULT_LENGTH
 
     def __post_init__(self) -> None:
-        for name, value, allowed in (("mode", self.mode, MODES), ("rule", self.rule, RULES), ("frame", self.frame, FRAMES)):
+        for name, value, allowed in (
+            ("mode", self.mode, MODES),
+            ("rule", self.rule, RULES),
+            ("frame", self.frame, FRAMES),
+        ):
             if value not in allowed:
                 raise ValueError(f"--{name} must be one of {allowed}, got {value!r}")
         if not self.k > 0:

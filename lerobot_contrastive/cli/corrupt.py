@@ -9,7 +9,6 @@ Example:
         --new_repo_id=local/pusht_noisy --new_root=outputs/pusht_noisy --p=0.3 --seed=0 --kind=ou
 """
 
-
 import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -70,7 +69,7 @@ def main(cfg: CorruptConfig) -> None:
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
         "episodes": [{"episode_index": i, "corrupted": bool(c)} for i, c in enumerate(corrupted)],
     }
-    flags = [np.full((len(ep.actions), 1), bool(c)) for ep, c in zip(new_eps, corrupted)]
+    flags = [np.full((len(ep.actions), 1), bool(c)) for ep, c in zip(new_eps, corrupted, strict=False)]
     new_root = cfg.new_root or default_root(cfg.new_repo_id)
     write_pusht_dataset(
         new_eps,

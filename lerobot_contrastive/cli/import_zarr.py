@@ -5,7 +5,6 @@ Example:
         --repo_id=local/pusht_keypoints --root=outputs/pusht_keypoints --episodes='[0,1,2]'
 """
 
-
 import logging
 import time
 from dataclasses import dataclass
@@ -46,7 +45,11 @@ def main(cfg: ImportZarrConfig) -> None:
     start = time.perf_counter()
     ds = import_zarr(cfg.zarr_path, cfg.repo_id, root, cfg.episodes, cfg.images, cfg.push_to_hub)
     logging.info(
-        "wrote %d episodes / %d frames to %s in %.1f s", ds.num_episodes, ds.num_frames, root, time.perf_counter() - start
+        "wrote %d episodes / %d frames to %s in %.1f s",
+        ds.num_episodes,
+        ds.num_frames,
+        root,
+        time.perf_counter() - start,
     )
 
 

@@ -188,7 +188,12 @@ def _add_episode(ds: LeRobotDataset, ep: Episode, extra: dict[str, np.ndarray], 
 
 
 def import_zarr(
-    zarr_path, repo_id: str, root, episodes: Sequence[int] | None = None, images: bool = False, push_to_hub: bool = False
+    zarr_path,
+    repo_id: str,
+    root,
+    episodes: Sequence[int] | None = None,
+    images: bool = False,
+    push_to_hub: bool = False,
 ) -> LeRobotDataset:
     """Read the zarr and write it as a LeRobotDataset at `root` (see `write_pusht_dataset`)."""
     eps = read_zarr_episodes(zarr_path, episodes=episodes, images=images)

@@ -97,10 +97,7 @@ def chunk_latency_ms(checkpoint: str, num_candidates: int, repeats: int = 20) ->
     policy.config.decoding.num_candidates = num_candidates
     policy.eval()
     cfg = policy.config
-    batch = {
-        key: torch.rand(1, cfg.n_obs_steps, *ft.shape)
-        for key, ft in cfg.input_features.items()
-    }
+    batch = {key: torch.rand(1, cfg.n_obs_steps, *ft.shape) for key, ft in cfg.input_features.items()}
     times = []
     for i in range(repeats + 3):
         start = time.perf_counter()
@@ -237,8 +234,11 @@ def bar_chart(summary: dict, path: Path) -> None:
     ax.set_xticks(range(len(rows)), names, fontsize=8)
     ax.set_ylabel("avg_max_reward (95 % CI)")
     ax.set_ylim(0, 1)
-    ax.set_title(f"Push-T, {summary['profile']} profile, {summary['eval_episodes']} episodes per bar "
-                 "(blue: setting b, demos + corrupted copies; green: setting a, clean demos)", fontsize=9)
+    ax.set_title(
+        f"Push-T, {summary['profile']} profile, {summary['eval_episodes']} episodes per bar "
+        "(blue: setting b, demos + corrupted copies; green: setting a, clean demos)",
+        fontsize=9,
+    )
     ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=110)

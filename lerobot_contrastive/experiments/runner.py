@@ -128,7 +128,9 @@ class GridRunner:
         marker = run_dir / "train.json"
         if marker.exists():
             for stage in ("teacher", "distill"):
-                self.pending[f"{stage}_steps"] = max(0, self.pending.get(f"{stage}_steps", 0) - self.profile.steps(stage))
+                self.pending[f"{stage}_steps"] = max(
+                    0, self.pending.get(f"{stage}_steps", 0) - self.profile.steps(stage)
+                )
             return json.loads(marker.read_text())
         ref = data[variant.dataset]
         episodes = ref.good_episodes if variant.good_only else None
@@ -187,7 +189,9 @@ class GridRunner:
                         "evals": n_evals}  # fmt: skip
         data = prepare_datasets(self.out / "data", self.run, self.zarr_path, self.simulate, self.data_seed)
         floor = results.random_floor(p.eval_episodes, EVAL_SEED, self.out / "random_floor.json")
-        print(f"[random policy] avg_max_reward {floor['avg_max_reward']:.3f} over {p.eval_episodes} episodes", flush=True)
+        print(
+            f"[random policy] avg_max_reward {floor['avg_max_reward']:.3f} over {p.eval_episodes} episodes", flush=True
+        )
         rows = self._run_variants(setting_b, data)
         best = best_mode or results.best_contrastive_mode(rows)
         rows += self._run_variants(tuple(v for v in setting_a(best) if only is None or v.name in only), data)

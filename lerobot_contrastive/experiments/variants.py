@@ -145,7 +145,11 @@ def eval_command(checkpoint: str, profile: Profile, num_candidates: int, output_
 
 def command_sheet(profile: Profile, data_dir: str = "outputs/pusht_comparison/data", out: str = "outputs/runs") -> str:
     """Markdown with the exact lerobot-train / lerobot-eval commands of every variant of a profile."""
-    good = "$(python -c \"import json;print(json.load(open('" + data_dir + "/mixed_annotated/meta/quality/good_episodes.json')))\" | tr -d ' ')"
+    good = (
+        "$(python -c \"import json;print(json.load(open('"
+        + data_dir
+        + "/mixed_annotated/meta/quality/good_episodes.json')))\" | tr -d ' ')"
+    )
     lines = [f"# `{profile.name}` profile: one flag set per baseline", "",
              "Datasets as made by `examples/run_pusht_comparison.py` (see `lerobot_contrastive/experiments/datasets.py`); "
              "the good-only baseline reads the annotator's good-episode list.", ""]  # fmt: skip

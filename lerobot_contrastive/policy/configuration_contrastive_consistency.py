@@ -140,12 +140,13 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
     # Distillation (CTM loss + DSM loss) and the EMA target network.
     ctm_weight: float = 1.0
     dsm_weight: float = 1.0
-    # CTM intermediate time u between the student's t and s: "neighbour" = the next grid bin below t (one
-    # teacher step, as Consistency Policy); "uniform" = anywhere on the grid in [s, t) (CTM paper), so the
-    # target is more of the teacher's own ODE solution and less of the EMA network's bootstrap.
-    ctm_jump: str = "neighbour"
+    # CTM intermediate time u between the student's t and s: "uniform" = anywhere on the grid in [s, t) (the CTM
+    # paper), so the target is mostly the teacher's own ODE solution; "neighbour" = the grid bin after t (one
+    # teacher step, as Consistency Policy), which bootstraps from the EMA network and learns far slower on a short
+    # budget (benchmarks/results/distillation.md).
+    ctm_jump: str = "uniform"
     # Heun steps of the teacher ODE solve t -> u in the CTM target (2 teacher passes each, no gradients).
-    ctm_teacher_steps: int = 1
+    ctm_teacher_steps: int = 2
     ema_decay: float = 0.999
 
     # Inference: student steps (1 = one network pass sigma_max -> sigma_min; more = chaining).

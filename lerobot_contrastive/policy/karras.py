@@ -64,7 +64,7 @@ class KarrasSchedule:
         sigma = (torch.randn(n, device=device) * p_std + p_mean).exp()
         return sigma.clamp(self.sigma_min, self.sigma_max)
 
-    def sample_ctm_triplet(self, n: int, jump: str = "neighbour", device=None) -> tuple[Tensor, Tensor, Tensor]:
+    def sample_ctm_triplet(self, n: int, jump: str, device=None) -> tuple[Tensor, Tensor, Tensor]:
         """CTM times t > u >= s on the grid; three (n,) tensors of sigmas. s is uniform on the grid below t.
 
         jump="neighbour": u is t's neighbour (one teacher step, Consistency Policy's choice);

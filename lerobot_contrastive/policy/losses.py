@@ -33,8 +33,8 @@ def ctm_loss(
     x0: Tensor,
     schedule: KarrasSchedule,
     huber_c: float,
-    jump: str = "neighbour",
-    teacher_steps: int = 1,
+    jump: str,
+    teacher_steps: int,
 ) -> Tensor:
     """Consistency trajectory matching (Kim et al. 2024; Consistency Policy's distillation). Returns (B,).
 

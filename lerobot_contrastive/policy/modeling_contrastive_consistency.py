@@ -58,9 +58,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             config.sigma_min, config.sigma_max, config.sigma_data, config.rho, config.num_bins
         )
         self.action_dim = config.action_feature.shape[0]
-        obs_dim = config.n_obs_steps * (
-            config.robot_state_feature.shape[0] + config.env_state_feature.shape[0]
-        )
+        obs_dim = config.n_obs_steps * (config.robot_state_feature.shape[0] + config.env_state_feature.shape[0])
         self.huber_c = config.huber_c or 0.00054 * (config.horizon * self.action_dim) ** 0.5
         self.generator = ConditionalDenoiser(config, obs_dim, self.schedule)
         self.critic = (
@@ -105,7 +103,9 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         except Exception as err:  # noqa: BLE001 - any failure here means "no loadable teacher"
             raise ValueError(f"No loadable teacher at `teacher_path={teacher_path}`: {err}") from err
         if not isinstance(teacher_cfg, ContrastiveConsistencyConfig) or teacher_cfg.stage != "teacher":
-            raise ValueError(f"`teacher_path={teacher_path}` is not a contrastive_consistency teacher-stage checkpoint.")
+            raise ValueError(
+                f"`teacher_path={teacher_path}` is not a contrastive_consistency teacher-stage checkpoint."
+            )
         mismatches = [
             f"{name}: teacher {getattr(teacher_cfg, name)} vs student {getattr(self.config, name)}"
             for name in _ARCHITECTURE_FIELDS
@@ -280,7 +280,10 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         expert = self._condition(torch.ones(b * n, device=obs.device), b * n, obs.device)
         amateur = self._condition(torch.zeros(b * n, device=obs.device), b * n, obs.device)
         denoised = self.ema(
-            x.repeat(2, 1, 1), sigma.repeat(2), sigma.repeat(2), obs.repeat_interleave(n, 0).repeat(2, 1),
+            x.repeat(2, 1, 1),
+            sigma.repeat(2),
+            sigma.repeat(2),
+            obs.repeat_interleave(n, 0).repeat(2, 1),
             torch.cat([expert, amateur]),
         )
         error = (denoised - flat.repeat(2, 1, 1)).flatten(1).pow(2).sum(1).reshape(2, b, n)
