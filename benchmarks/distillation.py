@@ -14,7 +14,6 @@ Run: ``.venv/bin/python benchmarks/distillation.py`` (``--distill_steps``, ``--o
 """
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -25,9 +24,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from lerobot_contrastive.experiments.results import episode_metrics, final_losses, paired_difference
+from lerobot_contrastive.experiments.datasets import DatasetRef
+from lerobot_contrastive.experiments.results import paired_difference
 from lerobot_contrastive.experiments.runner import GridRunner, shell_line
-from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, Variant, eval_command, train_command
+from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, Variant, distill_profile
 
 ZARR = Path(__file__).resolve().parents[2] / "shared" / "data" / "pusht" / "pusht_cchi_v7_replay.zarr"
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -54,52 +54,28 @@ def main() -> None:
     if not args.zarr_path.exists():
         parser.error(f"Push-T demonstrations not found at {args.zarr_path} (--zarr_path)")
     os.environ["HF_HUB_OFFLINE"] = "1"
-    # The students learn from the teacher's ODE, not from data: one noise level per sample, short warm-up.
     teacher_profile = PROFILES[args.profile]
-    profile = dataclasses.replace(
-        teacher_profile, distill_steps=args.distill_steps,
-        policy={**teacher_profile.policy, "noise_samples_per_item": "1", "scheduler_warmup_steps": "20"},
-    )  # fmt: skip
+    profile = distill_profile(teacher_profile, args.distill_steps)
     runner = GridRunner(profile, args.output_dir)
-    out = runner.out
-    data, repo_id = out / "data" / "pusht", "local/distill_pusht"
-    if not data.exists():
-        runner.run(["lerobot-contrastive-import", f"--zarr_path={args.zarr_path}", f"--repo_id={repo_id}",
-                    f"--root={data}"], "import")  # fmt: skip
+    data = DatasetRef("local/distill_pusht", runner.out / "data" / "pusht")
+    if not data.root.exists():
+        runner.run(["lerobot-contrastive-import", f"--zarr_path={args.zarr_path}", f"--repo_id={data.repo_id}",
+                    f"--root={data.root}"], "import")  # fmt: skip
 
-    def trained(name: str, cmd: list[str]) -> dict:
-        """Runs a lerobot-train command once; returns its checkpoint, wall time and final losses."""
-        marker = out / "runs" / name / "train.json"
-        if not marker.exists():
-            wall = runner.run(cmd, name, label=f"{name} train")
-            log = (out / "logs" / f"{name}.log").read_text()
-            info = {"checkpoint": str(out / "runs" / name / "checkpoints" / "last" / "pretrained_model"),
-                    "wall_s": wall, "final_losses": final_losses(log), "command": shell_line(cmd)}  # fmt: skip
-            marker.write_text(json.dumps(info, indent=2))
-        return json.loads(marker.read_text())
-
-    def evaluated(name: str, checkpoint: str, extra: list[str]) -> dict:
-        eval_dir = out / "evals" / name
-        cmd = eval_command(checkpoint, profile, 1, str(eval_dir)) + extra
-        if not (eval_dir / "eval_info.json").exists():
-            runner.run(cmd, f"{name}_eval", label=f"{name} eval")
-        return {**episode_metrics(eval_dir / "eval_info.json", EVAL_SEED), "eval_command": shell_line(cmd)}
-
-    teacher = trained("teacher", train_command(VANILLA, teacher_profile, repo_id, str(data),
-                                               str(out / "runs" / "teacher"), "teacher"))  # fmt: skip
+    teacher = runner.train_once("teacher", VANILLA, teacher_profile, data, "teacher")
     rows = []
     for k in TEACHER_HEUN_STEPS:
-        metrics = evaluated(f"teacher_heun{k}", teacher["checkpoint"], [f"--policy.teacher_inference_steps={k}"])
+        metrics = runner.evaluate_once(f"teacher_heun{k}", teacher["checkpoint"], 1,
+                                       [f"--policy.teacher_inference_steps={k}"])  # fmt: skip
         rows.append({"name": f"teacher, {k} Heun steps", "network_passes": 2 * k, **metrics,
                      "train_wall_s": teacher["wall_s"]})  # fmt: skip
     targets = [(jump, int(steps)) for jump, steps in (t.split(":") for t in args.targets)]
     for jump, steps in targets:
         name = student_name(jump, steps)
-        cmd = train_command(VANILLA, profile, repo_id, str(data), str(out / "runs" / name), "distill",
-                            teacher_path=teacher["checkpoint"])  # fmt: skip
-        student = trained(name, cmd + [f"--policy.ctm_jump={jump}", f"--policy.ctm_teacher_steps={steps}"])
+        flags = [f"--policy.ctm_jump={jump}", f"--policy.ctm_teacher_steps={steps}"]
+        student = runner.train_once(name, VANILLA, profile, data, "distill", teacher["checkpoint"], flags)
         rows.append({"name": name, "ctm_jump": jump, "ctm_teacher_steps": steps, "network_passes": 1,
-                     **evaluated(name, student["checkpoint"], []), "train_wall_s": student["wall_s"],
+                     **runner.evaluate_once(name, student["checkpoint"], 1), "train_wall_s": student["wall_s"],
                      "final_losses": student["final_losses"], "train_command": student["command"]})  # fmt: skip
     baseline = next(r for r in rows if r["name"] == student_name(*targets[0]))
     for row in rows:

@@ -130,3 +130,18 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "lerobot-train --policy" not in again.stdout and "$ " not in again.stdout
+
+    # The decoding-curve benchmark on this grid: distils its b_binary teacher and evaluates N = 1 and N = 4.
+    res = tmp_path / "curve_results"
+    curve = [sys.executable, str(REPO_ROOT / "benchmarks" / "decoding_curve.py"), f"--grid_dir={tmp_path}",
+             f"--output_dir={tmp_path / 'decoding'}", "--profile=micro", "--distill_steps=2", "--candidates", "1", "4",
+             f"--results_dir={res}"]  # fmt: skip
+    done = subprocess.run(curve, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    payload = json.loads((res / "decoding_curve.json").read_text())
+    assert [r["N"] for r in payload["rows"]] == [1, 4]
+    assert payload["rows"][0]["difference_vs_plain"] == 0 and payload["rows"][0]["latency_ratio"] == 1
+    assert all(r["n_episodes"] == 2 and r["chunk_ms"] > 0 for r in payload["rows"])
+    assert "--policy.decoding.num_candidates=4" in payload["rows"][1]["eval_command"]
+    assert "--policy.stage=distill" in payload["student"]["command"]
+    assert (res / "decoding_curve.png").read_bytes().startswith(b"\x89PNG")

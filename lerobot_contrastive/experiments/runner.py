@@ -121,6 +121,36 @@ class GridRunner:
         print(f"[{label}] {done}/{total}, {rate:.2f} s/it, eta {_fmt(eta)} (grid eta ~{_fmt(max(grid, eta))})",
               flush=True)  # fmt: skip
 
+    # ------------------------------------------------------------------------ single runs (benchmarks)
+    def train_once(self, name: str, variant: Variant, profile: Profile, dataset: DatasetRef, stage: str,
+                   teacher_path: str | None = None, extra: list[str] = ()) -> dict:  # fmt: skip
+        """One lerobot-train stage into runs/<name>, unless its marker exists: checkpoint, wall time, losses."""
+        run_dir = self.out / "runs" / name
+        marker = run_dir / "train.json"
+        if not marker.exists():
+            shutil.rmtree(run_dir, ignore_errors=True)  # an interrupted run restarts from scratch
+            cmd = train_command(variant, profile, dataset.repo_id, str(dataset.root), str(run_dir), stage,
+                                teacher_path=teacher_path) + list(extra)  # fmt: skip
+            wall = self.run(cmd, name, label=f"{name} train")
+            log = (self.out / "logs" / f"{name}.log").read_text()
+            info = {"checkpoint": str(run_dir / "checkpoints" / "last" / "pretrained_model"), "wall_s": wall,
+                    "final_losses": results.final_losses(log), "command": shell_line(cmd)}  # fmt: skip
+            marker.write_text(json.dumps(info, indent=2))
+        return json.loads(marker.read_text())
+
+    def evaluate_once(self, name: str, checkpoint: str, num_candidates: int, extra: list[str] = ()) -> dict:
+        """One lerobot-eval into evals/<name> on the grid's env seeds, unless done: per-episode metrics."""
+        eval_dir = self.out / "evals" / name
+        cmd = eval_command(checkpoint, self.profile, num_candidates, str(eval_dir)) + list(extra)
+        if not (eval_dir / "eval_info.json").exists():
+            shutil.rmtree(eval_dir, ignore_errors=True)
+            wall = self.run(cmd, f"{name}_eval", label=f"{name} eval")
+            (eval_dir / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
+        timing = eval_dir / "wall_s.json"
+        wall = json.loads(timing.read_text())["wall_s"] if timing.exists() else None  # None: evaluated elsewhere
+        metrics = results.episode_metrics(eval_dir / "eval_info.json", EVAL_SEED)
+        return {**metrics, "eval_wall_s": wall, "eval_command": shell_line(cmd)}
+
     # ------------------------------------------------------------------------------------- training
     def train(self, variant: Variant, data: dict[str, DatasetRef]) -> dict:
         """Trains a variant (teacher, then distill if the profile has distill steps) unless already trained."""

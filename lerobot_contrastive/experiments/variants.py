@@ -7,6 +7,7 @@ steps, not wall time, so results do not depend on the machine's load) and is eva
 
 from __future__ import annotations
 
+import dataclasses
 import shlex
 from dataclasses import dataclass, field
 
@@ -50,7 +51,9 @@ PROFILES = {
                 "contrastive.critic_hidden_dims": "[32]"},
     ),
     # 2-core CPU (configs/README.md has the measurements): a light U-Net, 4 noise levels per loaded sample, the
-    # EDM teacher evaluated directly with 4 Heun steps (a 200-step CTM distillation scored 0.16, the teacher 0.74).
+    # EDM teacher evaluated directly with 4 Heun steps. Chosen when a 200-step CTM distillation with the one-bin
+    # target scored 0.16 (teacher 0.74); the default CTM target now distils well (benchmarks/distillation.py),
+    # but the committed comparison results were made with this profile as it is.
     "cpu": Profile(
         "cpu", teacher_steps=600, distill_steps=0, batch_size=64, num_workers=1, eval_episodes=100,
         eval_batch_size=50,
@@ -67,6 +70,13 @@ PROFILES = {
                 "teacher_inference_steps": "10"},
     ),
 }  # fmt: skip
+
+
+def distill_profile(profile: Profile, steps: int) -> Profile:
+    """`profile` with a `steps`-step distillation: one noise level per sample (the student learns from the
+    teacher's ODE, not from more data) and a short warm-up. The measured CPU recipe of benchmarks/distillation.py."""
+    policy = {**profile.policy, "noise_samples_per_item": "1", "scheduler_warmup_steps": "20"}
+    return dataclasses.replace(profile, distill_steps=steps, policy=policy)
 
 
 @dataclass(frozen=True)
