@@ -19,7 +19,7 @@ STAGES = ("teacher", "distill")
 CTM_JUMPS = ("neighbour", "uniform")
 CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
 DECODING_SCORES = ("critic", "expert_amateur", "both")
-DEFAULT_NUM_CANDIDATES = 8
+DEFAULT_NUM_CANDIDATES = 4
 
 
 @dataclass
@@ -71,8 +71,9 @@ class DecodingConfig:
     candidate with the highest contrast score is executed.
     """
 
-    # N; 1 means plain sampling. None: 8 with a contrastive mode (the largest N whose batch-1 CPU latency stayed
-    # within 2x of N = 1 in benchmarks/latency.py at 1 thread), 1 with mode=off (no critic to decode with).
+    # N; 1 means plain sampling. None: 4 with a contrastive mode (the largest N within 2x the batch-1 CPU latency
+    # of N = 1 at 1 and 2 threads in benchmarks/latency.py, and no worse than 8 or 16 in
+    # benchmarks/decoding_curve.py), 1 with mode=off (no critic to decode with).
     num_candidates: int | None = None
     # Plausibility threshold in (0, 1]: keep candidates with density >= alpha * max density.
     alpha: float = 0.1
