@@ -31,25 +31,24 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import Con
 OUT = Path(__file__).resolve().parent / "results"
 BATCH_SIZE, QUICK_BATCH_SIZE = 64, 8
 DIFFUSION = "diffusion (DDPM)"
-# U-Net forward passes per noise level: teacher DSM 1 (with grad); distill DSM 1 + CTM student 1 + EMA map of
-# the student's jump 1 (with grad) + teacher Heun 2 + EMA target 2 (no grad); diffusion 1 (with grad).
-PASSES = {"teacher": "1 (1 with grad)", "distill": "7 (3 with grad)"}
+
+
+def unet_passes(policy) -> str:
+    """U-Net forward passes per noise level: teacher DSM 1 (with grad); distill DSM 1 + CTM student 1 + EMA map
+    of the student's jump 1 (with grad) + teacher Heun 2 per `ctm_teacher_steps` + EMA target 2 (no grad)."""
+    if policy.config.stage == "teacher":
+        return "1 (1 with grad)"
+    return f"{5 + 2 * policy.config.ctm_teacher_steps} (3 with grad)"
 
 
 def variants(size: str) -> dict:
     """Name -> (policy, noise levels per sample, U-Net passes per noise level)."""
     table = {}
     for stage, k in (("teacher", 4), ("teacher", 1), ("distill", 4)):
-        table[f"cc {stage}, k={k}"] = (
-            contrastive_policy(size, stage=stage, noise_samples_per_item=k),
-            k,
-            PASSES[stage],
-        )
-    table["cc teacher, k=4, binary critic"] = (
-        contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary")),
-        4,
-        PASSES["teacher"],
-    )
+        policy = contrastive_policy(size, stage=stage, noise_samples_per_item=k)
+        table[f"cc {stage}, k={k}"] = (policy, k, unet_passes(policy))
+    critic = contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary"))
+    table["cc teacher, k=4, binary critic"] = (critic, 4, unet_passes(critic))
     table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)")
     return table
 
