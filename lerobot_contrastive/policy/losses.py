@@ -40,8 +40,7 @@ def ctm_loss(
 
     With t > u >= s on the Karras grid (`jump`: see `KarrasSchedule.sample_ctm_triplet`): the student jumps
     G_theta(x_t, t, s); the target first solves the teacher ODE t -> u with `teacher_steps` Heun steps, then
-    jumps with the EMA network G_ema(x_u, u, s). Both are mapped to
-    sigma_min with the EMA network and compared. Gradients flow through the student jump AND through the EMA
+    jumps with the EMA network G_ema(x_u, u, s). Both are mapped to sigma_min with the EMA network and compared. Gradients flow through the student jump AND through the EMA
     network's map of it (its parameters are frozen, its input is not): the public Consistency Policy code ran
     this whole computation under no_grad until July 2024, which silently made the CTM term a no-op.
     """
