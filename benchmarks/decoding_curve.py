@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from lerobot_contrastive.experiments.datasets import DatasetRef
-from lerobot_contrastive.experiments.results import chunk_latency_ms, paired_difference
+from lerobot_contrastive.experiments.results import chunk_latency_ms, interval, paired_difference, reward_error_bars
 from lerobot_contrastive.experiments.runner import GridRunner, shell_line
 from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, SETTING_B, distill_profile
 
@@ -78,20 +78,15 @@ def write(payload: dict, profile, results_dir: Path) -> None:
         "|---|---|---|---|---|---|",
     ]  # fmt: skip
     for r in rows:
-        lo, hi = r["avg_max_reward_ci95"]
-        dlo, dhi = r["difference_ci95"]
-        lines.append(f"| {r['N']} | {r['avg_max_reward']:.3f} [{lo:.3f}, {hi:.3f}] | {r['pc_success']:.0f} % | "
-                     f"{r['difference_vs_plain']:+.3f} [{dlo:+.3f}, {dhi:+.3f}] | {r['chunk_ms']:.1f} | "
+        lines.append(f"| {r['N']} | {interval(r['avg_max_reward'], r['avg_max_reward_ci95'])} | {r['pc_success']:.0f} % | "
+                     f"{interval(r['difference_vs_plain'], r['difference_ci95'], signed=True)} | {r['chunk_ms']:.1f} | "
                      f"{r['latency_ratio']:.2f} |")  # fmt: skip
     (results_dir / "decoding_curve.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
     fig, (quality, cost) = plt.subplots(1, 2, figsize=(11, 4))
     counts = [r["N"] for r in rows]
-    means = [r["avg_max_reward"] for r in rows]
-    errors = [[m - r["avg_max_reward_ci95"][0] for m, r in zip(means, rows, strict=True)],
-              [r["avg_max_reward_ci95"][1] - m for m, r in zip(means, rows, strict=True)]]  # fmt: skip
-    quality.errorbar(counts, means, yerr=errors, marker="o", capsize=3)
+    quality.errorbar(counts, [r["avg_max_reward"] for r in rows], yerr=reward_error_bars(rows), marker="o", capsize=3)
     quality.set_ylabel("avg_max_reward (95 % CI)")
     cost.plot(counts, [r["chunk_ms"] for r in rows], "o-")
     cost.set_ylabel("ms per chunk, batch 1, 1 thread")

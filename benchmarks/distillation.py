@@ -25,7 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from lerobot_contrastive.experiments.datasets import DatasetRef
-from lerobot_contrastive.experiments.results import paired_difference
+from lerobot_contrastive.experiments.results import interval, paired_difference, reward_error_bars
 from lerobot_contrastive.experiments.runner import GridRunner, shell_line
 from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, Variant, distill_profile
 
@@ -103,21 +103,16 @@ def write(rows: list[dict], baseline_name: str, teacher_profile, profile, teache
         "| train wall s |", "|---|---|---|---|---|---|",
     ]  # fmt: skip
     for r in rows:
-        lo, hi = r["avg_max_reward_ci95"]
-        dlo, dhi = r["difference_ci95"]
-        lines.append(f"| {r['name']} | {r['network_passes']} | {r['avg_max_reward']:.3f} [{lo:.3f}, {hi:.3f}] | "
-                     f"{r['pc_success']:.0f} % | {r['difference_vs_baseline']:+.3f} [{dlo:+.3f}, {dhi:+.3f}] | "
+        lines.append(f"| {r['name']} | {r['network_passes']} | {interval(r['avg_max_reward'], r['avg_max_reward_ci95'])} | "
+                     f"{r['pc_success']:.0f} % | {interval(r['difference_vs_baseline'], r['difference_ci95'], signed=True)} | "
                      f"{r['train_wall_s']:.0f} |")  # fmt: skip
     (results_dir / "distillation.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
     fig, ax = plt.subplots(figsize=(8, 4))
     names = [r["name"] for r in rows]
-    means = [r["avg_max_reward"] for r in rows]
-    errors = [[m - r["avg_max_reward_ci95"][0] for m, r in zip(means, rows, strict=True)],
-              [r["avg_max_reward_ci95"][1] - m for m, r in zip(means, rows, strict=True)]]  # fmt: skip
     colors = ["tab:gray" if n.startswith("teacher") else "tab:blue" for n in names]
-    ax.barh(names, means, xerr=errors, color=colors, capsize=3)
+    ax.barh(names, [r["avg_max_reward"] for r in rows], xerr=reward_error_bars(rows), color=colors, capsize=3)
     ax.invert_yaxis()
     ax.set_xlabel("avg_max_reward (95 % CI), 100 gym-pusht episodes")
     ax.set_title(f"one-step students after {profile.distill_steps} CTM steps vs their teacher")

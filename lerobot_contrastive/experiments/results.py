@@ -152,8 +152,16 @@ def profile_dict(profile: Profile) -> dict:
     return asdict(profile)
 
 
-def _interval(value: float, ci: list[float], digits: int) -> str:
-    return f"{value:.{digits}f} [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+def interval(value: float, ci: list[float], digits: int = 3, signed: bool = False) -> str:
+    """`value [low, high]` with `digits` decimals; `signed` writes + on positive numbers (differences)."""
+    spec = f"{'+' if signed else ''}.{digits}f"
+    return f"{value:{spec}} [{ci[0]:{spec}}, {ci[1]:{spec}}]"
+
+
+def reward_error_bars(rows: list[dict]) -> list[list[float]]:
+    """Matplotlib error bars (below, above the mean) of each row's avg_max_reward 95 % interval."""
+    return [[r["avg_max_reward"] - r["avg_max_reward_ci95"][0] for r in rows],
+            [r["avg_max_reward_ci95"][1] - r["avg_max_reward"] for r in rows]]  # fmt: skip
 
 
 def _ratio(value: float | None) -> str:
@@ -174,7 +182,7 @@ def markdown(summary: dict) -> str:
         f"{summary['eval_episodes']} episodes with env seeds {summary['eval_seeds'][0]}..{summary['eval_seeds'][1]} "
         "for every row. Intervals: 95 % over episodes (Student t for avg_max_reward, Wilson for pc_success).",
         "",
-        f"Random-policy floor (same seeds): avg_max_reward {_interval(floor['avg_max_reward'], floor['avg_max_reward_ci95'], 3)}"
+        f"Random-policy floor (same seeds): avg_max_reward {interval(floor['avg_max_reward'], floor['avg_max_reward_ci95'], 3)}"
         f", pc_success {floor['pc_success']:.1f} %.",
     ]  # fmt: skip
     labels = summary.get("labels_vs_ground_truth")
@@ -201,8 +209,8 @@ def markdown(summary: dict) -> str:
                 for stage, terms in r["final_losses"].items()
             )
             lines.append(
-                f"| {r['label']} | {r['decoding_n']} | {_interval(r['avg_max_reward'], r['avg_max_reward_ci95'], 3)} | "
-                f"{_interval(r['pc_success'], r['pc_success_ci95'], 1)} | {losses} | {r['train_wall_s'] / 60:.1f} min | "
+                f"| {r['label']} | {r['decoding_n']} | {interval(r['avg_max_reward'], r['avg_max_reward_ci95'], 3)} | "
+                f"{interval(r['pc_success'], r['pc_success_ci95'], 1)} | {losses} | {r['train_wall_s'] / 60:.1f} min | "
                 f"{r['latency_ms_per_chunk']:.1f} ms | {r['episodes_trained']} |"
             )
     found = claims(summary["rows"])
@@ -212,7 +220,7 @@ def markdown(summary: dict) -> str:
         for c in found:
             beyond = c["ci95"][0] > 0 if "not worse" not in c["claim"] else c["ci95"][1] > 0
             verdict = "yes" if beyond else ("no: a is worse" if c["ci95"][1] < 0 else "no: within the interval")
-            lines.append(f"| {c['claim']} | {c['a']} | {c['b']} | {_interval(c['diff'], c['ci95'], 3)} | {verdict} |")
+            lines.append(f"| {c['claim']} | {c['a']} | {c['b']} | {interval(c['diff'], c['ci95'], 3)} | {verdict} |")
     return "\n".join(lines) + "\n"
 
 
@@ -225,11 +233,10 @@ def bar_chart(summary: dict, path: Path) -> None:
 
     rows = sorted(summary["rows"], key=lambda r: r["setting"] != "b")
     names = [f"{r['variant']}\nN={r['decoding_n']}" for r in rows]
-    means = np.array([r["avg_max_reward"] for r in rows])
-    ci = np.array([r["avg_max_reward_ci95"] for r in rows])
+    means = [r["avg_max_reward"] for r in rows]
     fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(rows)), 4.5))
     colors = ["tab:blue" if r["setting"] == "b" else "tab:green" for r in rows]
-    ax.bar(range(len(rows)), means, yerr=[means - ci[:, 0], ci[:, 1] - means], capsize=4, color=colors)
+    ax.bar(range(len(rows)), means, yerr=reward_error_bars(rows), capsize=4, color=colors)
     ax.axhline(summary["random_floor"]["avg_max_reward"], ls="--", color="gray", label="random policy")
     ax.set_xticks(range(len(rows)), names, fontsize=8)
     ax.set_ylabel("avg_max_reward (95 % CI)")

@@ -121,6 +121,29 @@ class GridRunner:
         print(f"[{label}] {done}/{total}, {rate:.2f} s/it, eta {_fmt(eta)} (grid eta ~{_fmt(max(grid, eta))})",
               flush=True)  # fmt: skip
 
+    # -------------------------------------------------------------------------------- shared steps
+    def _train_stage(self, cmd: list[str], stage_dir: Path, log_name: str, label: str) -> dict:
+        """Runs one lerobot-train command into `stage_dir` (cleared first): wall time, final losses, command."""
+        shutil.rmtree(stage_dir, ignore_errors=True)  # an interrupted stage restarts from scratch
+        wall = self.run(cmd, log_name, label=label)
+        log = (self.out / "logs" / f"{log_name}.log").read_text()
+        return {"wall_s": wall, "final_losses": results.final_losses(log), "command": shell_line(cmd)}
+
+    def _eval_once(self, cmd: list[str], eval_dir: Path, log_name: str, label: str) -> tuple[Path, float | None, bool]:
+        """Runs a lerobot-eval command into `eval_dir` unless its eval_info.json exists.
+
+        Returns the eval_info.json path, the run's wall time (None if it was evaluated without a timing file)
+        and whether it ran now.
+        """
+        info_path, timing = eval_dir / "eval_info.json", eval_dir / "wall_s.json"
+        ran = not info_path.exists()
+        if ran:
+            shutil.rmtree(eval_dir, ignore_errors=True)
+            seconds = self.run(cmd, log_name, label=label)
+            timing.write_text(json.dumps({"wall_s": seconds}))
+        wall = json.loads(timing.read_text())["wall_s"] if timing.exists() else None
+        return info_path, wall, ran
+
     # ------------------------------------------------------------------------ single runs (benchmarks)
     def train_once(self, name: str, variant: Variant, profile: Profile, dataset: DatasetRef, stage: str,
                    teacher_path: str | None = None, extra: list[str] = ()) -> dict:  # fmt: skip
@@ -128,13 +151,10 @@ class GridRunner:
         run_dir = self.out / "runs" / name
         marker = run_dir / "train.json"
         if not marker.exists():
-            shutil.rmtree(run_dir, ignore_errors=True)  # an interrupted run restarts from scratch
             cmd = train_command(variant, profile, dataset.repo_id, str(dataset.root), str(run_dir), stage,
                                 teacher_path=teacher_path) + list(extra)  # fmt: skip
-            wall = self.run(cmd, name, label=f"{name} train")
-            log = (self.out / "logs" / f"{name}.log").read_text()
-            info = {"checkpoint": str(run_dir / "checkpoints" / "last" / "pretrained_model"), "wall_s": wall,
-                    "final_losses": results.final_losses(log), "command": shell_line(cmd)}  # fmt: skip
+            info = self._train_stage(cmd, run_dir, name, f"{name} train")
+            info["checkpoint"] = str(run_dir / "checkpoints" / "last" / "pretrained_model")
             marker.write_text(json.dumps(info, indent=2))
         return json.loads(marker.read_text())
 
@@ -142,13 +162,8 @@ class GridRunner:
         """One lerobot-eval into evals/<name> on the grid's env seeds, unless done: per-episode metrics."""
         eval_dir = self.out / "evals" / name
         cmd = eval_command(checkpoint, self.profile, num_candidates, str(eval_dir)) + list(extra)
-        if not (eval_dir / "eval_info.json").exists():
-            shutil.rmtree(eval_dir, ignore_errors=True)
-            wall = self.run(cmd, f"{name}_eval", label=f"{name} eval")
-            (eval_dir / "wall_s.json").write_text(json.dumps({"wall_s": wall}))
-        timing = eval_dir / "wall_s.json"
-        wall = json.loads(timing.read_text())["wall_s"] if timing.exists() else None  # None: evaluated elsewhere
-        metrics = results.episode_metrics(eval_dir / "eval_info.json", EVAL_SEED)
+        info_path, wall, _ = self._eval_once(cmd, eval_dir, f"{name}_eval", f"{name} eval")
+        metrics = results.episode_metrics(info_path, EVAL_SEED)
         return {**metrics, "eval_wall_s": wall, "eval_command": shell_line(cmd)}
 
     # ------------------------------------------------------------------------------------- training
@@ -171,16 +186,13 @@ class GridRunner:
         info = {"variant": variant.name, "dataset": str(ref.root), "episodes": episodes, "stages": {}}
         for stage, teacher_path in stages:
             stage_dir = run_dir / stage
-            shutil.rmtree(stage_dir, ignore_errors=True)  # an interrupted stage restarts from scratch
             cmd = train_command(variant, self.profile, ref.repo_id, str(ref.root), str(stage_dir), stage,
                                 episodes, teacher_path)  # fmt: skip
-            wall = self.run(cmd, f"{variant.name}_{stage}", label=f"{variant.name} {stage}")
+            ran = self._train_stage(cmd, stage_dir, f"{variant.name}_{stage}", f"{variant.name} {stage}")
             steps = self.profile.steps(stage)
-            self.clock.step_s[stage] = wall / steps
+            self.clock.step_s[stage] = ran["wall_s"] / steps
             self.pending[f"{stage}_steps"] = max(0, self.pending.get(f"{stage}_steps", 0) - steps)
-            log = (self.out / "logs" / f"{variant.name}_{stage}.log").read_text()
-            info["stages"][stage] = {"steps": steps, "wall_s": wall, "final_losses": results.final_losses(log),
-                                     "command": shell_line(cmd)}  # fmt: skip
+            info["stages"][stage] = {"steps": steps, **ran}
         info["checkpoint"] = str(run_dir / stages[-1][0] / "checkpoints" / "last" / "pretrained_model")
         info["train_wall_s"] = sum(s["wall_s"] for s in info["stages"].values())
         marker.write_text(json.dumps(info, indent=2))
@@ -192,18 +204,12 @@ class GridRunner:
         eval_dir = self.out / "evals" / f"{variant.name}_N{n}"
         cmd = eval_command(checkpoint, self.profile, n, str(eval_dir))
         print(f"[{variant.name} N={n}] evaluate this checkpoint with:\n  {shell_line(cmd)}", flush=True)
-        info_path = eval_dir / "eval_info.json"
-        timing = eval_dir / "wall_s.json"
-        if info_path.exists():
-            self.pending["evals"] = max(0, self.pending.get("evals", 0) - 1)
-        else:
-            shutil.rmtree(eval_dir, ignore_errors=True)
-            wall = self.run(cmd, f"{variant.name}_N{n}_eval", label=f"{variant.name} eval N={n}")
-            timing.write_text(json.dumps({"wall_s": wall}))
+        info_path, wall, ran = self._eval_once(cmd, eval_dir, f"{variant.name}_N{n}_eval",
+                                               f"{variant.name} eval N={n}")  # fmt: skip
+        if ran:
             self.clock.eval_s = wall
-            self.pending["evals"] = max(0, self.pending.get("evals", 0) - 1)
-        return {"eval_info": str(info_path), "eval_wall_s": json.loads(timing.read_text())["wall_s"],
-                "eval_command": shell_line(cmd)}  # fmt: skip
+        self.pending["evals"] = max(0, self.pending.get("evals", 0) - 1)
+        return {"eval_info": str(info_path), "eval_wall_s": wall, "eval_command": shell_line(cmd)}
 
     # ------------------------------------------------------------------------------------------ grid
     def run_grid(self, best_mode: str | None = None, only: set[str] | None = None) -> dict:
