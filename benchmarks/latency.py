@@ -2,7 +2,7 @@
 
 Times `predict_action_chunk` on one normalised observation (pre/post-processors excluded for every policy)
 for: the contrastive_consistency student at 1 and 3 steps, its EDM teacher (Heun), contrastive decoding
-with N = 2, 4, 8, 16 candidates (score critic; expert_amateur and both at N = 16) against N = 1, and
+with N = 2, 4, 8, 16 candidates (score critic; the generator's own f and both at N = 16) against N = 1, and
 `lerobot.policies.diffusion` with 100 DDPM and 10 DDIM steps. All variants run in one process, interleaved
 round-robin in blocks, so background load hits them alike. Weights are random (latency does not depend on them).
 
@@ -42,7 +42,8 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import (  
 
 OUT = Path(__file__).resolve().parent / "results"
 # Critic and quality conditioning present in every contrastive variant, so N = 1 vs N = 16 differ only by decoding.
-BINARY = ContrastiveConfig(mode="binary")
+# Both contrasts trained, so that every decoding score can be timed on one policy.
+BINARY = ContrastiveConfig(mode="binary", contrast="both")
 ONE_STEP, DDPM, DDIM = "cc 1 step", "diffusion DDPM 100", "diffusion DDIM 10"
 CANDIDATES = (2, 4, 8, 16)
 
@@ -67,8 +68,8 @@ def variants(size: str) -> dict:
         "cc 3 steps": (policy(inference_steps=3), "3"),
         "cc teacher Heun 10": (policy(stage="teacher"), "20"),
         **{decoded_name(n): (policy(n), f"1 (batch {n}) + critic") for n in CANDIDATES},
-        decoded_name(16, "expert_amateur"): (policy(16, "expert_amateur"), "1 (batch 16) + 1 (batch 32)"),
-        decoded_name(16, "both"): (policy(16, "both"), "1 (batch 16) + 1 (batch 32) + critic"),
+        decoded_name(16, "generator"): (policy(16, "generator"), "1 (batch 16) + 2 (batch 16)"),
+        decoded_name(16, "both"): (policy(16, "both"), "1 (batch 16) + 2 (batch 16) + critic"),
         DDPM: (diffusion_policy(size, "DDPM", 100), "100"),
         DDIM: (diffusion_policy(size, "DDIM", 10), "10"),
     }

@@ -47,8 +47,16 @@ def variants(size: str) -> dict:
     for stage, k in (("teacher", 4), ("teacher", 1), ("distill", 4)):
         policy = contrastive_policy(size, stage=stage, noise_samples_per_item=k)
         table[f"cc {stage}, k={k}"] = (policy, k, unet_passes(policy))
-    critic = contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary"))
+    critic = contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary", contrast="critic"))
     table["cc teacher, k=4, binary critic"] = (critic, 4, unet_passes(critic))
+    # The generator's contrast adds, per loaded sample, 1 + generator_negatives passes with gradients and as many
+    # reference passes (no gradients), independently of k.
+    generator = contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary"))
+    table["cc teacher, k=4, binary generator contrast"] = (
+        generator,
+        4,
+        unet_passes(generator) + " + 4 per sample (2 with grad)",
+    )
     table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)")
     return table
 

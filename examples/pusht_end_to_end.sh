@@ -3,7 +3,8 @@
 #   import (zarr -> LeRobotDataset) -> annotate (consensus labels) -> lerobot-train teacher -> lerobot-train
 #   distill (one-step student) -> lerobot-eval of the student with contrastive decoding -> print.
 # The budget is the measured CPU recipe of configs/README.md: 1000 teacher steps of a light U-Net with 4 noise
-# levels per loaded sample, then 200 CTM steps with one noise level (benchmarks/results/distillation.md).
+# levels per loaded sample, then 1000 CTM steps with one noise level (a student distilled 200 steps kept only 61 %
+# of its teacher's score, benchmarks/results/distillation.md); the one-step student decodes N = 4 candidates.
 # DISTILL_STEPS=0 evaluates the teacher instead (4 Heun steps, 8 network passes per chunk).
 # Finished stages are skipped on a rerun. Override any of the variables below from the environment.
 set -euo pipefail
@@ -11,9 +12,9 @@ ZARR="${ZARR:-../shared/data/pusht/pusht_cchi_v7_replay.zarr}"
 OUT="${OUT:-outputs/pusht_end_to_end}"
 MODE="${MODE:-binary}"                 # off | infonce | binary | continuous
 TEACHER_STEPS="${TEACHER_STEPS:-1000}"
-DISTILL_STEPS="${DISTILL_STEPS:-200}"
+DISTILL_STEPS="${DISTILL_STEPS:-1000}"
 EVAL_EPISODES="${EVAL_EPISODES:-50}"
-CANDIDATES="${CANDIDATES:-16}"
+CANDIDATES="${CANDIDATES:-4}"
 export HF_HUB_OFFLINE=1
 
 [ -e "$ZARR" ] || { echo "Push-T demonstrations not found at $ZARR (set ZARR=...)" >&2; exit 1; }

@@ -24,7 +24,7 @@ def features() -> tuple[dict, dict]:
     return inputs, {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
 
 
-def make_config(mode: str = "off", num_candidates: int = 1, score: str = "critic", **kwargs):
+def make_config(mode: str = "off", num_candidates: int = 1, score: str | None = None, **kwargs):
     """A small CPU config (tiny U-Net) so each test runs in well under a second."""
     inputs, outputs = features()
     contrastive = ContrastiveConfig(mode=mode, critic_hidden_dims=(32,), **kwargs.pop("contrastive", {}))

@@ -9,11 +9,11 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 LATENCY_ROWS = {
     "cc 1 step", "cc 3 steps", "cc teacher Heun 10", "cc 1 step N=2 critic", "cc 1 step N=4 critic",
-    "cc 1 step N=8 critic", "cc 1 step N=16 critic", "cc 1 step N=16 expert_amateur",
+    "cc 1 step N=8 critic", "cc 1 step N=16 critic", "cc 1 step N=16 generator",
     "cc 1 step N=16 both", "diffusion DDPM 100", "diffusion DDIM 10",
 }  # fmt: skip
 THROUGHPUT_ROWS = {"cc teacher, k=4", "cc teacher, k=1", "cc distill, k=4", "cc teacher, k=4, binary critic",
-                   "diffusion (DDPM)"}  # fmt: skip
+                   "cc teacher, k=4, binary generator contrast", "diffusion (DDPM)"}  # fmt: skip
 
 
 def _run(script: str, out: Path) -> dict:

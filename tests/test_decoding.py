@@ -46,16 +46,21 @@ def _count_generator_calls(policy) -> list[int]:
     return calls
 
 
-@pytest.mark.parametrize("score", ["critic", "expert_amateur", "both"])
+@pytest.mark.parametrize("score", ["critic", "generator", "both"])
 def test_n_candidates_cost_one_generator_call(score):
-    policy = make_policy(stage="distill", mode="binary", num_candidates=16, score=score)
+    contrast = {"critic": "critic", "generator": "generator", "both": "both"}[score]
+    policy = make_policy(
+        stage="distill", mode="binary", num_candidates=16, contrastive={"contrast": contrast},
+        score=None if score != "both" else "both",
+    )  # fmt: skip
+    assert policy.config.decoding.score == score  # by default the score follows what is trained
     policy.eval()
     calls = _count_generator_calls(policy)
     chunk = policy.generate_chunk(make_batch(1))
     assert chunk.shape == (1, 16, 2)
-    # one batched pass draws all 16 candidates; expert_amateur adds one batched pass (expert + amateur).
-    assert calls[0] == 16
-    assert len(calls) == (1 if score == "critic" else 2)
+    # one batched pass draws all 16 candidates; the generator's f adds one batched pass of the expert and its
+    # reference, the amateur (the default reference of a quality-conditioned generator).
+    assert calls == ([16] if score == "critic" else [16, 32])
     assert set(policy.last_decoding) == {"scores", "density", "plausible", "chosen"}
     assert policy.last_decoding["scores"].shape == (1, 16)
 
@@ -82,10 +87,14 @@ def test_decoding_argument_errors():
         cfg = make_config(mode="binary")
         cfg.decoding = DecodingConfig(alpha=1.5)
         cfg.__post_init__()
-    with pytest.raises(ValueError, match="critic of a contrastive mode"):
+    with pytest.raises(ValueError, match="needs what a contrastive mode trains"):
         make_config(mode="off", num_candidates=4)
+    with pytest.raises(ValueError, match="needs what a contrastive mode trains"):
+        make_config(mode="binary", num_candidates=4, score="critic")  # no critic is trained by default
+    with pytest.raises(ValueError, match="fixed reference"):
+        make_config(mode="binary", num_candidates=4, score="generator", contrastive={"reference": "ema"})
     with pytest.raises(ValueError, match="quality-conditioned"):
-        make_config(mode="infonce", num_candidates=4, score="expert_amateur")
+        make_config(mode="infonce", contrastive={"reference": "amateur"})
 
 
 def test_default_number_of_candidates_depends_on_the_mode():
@@ -93,3 +102,12 @@ def test_default_number_of_candidates_depends_on_the_mode():
 
     assert make_config(mode="binary", num_candidates=None).decoding.num_candidates == DEFAULT_NUM_CANDIDATES
     assert make_config(mode="off", num_candidates=None).decoding.num_candidates == 1
+
+
+def test_generator_score_with_the_teacher_as_reference_calls_the_teacher_once():
+    policy = make_policy(stage="distill", mode="binary", num_candidates=8, contrastive={"reference": "initial"})
+    policy.eval()
+    calls, teacher_calls = _count_generator_calls(policy), []
+    policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
+    policy.generate_chunk(make_batch(1))
+    assert calls == [8, 8] and teacher_calls == [8]

@@ -124,7 +124,10 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     assert summary["data"]["mixed_annotated"]["episodes"] == 6 + 2  # 6 demos + corrupted copies of a third
     for row in summary["rows"]:
         assert row["n_episodes"] == 2 and np.isfinite(row["avg_max_reward"])
-        assert set(row["final_losses"]) == {"teacher", "distill"} and "critic_loss" in row["final_losses"]["distill"]
+        assert (
+            set(row["final_losses"]) == {"teacher", "distill"}
+            and "generator_contrast_loss" in row["final_losses"]["distill"]
+        )
         assert f"lerobot-eval --policy.path={row['checkpoint']}" in first.stdout
     assert (tmp_path / "comparison.png").exists() and (tmp_path / "comparison.md").exists()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)

@@ -63,7 +63,7 @@ def trained(annotated, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("runs")
     log = run("lerobot-train", *train_args(annotated, out / "teacher", "--steps=4", "--save_freq=4",
               "--policy.contrastive.mode=binary", "--policy.push_to_hub=false"))  # fmt: skip
-    assert "dsm_loss" in log and "critic_loss" in log
+    assert "dsm_loss" in log and "generator_contrast_loss" in log and "reward_bad" in log
     teacher = out / "teacher/checkpoints/last/pretrained_model"
     log = run("lerobot-train", *train_args(annotated, out / "distill", "--steps=4", "--save_freq=2",
               "--policy.contrastive.mode=binary", "--policy.stage=distill", f"--policy.teacher_path={teacher}",
@@ -75,7 +75,8 @@ def trained(annotated, tmp_path_factory) -> Path:
 def test_both_stages_train_and_the_checkpoint_loads(trained):
     model = trained / "distill/checkpoints/last/pretrained_model"
     policy = ContrastiveConsistencyPolicy.from_pretrained(model)
-    assert policy.config.stage == "distill" and policy.ema_updates.item() == 4
+    # The student's EMA continues the teacher's 4 updates (its decay warm-up does not restart), then 4 of its own.
+    assert policy.config.stage == "distill" and policy.ema_updates.item() == 8
     preprocessor = json.loads((model / "policy_preprocessor.json").read_text())
     assert any(step.get("registry_name") == "consensus_annotation" for step in preprocessor["steps"])
 
@@ -85,7 +86,7 @@ def test_resume_continues_from_the_last_checkpoint(trained):
     log = run("lerobot-train", f"--config_path={config}", "--resume=true", "--steps=6")
     assert "step:6" in log.replace(" ", "")
     policy = ContrastiveConsistencyPolicy.from_pretrained(trained / "distill/checkpoints/last/pretrained_model")
-    assert policy.ema_updates.item() == 6
+    assert policy.ema_updates.item() == 4 + 6  # the teacher's 4 updates, then 6 distill steps
 
 
 def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained, tmp_path):

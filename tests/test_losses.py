@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from lerobot_contrastive.policy.losses import ctm_loss, infonce_loss, quality_contrastive_loss
+from lerobot_contrastive.policy.losses import ctm_loss, implicit_reward, infonce_loss, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import Critic
 from tests.policy_helpers import make_batch, make_policy
 
@@ -123,27 +123,37 @@ def test_mode_off_ignores_labels():
 
 
 @pytest.mark.parametrize("mode", ["binary", "continuous"])
-def test_contrastive_modes_depend_on_labels(mode):
-    loss, flipped_loss, logs = _losses_for_labels_and_flipped_labels(make_policy(mode=mode))
+@pytest.mark.parametrize(
+    ("contrast", "terms"),
+    [
+        ("generator", {"generator_contrast_loss", "generator_contrast_accuracy", "reward_good", "reward_bad"}),
+        ("critic", {"critic_loss", "critic_accuracy"}),
+    ],
+)
+def test_contrastive_modes_depend_on_labels(mode, contrast, terms):
+    policy = make_policy(mode=mode, contrastive={"contrast": contrast})
+    loss, flipped_loss, logs = _losses_for_labels_and_flipped_labels(policy)
     assert not torch.allclose(loss, flipped_loss)
-    assert {"dsm_loss", "critic_loss", "critic_accuracy"} <= set(logs)
+    assert {"dsm_loss"} | terms <= set(logs)
 
 
 def test_forward_reduction_none_gives_one_loss_per_sample():
-    policy = make_policy(stage="distill", mode="binary")
+    policy = make_policy(stage="distill", mode="binary", contrastive={"contrast": "both"})
     per_sample, logs = policy.forward(make_batch(6), reduction="none")
     assert per_sample.shape == (6,)
-    assert {"dsm_loss", "ctm_loss", "critic_loss"} <= set(logs)
+    assert {"dsm_loss", "ctm_loss", "generator_contrast_loss", "critic_loss"} <= set(logs)
 
 
 def test_quality_weighted_loss_downweights_bad_demos():
     batch = make_batch(8)
-    weighted = make_policy(mode="binary", contrastive={"quality_weighted_loss": True, "label_conditioning": False})
-    weighted.critic = None  # compare the generator's loss alone
+    weighted = make_policy(
+        mode="binary", contrastive={"quality_weighted_loss": True, "label_conditioning": False, "contrast": "critic"}
+    )
+    weighted.critic = None  # compare the generator's denoising loss alone
     torch.manual_seed(1)
     per_sample, _ = weighted.forward(batch, reduction="none")
     bad = batch["quality.label"] == 0
-    unweighted = make_policy(mode="binary", contrastive={"label_conditioning": False})
+    unweighted = make_policy(mode="binary", contrastive={"label_conditioning": False, "contrast": "critic"})
     unweighted.critic = None
     torch.manual_seed(1)
     plain, _ = unweighted.forward(batch, reduction="none")
@@ -151,9 +161,78 @@ def test_quality_weighted_loss_downweights_bad_demos():
     assert torch.allclose(per_sample[~bad], plain[~bad], rtol=1e-4)
 
 
-def test_generator_negatives_join_the_critic_candidates():
-    policy = make_policy(mode="binary", contrastive={"generator_negatives": 3})
+def test_sampled_negatives_join_the_critic_candidates():
+    policy = make_policy(mode="binary", contrastive={"contrast": "critic", "critic_sampled_negatives": 3})
     calls = []
     policy.ema.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
     loss, logs = policy.forward(make_batch(4))
     assert torch.isfinite(loss) and calls == [4 * 3] * policy.config.teacher_inference_steps * 2
+
+
+def test_implicit_reward_is_bounded_and_its_push_saturates():
+    reference = torch.zeros(4)
+    error = torch.tensor([0.0, 0.05, 1.0, 10.0], requires_grad=True)  # 0 .. far worse than the reference
+    reward = implicit_reward(error, reference, beta=20.0, bound=2.0)
+    assert reward.tolist() == pytest.approx([2 * math.tanh(-20 * e / 2) for e in (0.0, 0.05, 1.0, 10.0)], rel=1e-6)
+    assert bool((reward.abs() < 2.0 + 1e-6).all())
+    (grad,) = torch.autograd.grad(reward.sum(), error)
+    assert grad[0] == pytest.approx(-20.0) and abs(grad[3]) < 1e-6  # linear near the reference, flat far from it
+
+
+def _own_reward_gap_after_contrast_training(labels: torch.Tensor) -> float:
+    """Mean f(s, a) of each sample's own chunk on the samples labelled good minus on those labelled bad in
+    `make_batch` (alternating), after 20 Adam steps on the generator's contrast loss with `labels`."""
+    torch.manual_seed(0)
+    policy = make_policy(mode="binary")
+    batch = make_batch(8)
+    obs, x0, good = policy._observation(batch), batch["action"], batch["quality.label"] == 1
+    optimizer = torch.optim.Adam(policy.generator.parameters(), lr=1e-3)
+    for step in range(20):
+        loss = policy._generator_contrast_loss(obs, x0, labels)[0].mean()
+        optimizer.zero_grad()
+        loss.backward()
+        if step == 0:
+            assert policy.critic is None and all(p.grad is None for p in policy.ema.parameters())
+            assert sum(p.grad.abs().sum() for p in policy.generator.parameters() if p.grad is not None) > 0
+        optimizer.step()
+    torch.manual_seed(3)
+    own = torch.stack([policy._generator_contrast_loss(obs, x0, labels)[2][:, 0] for _ in range(8)]).mean(0)
+    return (own[good].mean() - own[~good].mean()).item()
+
+
+def test_the_generators_contrast_pulls_good_chunks_up_and_pushes_bad_ones_down():
+    """The contrastive gradient reaches the generator: its own reward f separates chunks by their labels."""
+    labels = make_batch(8)["quality.label"]
+    assert _own_reward_gap_after_contrast_training(labels) > 0
+    assert _own_reward_gap_after_contrast_training(1 - labels) < 0
+
+
+def _dsm_after_training_on_bad_chunks(generator_weight: float, **contrastive) -> tuple[float, float]:
+    """(DSM loss, own-chunk reward) on a batch of bad chunks after 100 Adam steps on it."""
+    torch.manual_seed(0)
+    policy = make_policy(mode="binary", contrastive={"generator_weight": generator_weight, **contrastive})
+    batch = make_batch(8)
+    batch["quality.label"] = torch.zeros(8)
+    optimizer = torch.optim.Adam(policy.generator.parameters(), lr=1e-3)
+    for _ in range(100):
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        policy.update()
+    policy.eval()
+    torch.manual_seed(5)
+    logs = [policy.forward(batch)[1] for _ in range(4)]
+    return sum(log["dsm_loss"] for log in logs) / 4, sum(log["reward_own"] for log in logs) / 4
+
+
+@pytest.mark.slow
+def test_pushing_bad_chunks_away_does_not_wreck_the_denoising_loss():
+    """With the default (amateur) reference the push saturates; a moving EMA reference lets it drift."""
+    plain, _ = _dsm_after_training_on_bad_chunks(0.0)
+    pushed, reward = _dsm_after_training_on_bad_chunks(1.0)
+    assert reward < -1.0  # the bad chunks were pushed away (bound 2) ...
+    assert pushed < 1.5 * plain  # ... and denoising them under their own (bad) condition still works
+    plain_ema, _ = _dsm_after_training_on_bad_chunks(0.0, label_conditioning=False, reference="ema")
+    drifted, _ = _dsm_after_training_on_bad_chunks(1.0, label_conditioning=False, reference="ema")
+    assert drifted > 2.0 * plain_ema

@@ -91,15 +91,46 @@ def test_save_pretrained_round_trip_gives_the_same_actions(tmp_path, stage):
 
 
 def test_distill_loads_teacher_and_warm_starts_the_student(tmp_path):
-    teacher = make_policy(stage="teacher", mode="binary")
-    teacher.update()
+    teacher = make_policy(stage="teacher", mode="binary", contrastive={"contrast": "both"})
+    for _ in range(3):
+        teacher.update()
     teacher.save_pretrained(tmp_path)
-    student = ContrastiveConsistencyPolicy(make_config(stage="distill", mode="binary", teacher_path=str(tmp_path)))
+    # down_dims as a list (a user's Python call, a JSON config) matches the teacher's saved tuple.
+    config = make_config(
+        stage="distill", mode="binary", teacher_path=str(tmp_path), contrastive={"contrast": "both"},
+        down_dims=[16, 32],
+    )  # fmt: skip
+    student = ContrastiveConsistencyPolicy(config)
     for name in ("teacher", "generator", "ema"):
-        for a, b in zip(getattr(student, name).state_dict().values(), teacher.ema.state_dict().values(), strict=False):
+        for a, b in zip(getattr(student, name).state_dict().values(), teacher.ema.state_dict().values(), strict=True):
             assert torch.equal(a, b)
-    for a, b in zip(student.critic.state_dict().values(), teacher.critic.state_dict().values(), strict=False):
+    for a, b in zip(student.critic.state_dict().values(), teacher.critic.state_dict().values(), strict=True):
         assert torch.equal(a, b)
+    # The EMA continues from the teacher's update count (its decay does not restart at 0.1).
+    assert student.ema_updates.item() == 3
+    assert student.reference is None  # a student's reference is its teacher
+
+
+@pytest.mark.parametrize(
+    ("teacher_contrastive", "student_contrastive", "reason"),
+    [
+        ({"mode": "off"}, {"mode": "binary"}, "quality conditioning: teacher off"),
+        ({"mode": "binary"}, {"mode": "off"}, "quality conditioning: teacher on"),
+        (
+            {"mode": "binary"},
+            {"mode": "continuous"},
+            "teacher conditioned on quality.label vs student on quality.score",
+        ),
+    ],
+)
+def test_distill_refuses_a_teacher_with_other_quality_conditioning(
+    tmp_path, teacher_contrastive, student_contrastive, reason
+):
+    teacher = make_policy(stage="teacher", mode=teacher_contrastive.pop("mode"), contrastive=teacher_contrastive)
+    teacher.save_pretrained(tmp_path)
+    config = make_config(stage="distill", mode=student_contrastive.pop("mode"), teacher_path=str(tmp_path))
+    with pytest.raises(ValueError, match=reason):
+        ContrastiveConsistencyPolicy(config)
 
 
 def test_distill_without_a_loadable_teacher_is_a_clear_error(tmp_path):

@@ -15,7 +15,19 @@ from scipy import stats
 
 from lerobot_contrastive.experiments.variants import Profile
 
-_LOSS_TERMS = ("loss", "dsm_loss", "ctm_loss", "critic_loss", "critic_accuracy")
+_LOSS_TERMS = (
+    "loss",
+    "dsm_loss",
+    "ctm_loss",
+    "critic_loss",
+    "critic_accuracy",
+    "generator_contrast_loss",
+    "generator_contrast_accuracy",
+    "reward_own",
+    "reward_gap",
+    "reward_good",
+    "reward_bad",
+)
 
 
 def mean_ci95(values) -> tuple[float, list[float]]:

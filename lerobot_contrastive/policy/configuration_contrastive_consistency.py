@@ -18,7 +18,9 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 STAGES = ("teacher", "distill")
 CTM_JUMPS = ("neighbour", "uniform")
 CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
-DECODING_SCORES = ("critic", "expert_amateur", "both")
+CONTRASTS = ("generator", "critic", "both")
+REFERENCES = ("initial", "ema", "amateur")
+DECODING_SCORES = ("generator", "critic", "both")
 DEFAULT_NUM_CANDIDATES = 4
 
 
@@ -27,18 +29,42 @@ class ContrastiveConfig:
     """How demonstration quality (the `quality.*` columns of `lerobot-contrastive-annotate`) shapes training.
 
     mode:
-        off         vanilla behaviour cloning on all demonstrations; labels are ignored, no critic loss.
-        infonce     label-free critic: InfoNCE over the batch's chunks (paper eq. 3.5, first form).
-        binary      critic with the binary form (good: log-softmax of +f, bad: log-softmax of -f);
+        off         vanilla behaviour cloning on all demonstrations; labels are ignored, no contrastive loss.
+        infonce     label-free: InfoNCE over the batch's chunks (paper eq. 3.5, first form).
+        binary      good chunks pulled up, bad chunks pushed down (log-softmax of +f / -f over the candidates);
                     the generator is conditioned on `quality.label`.
         continuous  the same two terms weighted by `score_feature` and 1 - score; the generator is
                     conditioned on that score.
+    contrast: which f(s, a) the loss trains.
+        generator   the generator's own implicit reward (Diffusion-DPO): f = bound * tanh(beta * (e_ref - e) / bound),
+                    e = the generator's Karras-weighted denoising error of chunk a given s (teacher stage: the EDM
+                    denoiser; distill stage: the one-step head g(x_t, t, sigma_min)), e_ref the same error of the
+                    `reference`. A proxy of log p_theta(a|s) - log p_ref(a|s), so the gradients shape the POLICY.
+        critic      a separate MLP critic f(s, a) (its gradients stop in the critic; decoding can use it).
+        both        the two losses summed.
     """
 
     mode: str = "off"
     # Per-frame feature giving the continuous quality in [0, 1] (`quality.score` is the paper's score_norm;
     # `quality.strength` is the trajectory-consensus strength).
     score_feature: str = "quality.score"
+    contrast: str = "generator"
+    # Reference of the generator's implicit reward: "amateur" = the generator itself conditioned on "bad" quality,
+    # without gradients (needs label conditioning); "initial" = the weights at the start of the stage, frozen
+    # (distill stage: the teacher); "ema" = the EMA generator. None: "amateur" when the generator is
+    # quality-conditioned, else "initial". Measured in tests/test_losses.py and the README: a moving EMA reference
+    # lets the push drift and wrecks the denoising loss; the random initial weights of a teacher saturate f.
+    reference: str | None = None
+    # Weight of the generator's contrastive loss in the total loss.
+    generator_weight: float = 1.0
+    # Inverse temperature of the implicit reward (per unit of mean Karras-weighted squared error).
+    beta: float = 20.0
+    # |f| <= reward_bound: once a bad chunk's error is ~reward_bound / beta above the reference's, its push
+    # saturates (tanh), so pushing bad chunks away cannot wreck the denoising loss.
+    reward_bound: float = 2.0
+    # Candidates of each observation for the generator's loss: its own chunk and this many chunks of other samples
+    # of the batch (each costs one generator pass with gradients and one reference pass, per loaded sample).
+    generator_negatives: int = 1
     # Weight of the critic's contrastive loss in the total loss.
     critic_weight: float = 1.0
     # Hidden widths of the critic MLP f(s, a).
@@ -53,7 +79,7 @@ class ContrastiveConfig:
     min_sample_weight: float = 0.1
     # Extra negatives for the critic: this many chunks per observation drawn from the generator (0 = only
     # the other chunks of the batch). Costs one no-grad generator pass per training step.
-    generator_negatives: int = 0
+    critic_sampled_negatives: int = 0
 
     def __post_init__(self):
         # draccus reads command-line values as YAML, where a bare `off` is the boolean false.
@@ -73,15 +99,16 @@ class DecodingConfig:
 
     # N; 1 means plain sampling. None: 4 with a contrastive mode (the largest N within 2x the batch-1 CPU latency
     # of N = 1 at 1 and 2 threads in benchmarks/latency.py, and no worse than 8 or 16 in
-    # benchmarks/decoding_curve.py), 1 with mode=off (no critic to decode with).
+    # benchmarks/decoding_curve.py), 1 with mode=off (no contrast to decode with).
     num_candidates: int | None = None
     # Plausibility threshold in (0, 1]: keep candidates with density >= alpha * max density.
     alpha: float = 0.1
-    # critic: f(s, a); expert_amateur: denoising error under the "bad" condition minus under the "good"
-    # condition (needs label conditioning); both: the sum of the two, each standardised over the candidates.
-    score: str = "critic"
-    # Noise level at which expert and amateur reconstruct a candidate (expert_amateur score).
-    expert_amateur_sigma: float = 0.5
+    # generator: the generator's own implicit reward f (see ContrastiveConfig.contrast; needs a fixed reference,
+    # "initial" or "amateur"); critic: the MLP critic; both: the sum of the two, each standardised over the
+    # candidates. None: "generator" when the generator is trained contrastively, else "critic".
+    score: str | None = None
+    # Noise level at which the generator's f reconstructs each candidate (one shared noise draw).
+    generator_sigma: float = 0.5
 
 
 @PreTrainedConfig.register_subclass("contrastive_consistency")
@@ -173,24 +200,50 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
             raise ValueError(f"`stage` must be one of {STAGES}, got {self.stage!r}.")
         if self.contrastive.mode not in CONTRASTIVE_MODES:
             raise ValueError(f"`contrastive.mode` must be one of {CONTRASTIVE_MODES}, got {self.contrastive.mode!r}.")
+        contrastive = self.contrastive
+        if contrastive.reference is None:
+            contrastive.reference = "amateur" if self.uses_quality_condition else "initial"
+        if contrastive.contrast not in CONTRASTS:
+            raise ValueError(f"`contrastive.contrast` must be one of {CONTRASTS}, got {contrastive.contrast!r}.")
+        if contrastive.reference not in REFERENCES:
+            raise ValueError(f"`contrastive.reference` must be one of {REFERENCES}, got {contrastive.reference!r}.")
+        if self.uses_generator_contrast and contrastive.reference == "amateur" and not self.uses_quality_condition:
+            raise ValueError(
+                "`contrastive.reference=amateur` needs a quality-conditioned generator: use "
+                "`contrastive.mode=binary|continuous` with `contrastive.label_conditioning=true`, or "
+                "`contrastive.reference=initial|ema`."
+            )
+        for name in ("beta", "reward_bound"):
+            if not getattr(contrastive, name) > 0:
+                raise ValueError(f"`contrastive.{name}` must be > 0, got {getattr(contrastive, name)}.")
+        if contrastive.generator_negatives < 1:
+            raise ValueError(f"`contrastive.generator_negatives` must be >= 1, got {contrastive.generator_negatives}.")
+        if self.decoding.score is None:
+            decodable = self.uses_generator_contrast and contrastive.reference != "ema"
+            self.decoding.score = "generator" if decodable or not self.uses_critic else "critic"
         if self.decoding.score not in DECODING_SCORES:
             raise ValueError(f"`decoding.score` must be one of {DECODING_SCORES}, got {self.decoding.score!r}.")
         if self.decoding.num_candidates is None:
-            self.decoding.num_candidates = DEFAULT_NUM_CANDIDATES if self.uses_critic else 1
+            self.decoding.num_candidates = DEFAULT_NUM_CANDIDATES if contrastive.mode != "off" else 1
         if self.decoding.num_candidates < 1:
             raise ValueError(f"`decoding.num_candidates` must be >= 1, got {self.decoding.num_candidates}.")
         if not 0 < self.decoding.alpha <= 1:
             raise ValueError(f"`decoding.alpha` must be in (0, 1], got {self.decoding.alpha}.")
-        if self.decoding.num_candidates > 1 and not self.uses_critic:
-            raise ValueError(
-                "Contrastive decoding (`decoding.num_candidates` > 1) needs the critic of a contrastive mode: "
-                "set `contrastive.mode=binary|continuous|infonce` or `decoding.num_candidates=1`."
-            )
-        if self.decoding.score != "critic" and not self.uses_quality_condition:
-            raise ValueError(
-                f"`decoding.score={self.decoding.score}` needs a quality-conditioned generator: use "
-                "`contrastive.mode=binary|continuous` with `contrastive.label_conditioning=true`."
-            )
+        if self.decoding.num_candidates > 1:
+            needs_critic = self.decoding.score in ("critic", "both")
+            needs_generator = self.decoding.score in ("generator", "both")
+            if contrastive.mode == "off" or (needs_critic and not self.uses_critic):
+                raise ValueError(
+                    f"Contrastive decoding (`decoding.num_candidates` > 1) with `decoding.score={self.decoding.score}` "
+                    "needs what a contrastive mode trains: set `contrastive.mode=binary|continuous|infonce` (with "
+                    "`contrastive.contrast=critic|both` for a critic score) or `decoding.num_candidates=1`."
+                )
+            if needs_generator and (not self.uses_generator_contrast or contrastive.reference == "ema"):
+                raise ValueError(
+                    "`decoding.score=generator` needs the generator's contrast with a fixed reference: "
+                    "`contrastive.contrast=generator|both` and `contrastive.reference=initial|amateur` "
+                    "(the EMA is the inference network itself)."
+                )
         if not 0 <= self.contrastive.label_dropout < 1:
             raise ValueError(f"`contrastive.label_dropout` must be in [0, 1), got {self.contrastive.label_dropout}.")
         if self.inference_steps < 1 or self.teacher_inference_steps < 1:
@@ -223,7 +276,18 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
 
     @property
     def uses_critic(self) -> bool:
-        return self.contrastive.mode != "off"
+        """True when a separate MLP critic f(s, a) is trained."""
+        return self.contrastive.mode != "off" and self.contrastive.contrast in ("critic", "both")
+
+    @property
+    def uses_generator_contrast(self) -> bool:
+        """True when the generator's own implicit reward is trained contrastively (its gradients shape the policy)."""
+        return self.contrastive.mode != "off" and self.contrastive.contrast in ("generator", "both")
+
+    @property
+    def uses_frozen_reference(self) -> bool:
+        """True when the generator's reward needs a frozen copy of the initial weights (teacher stage)."""
+        return self.uses_generator_contrast and self.contrastive.reference == "initial" and self.stage == "teacher"
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(

@@ -1,4 +1,5 @@
-"""Loss terms: EDM denoising (DSM), consistency trajectory matching (CTM), contrastive critic losses.
+"""Loss terms: EDM denoising (DSM), consistency trajectory matching (CTM), the contrastive losses and the
+generator's bounded implicit reward that they train.
 
 Every loss returns one value per sample, (B,), so callers can mask, weight by quality and average.
 """
@@ -57,20 +58,39 @@ def ctm_loss(
     return pseudo_huber(prediction - reference, huber_c)
 
 
-def quality_contrastive_loss(logits: Tensor, quality: Tensor) -> Tensor:
-    """Binary / continuous contrastive loss of paper eq. 3.5; logits[i, j] = f(s_i, a_j), positive a_i at j = i.
+def weighted_sq_error(prediction: Tensor, x0: Tensor, sigma: Tensor, schedule: KarrasSchedule) -> Tensor:
+    """Mean squared error of an x_0 estimate, Karras-weighted: lambda(sigma) * mean((prediction - x0)^2).
+
+    prediction, x0: (B, ...); sigma: (B,). lambda = 1 / c_out^2 makes it the error of the network's raw output
+    against its effective target, O(1) for an untrained network at every sigma. Returns (B,).
+    """
+    return schedule.loss_weight(sigma) * (prediction - x0).flatten(1).pow(2).mean(dim=1)
+
+
+def implicit_reward(error: Tensor, reference_error: Tensor, beta: float, bound: float) -> Tensor:
+    """Bounded implicit reward f = bound * tanh(beta * (reference_error - error) / bound), any shape.
+
+    Diffusion-DPO: beta * (e_ref - e) is a proxy of log p_theta(a|s) - log p_ref(a|s). The tanh keeps |f| < bound:
+    once a chunk is pushed ~bound / beta beyond the reference, its gradient vanishes.
+    """
+    return bound * torch.tanh(beta * (reference_error - error) / bound)
+
+
+def quality_contrastive_loss(logits: Tensor, quality: Tensor, positive: Tensor | None = None) -> Tensor:
+    """Binary / continuous contrastive loss of paper eq. 3.5; logits[i, j] = f(s_i, a_j), positive a_i at
+    column positive[i] (default: j = i, the batch's own chunks as candidates).
 
     loss_i = -[q_i log softmax(+f(s_i, .))_i + (1 - q_i) log softmax(-f(s_i, .))_i]
     q = 1 (good) pulls f(s_i, a_i) above the other candidates, q = 0 (bad) pushes it below; continuous q
-    weights both terms. logits: (B, M) with M >= B (extra columns: generator negatives); quality: (B,) in
-    [0, 1]. Returns (B,).
+    weights both terms. logits: (B, M); quality: (B,) in [0, 1]; positive: (B,) long. Returns (B,).
     """
-    positive = torch.arange(logits.shape[0], device=logits.device)
+    if positive is None:
+        positive = torch.arange(logits.shape[0], device=logits.device)
     pull = F.cross_entropy(logits, positive, reduction="none")
     push = F.cross_entropy(-logits, positive, reduction="none")
     return quality * pull + (1 - quality) * push
 
 
-def infonce_loss(logits: Tensor) -> Tensor:
+def infonce_loss(logits: Tensor, positive: Tensor | None = None) -> Tensor:
     """InfoNCE (paper eq. 3.5, first form): -log exp f(s_i, a_i) / sum_j exp f(s_i, a_j). (B, M) -> (B,)."""
-    return quality_contrastive_loss(logits, torch.ones(logits.shape[0], device=logits.device))
+    return quality_contrastive_loss(logits, torch.ones(logits.shape[0], device=logits.device), positive)

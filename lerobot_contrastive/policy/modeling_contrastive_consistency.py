@@ -6,7 +6,9 @@ Stages (both through stock `lerobot-train`):
            the frozen teacher and its own EMA (the CTM target); it maps sigma_max noise to a chunk in one pass.
 Both stages keep an exponential moving average (`ema`) of the generator; inference uses it, as Diffusion
 Policy and Consistency Policy do.
-In every stage the critic f(s, a) is trained with the contrastive loss of `contrastive.mode`, and the
+In every stage the contrastive loss of `contrastive.mode` trains f(s, a): by default the generator's own bounded
+implicit reward (how much better it denoises chunk a given s than a frozen reference does), so that its gradients
+pull the policy towards good and push it away from bad demonstrations; optionally a separate MLP critic. The
 generator is conditioned on demonstration quality when `contrastive.label_conditioning` is on.
 """
 
@@ -27,7 +29,14 @@ from torch import Tensor
 from lerobot_contrastive.policy import decoding
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
-from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss, infonce_loss, quality_contrastive_loss
+from lerobot_contrastive.policy.losses import (
+    ctm_loss,
+    dsm_loss,
+    implicit_reward,
+    infonce_loss,
+    quality_contrastive_loss,
+    weighted_sq_error,
+)
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
 
 # The frozen teacher of a distill run is read from `teacher_path` when the policy is built for training;
@@ -67,6 +76,8 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             else None
         )
         self.ema = self._frozen_copy(self.generator)
+        # The generator's contrast in the teacher stage is measured against its initial weights (distill: the teacher).
+        self.reference = self._frozen_copy(self.generator) if config.uses_frozen_reference else None
         self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         if config.stage == "distill":
             self.teacher = self._frozen_copy(self.generator)
@@ -109,8 +120,9 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         mismatches = [
             f"{name}: teacher {getattr(teacher_cfg, name)} vs student {getattr(self.config, name)}"
             for name in _ARCHITECTURE_FIELDS
-            if getattr(teacher_cfg, name) != getattr(self.config, name)
+            if _comparable(getattr(teacher_cfg, name)) != _comparable(getattr(self.config, name))
         ]
+        mismatches += _condition_mismatches(teacher_cfg, self.config)
         for key in (OBS_STATE, OBS_ENV_STATE, ACTION):
             ours = {**self.config.input_features, **self.config.output_features}[key].shape
             theirs = {**teacher_cfg.input_features, **teacher_cfg.output_features}.get(key)
@@ -121,6 +133,8 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         generator_state = {k.removeprefix("ema."): v for k, v in state.items() if k.startswith("ema.")}
         for module in (self.teacher, self.generator, self.ema):
             module.load_state_dict(generator_state)
+        # The EMA continues from the teacher's: its decay warm-up must not restart at 0.1 on trained weights.
+        self.ema_updates.copy_(state["ema_updates"])
         critic_state = {k.removeprefix("critic."): v for k, v in state.items() if k.startswith("critic.")}
         if self.critic is not None and critic_state:
             self.critic.load_state_dict(critic_state)
@@ -152,13 +166,20 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         return batch[key].reshape(-1).float()
 
     def _condition(self, quality: Tensor | None, batch_size: int, device) -> Tensor:
-        """(q, present) pairs, (B, 2); present = 0 (dropped or unconditioned) is the unconditional branch."""
+        """Training condition: (q, present) pairs, (B, 2); in training mode the quality is dropped (present = 0, the
+        unconditional branch) with probability `label_dropout`."""
         if quality is None or not self.config.uses_quality_condition:
             return torch.zeros(batch_size, 2, device=device)
         present = torch.ones(batch_size, device=device)
         if self.training:
             present = (torch.rand(batch_size, device=device) >= self.config.contrastive.label_dropout).float()
         return torch.stack([quality * present, present], dim=-1)
+
+    def _fixed_condition(self, quality: float, batch_size: int, device) -> Tensor:
+        """(quality, 1) for every sample, (B, 2): 1 = the "expert", 0 = the "amateur"; zeros when unconditioned."""
+        if not self.config.uses_quality_condition:
+            return torch.zeros(batch_size, 2, device=device)
+        return torch.tensor([quality, 1.0], device=device).expand(batch_size, 2)
 
     # -------------------------------------------------------------------------------------- training
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
@@ -195,11 +216,18 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             generator_loss = generator_loss * quality.clamp_min(self.config.contrastive.min_sample_weight)
 
         per_sample = generator_loss
+        logs = {}
+        if self.config.uses_generator_contrast:
+            terms["generator_contrast_loss"], terms["generator_contrast_accuracy"], reward = (
+                self._generator_contrast_loss(obs, x0, quality)
+            )
+            per_sample = per_sample + self.config.contrastive.generator_weight * terms["generator_contrast_loss"]
+            logs = _reward_logs(reward, quality)
         if self.critic is not None:
             terms["critic_loss"], terms["critic_accuracy"] = self._critic_loss(obs, x0, quality)
             per_sample = per_sample + self.config.contrastive.critic_weight * terms["critic_loss"]
 
-        logs = {name: value.mean().item() for name, value in terms.items()}
+        logs |= {name: value.mean().item() for name, value in terms.items()}
         if reduction == "none":
             return per_sample, logs
         return per_sample.mean(), logs
@@ -211,15 +239,74 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         """
         b = x0.shape[0]
         candidates = x0.unsqueeze(0).expand(b, *x0.shape)  # (B, B, H, A): row i pairs s_i with every a_j
-        if self.config.contrastive.generator_negatives > 0:
+        if self.config.contrastive.critic_sampled_negatives > 0:
             with torch.no_grad():
-                negatives = self._sample_chunks(obs, self.config.contrastive.generator_negatives)
+                negatives = self._sample_chunks(obs, self.config.contrastive.critic_sampled_negatives)
             candidates = torch.cat([candidates, negatives], dim=1)
         logits = self.critic(obs, candidates)
         accuracy = (logits.argmax(dim=1) == torch.arange(b, device=x0.device)).float()
         if self.config.contrastive.mode == "infonce":
             return infonce_loss(logits), accuracy
         return quality_contrastive_loss(logits, quality), accuracy
+
+    def _generator_contrast_loss(
+        self, obs: Tensor, x0: Tensor, quality: Tensor | None
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """The contrastive loss on the generator's own implicit reward f(s_i, a), per sample (B,).
+
+        Candidates of observation s_i: its own chunk a_i (column 0) and the chunks of the next
+        `generator_negatives` samples of the (shuffled) batch. Returns the loss (B,), whether f ranks a_i first
+        (B,) and f (B, M).
+        """
+        b = x0.shape[0]
+        m = min(1 + self.config.contrastive.generator_negatives, b)
+        index = (torch.arange(b, device=x0.device)[:, None] + torch.arange(m, device=x0.device)) % b
+        sigma = self.schedule.sample_training_sigmas(b, self.config.p_mean, self.config.p_std, x0.device)
+        reward = self._implicit_reward(self.generator, obs, x0[index], sigma)
+        accuracy = (reward.argmax(dim=1) == 0).float()
+        positive = torch.zeros(b, dtype=torch.long, device=x0.device)
+        if self.config.contrastive.mode == "infonce":
+            return infonce_loss(reward, positive), accuracy, reward
+        return quality_contrastive_loss(reward, quality, positive), accuracy, reward
+
+    def _implicit_reward(self, network: torch.nn.Module, obs: Tensor, chunks: Tensor, sigma: Tensor) -> Tensor:
+        """Bounded implicit reward f(s_i, a) of `network` against the reference, (B, M), for chunks (B, M, H, A).
+
+        Every candidate is noised at the observation's sigma (B,) with one shared noise draw, and reconstructed
+        under the "expert" condition, with the head that samples: g(x, sigma, sigma) in the teacher stage,
+        the one-step head g(x, sigma, sigma_min) in the distill stage.
+        """
+        b, m = chunks.shape[:2]
+        clean = chunks.flatten(0, 1)
+        sig = sigma.repeat_interleave(m)
+        noise = torch.randn(b, 1, *chunks.shape[2:], device=chunks.device).expand_as(chunks).flatten(0, 1)
+        x_t = clean + sig.reshape(-1, 1, 1) * noise
+        head = sig if self.config.stage == "teacher" else torch.full_like(sig, self.config.sigma_min)
+        obs_m = obs.repeat_interleave(m, dim=0)
+        expert = self._fixed_condition(1.0, b * m, obs.device)
+        amateur = self.config.contrastive.reference == "amateur"
+        if amateur and not torch.is_grad_enabled():  # decoding: expert and amateur in one batched pass
+            both = network(x_t.repeat(2, 1, 1), sig.repeat(2), head.repeat(2), obs_m.repeat(2, 1),
+                           torch.cat([expert, self._fixed_condition(0.0, b * m, obs.device)]))  # fmt: skip
+            error, reference_error = weighted_sq_error(both, clean.repeat(2, 1, 1), sig.repeat(2), self.schedule).chunk(
+                2
+            )
+        else:
+            error = weighted_sq_error(network(x_t, sig, head, obs_m, expert), clean, sig, self.schedule)
+            with torch.no_grad():
+                reference, condition = (
+                    (network, self._fixed_condition(0.0, b * m, obs.device)) if amateur
+                    else (self._reference_network(), expert)
+                )  # fmt: skip
+                reference_out = reference(x_t, sig, head, obs_m, condition)
+            reference_error = weighted_sq_error(reference_out, clean, sig, self.schedule)
+        contrastive = self.config.contrastive
+        return implicit_reward(error, reference_error, contrastive.beta, contrastive.reward_bound).reshape(b, m)
+
+    def _reference_network(self) -> torch.nn.Module:
+        if self.config.contrastive.reference == "ema":
+            return self.ema
+        return self.reference if self.config.stage == "teacher" else self.teacher
 
     @torch.no_grad()
     def update(self) -> None:
@@ -243,8 +330,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         """
         b = obs.shape[0]
         obs_n = obs.repeat_interleave(n, dim=0)
-        q = torch.full((b * n,), quality, device=obs.device) if self.config.uses_quality_condition else None
-        cond = self._condition(q, b * n, obs.device)
+        cond = self._fixed_condition(quality, b * n, obs.device)
 
         def level(sigma: Tensor) -> Tensor:
             return sigma.expand(b * n)
@@ -267,38 +353,16 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
                 x = heun_step(denoiser, x, level(t), level(u))
         return x.reshape(b, n, self.config.horizon, self.action_dim)
 
-    def _expert_amateur_score(self, obs: Tensor, candidates: Tensor) -> Tensor:
-        """Amateur minus expert reconstruction error of each candidate at one noise level, (B, N).
-
-        A proxy of log p_expert - log p_amateur: a chunk the good-conditioned denoiser reconstructs better
-        than the bad-conditioned one is typical of good demonstrations and atypical of bad ones.
-        """
-        b, n = candidates.shape[:2]
-        flat = candidates.flatten(0, 1)
-        sigma = torch.full((b * n,), self.config.decoding.expert_amateur_sigma, device=obs.device)
-        x = flat + sigma.reshape(-1, 1, 1) * torch.randn_like(flat)
-        expert = self._condition(torch.ones(b * n, device=obs.device), b * n, obs.device)
-        amateur = self._condition(torch.zeros(b * n, device=obs.device), b * n, obs.device)
-        denoised = self.ema(
-            x.repeat(2, 1, 1),
-            sigma.repeat(2),
-            sigma.repeat(2),
-            obs.repeat_interleave(n, 0).repeat(2, 1),
-            torch.cat([expert, amateur]),
-        )
-        error = (denoised - flat.repeat(2, 1, 1)).flatten(1).pow(2).sum(1).reshape(2, b, n)
-        return error[1] - error[0]
-
     def _contrast_scores(self, obs: Tensor, candidates: Tensor) -> Tensor:
         """Decoding score of each candidate, (B, N), higher is better."""
         kind = self.config.decoding.score
         if kind == "critic":
             return self.critic(obs, candidates)
-        if kind == "expert_amateur":
-            return self._expert_amateur_score(obs, candidates)
-        return decoding.standardise(self.critic(obs, candidates)) + decoding.standardise(
-            self._expert_amateur_score(obs, candidates)
-        )
+        sigma = torch.full((obs.shape[0],), self.config.decoding.generator_sigma, device=obs.device)
+        generator = self._implicit_reward(self.ema, obs, candidates, sigma)
+        if kind == "generator":
+            return generator
+        return decoding.standardise(self.critic(obs, candidates)) + decoding.standardise(generator)
 
     @torch.no_grad()
     def generate_chunk(self, batch: dict[str, Tensor]) -> Tensor:
@@ -335,3 +399,40 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         if len(self._queues[ACTION]) == 0:
             self._queues[ACTION].extend(self.predict_action_chunk(batch).transpose(0, 1))
         return self._queues[ACTION].popleft()
+
+
+def _comparable(value):
+    """Config values as compared between teacher and student: a list and a tuple of the same items are equal."""
+    return tuple(value) if isinstance(value, list | tuple) else value
+
+
+def _condition_mismatches(teacher: ContrastiveConsistencyConfig, student: ContrastiveConsistencyConfig) -> list[str]:
+    """Reasons the teacher's quality conditioning cannot feed the student's (empty when compatible)."""
+    if teacher.uses_quality_condition != student.uses_quality_condition:
+        return [
+            f"quality conditioning: teacher {'on' if teacher.uses_quality_condition else 'off'} "
+            f"(contrastive.mode={teacher.contrastive.mode}) vs student "
+            f"{'on' if student.uses_quality_condition else 'off'} (contrastive.mode={student.contrastive.mode}); "
+            "distil with the teacher's contrastive.mode and contrastive.label_conditioning"
+        ]
+    if not student.uses_quality_condition:
+        return []
+    teacher_q = QUALITY_LABEL if teacher.contrastive.mode == "binary" else teacher.contrastive.score_feature
+    student_q = QUALITY_LABEL if student.contrastive.mode == "binary" else student.contrastive.score_feature
+    if teacher_q != student_q:
+        return [f"quality condition: teacher conditioned on {teacher_q} vs student on {student_q}"]
+    return []
+
+
+def _reward_logs(reward: Tensor, quality: Tensor | None) -> dict[str, float]:
+    """Mean implicit reward of the samples' own chunks, overall and (with labels) for good and bad ones."""
+    own = reward[:, 0].detach()
+    logs = {"reward_own": own.mean().item()}
+    if reward.shape[1] > 1:
+        logs["reward_gap"] = (own - reward[:, 1:].detach().mean(1)).mean().item()
+    if quality is not None:
+        good = quality >= 0.5
+        for name, mask in (("reward_good", good), ("reward_bad", ~good)):
+            if mask.any():
+                logs[name] = own[mask].mean().item()
+    return logs
