@@ -38,7 +38,7 @@ def test_unknown_index_raises_and_no_index_or_empty_table_is_noop():
     out = pipe({"action": torch.zeros(2, 2)})
     assert not any(k.startswith("quality.") for k in out)
     empty = ConsensusAnnotationStep()
-    assert not empty.has_labels() and empty.state_dict() == {}
+    assert not empty.has_labels() and empty.state_dict()["index"].numel() == 0
     out = _pipeline(empty)({"action": torch.zeros(1, 2), "index": torch.tensor([5])})
     assert "quality.label" not in out
 

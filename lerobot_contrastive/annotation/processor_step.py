@@ -6,7 +6,13 @@ therefore holds the dataset's quality table (``index`` -> label, normalised scor
 re-attaches the three values to each training batch, and is saved with the preprocessor (safetensors),
 so the table survives ``--resume``. LeRobot's RA-BC weighting looks per-frame annotations up by
 ``index`` in the same way.
+
+Frame indices restart at 0 in every dataset, so a table is only valid for the dataset it was read from: its
+repo id and fingerprint are saved in the step's config, and when ``lerobot-train`` loads the step from a
+checkpoint for a training run (``--policy.path``, ``--resume``) it is rebuilt from the training dataset if
+that dataset's labels differ (see provenance.py), or training stops with the reason.
 """
+import logging
 
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,6 +25,7 @@ from lerobot.configs import PipelineFeatureType, PolicyFeature
 from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.processor.pipeline import ProcessorStep, ProcessorStepRegistry
 
+from lerobot_contrastive.annotation import provenance
 from lerobot_contrastive.annotation.annotate import data_files, read_columns
 
 QUALITY_KEYS = ("quality.label", "quality.score", "quality.strength")
@@ -35,13 +42,16 @@ class ConsensusAnnotationStep(ProcessorStep):
 
     ``table`` maps ``"index"`` (int64, (F,), sorted, unique global frame indices) and each quality key
     (float32, (F,)) to tensors. An empty table (dataset without annotations) makes the step a no-op, as
-    does a transition without ``index`` (inference).
+    does a transition without ``index`` (inference). ``dataset_repo_id`` names the dataset the table was read
+    from; ``dataset_fingerprint`` is set from the table (``provenance.table_fingerprint``, None when empty).
     """
 
     table: dict[str, torch.Tensor] = field(default_factory=_empty_table)
+    dataset_repo_id: str | None = None
+    dataset_fingerprint: str | None = None
 
     def __post_init__(self) -> None:
-        self.load_state_dict(self.table)
+        self._set_table(self.table)
 
     @classmethod
     def from_dataset_root(cls, root: Path | str) -> "ConsensusAnnotationStep":
@@ -82,15 +92,37 @@ class ConsensusAnnotationStep(ProcessorStep):
         return transition
 
     def get_config(self) -> dict[str, Any]:
-        # The table is state (safetensors), not JSON config.
-        return {}
+        # The table is state (safetensors); which dataset it came from is config (JSON).
+        return {"dataset_repo_id": self.dataset_repo_id, "dataset_fingerprint": self.dataset_fingerprint}
 
     def state_dict(self) -> dict[str, torch.Tensor]:
-        if not self.has_labels():
-            return {}
+        # Saved even when empty, so that loading it always runs `load_state_dict` (the dataset check).
         return {"index": self._index.clone()} | {k: v.clone() for k, v in self._values.items()}
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Loads a saved table; when a policy was just loaded for training, follows the training dataset."""
+        self._set_table(state)
+        if (build := provenance.take_training_dataset()) is not None:
+            self._follow(build)
+
+    def _follow(self, build) -> None:
+        """Replaces the table by ``build()``'s (the training dataset's) when the labels differ."""
+        source = f"{self.dataset_repo_id} (fingerprint {self.dataset_fingerprint})"
+        try:
+            fresh = build()
+        except ValueError as err:
+            raise ValueError(f"The checkpoint's quality table was read from {source}; {err}") from err
+        if fresh.dataset_fingerprint == self.dataset_fingerprint:
+            return
+        logging.warning(
+            "consensus_annotation: the checkpoint's quality table was read from %s; rebuilt it from the training "
+            "dataset %s (fingerprint %s, %d frames).", source, fresh.dataset_repo_id, fresh.dataset_fingerprint,
+            fresh._index.numel(),
+        )  # fmt: skip
+        self._set_table(fresh.table)
+        self.dataset_repo_id = fresh.dataset_repo_id
+
+    def _set_table(self, state: dict[str, torch.Tensor]) -> None:
         state = state or _empty_table()
         missing = [k for k in ("index", *QUALITY_KEYS) if k not in state]
         if missing:
@@ -103,6 +135,7 @@ class ConsensusAnnotationStep(ProcessorStep):
         self._index = index
         self._values = {k: torch.as_tensor(state[k]).to("cpu", torch.float32).reshape(-1)[order] for k in QUALITY_KEYS}
         self.table = {"index": self._index} | self._values
+        self.dataset_fingerprint = provenance.table_fingerprint(self.table)
 
     def transform_features(
         self, features: dict[PipelineFeatureType, dict[str, PolicyFeature]]

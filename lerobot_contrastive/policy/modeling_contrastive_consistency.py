@@ -21,18 +21,22 @@ from lerobot.configs import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
-from safetensors.torch import load_file
+from lerobot.utils.device_utils import resolve_safetensors_device
+from safetensors.torch import load_file, load_model as load_model_as_safetensor
 from torch import Tensor
 
-from lerobot_contrastive.policy import decoding
+from lerobot_contrastive.annotation import provenance
+from lerobot_contrastive.policy import checkpointing, decoding
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
 from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss, infonce_loss, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
+from lerobot_contrastive.policy.processor_contrastive_consistency import make_annotation_step
 
 # The frozen teacher of a distill run is read from `teacher_path` when the policy is built for training;
 # when a distill checkpoint is loaded (eval, resume) its teacher weights come from the checkpoint itself,
-# so `teacher_path` need not exist any more (e.g. on another machine).
+# so `teacher_path` need not exist any more (e.g. on another machine). A pushed model (an inference export,
+# see checkpointing.py) holds no teacher: evaluating it needs none, training it further reads `teacher_path`.
 _LOADING_CHECKPOINT = contextvars.ContextVar("loading_checkpoint", default=False)
 
 QUALITY_LABEL = "quality.label"
@@ -77,11 +81,16 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(cls, *args, **kwargs):
+        """LeRobot's loading; with a training dataset (`make_policy`'s `dataset_meta`), the preprocessor loaded
+        next rebuilds its quality table from that dataset when it holds another (annotation/provenance.py)."""
         token = _LOADING_CHECKPOINT.set(True)
         try:
-            return super().from_pretrained(*args, **kwargs)
+            policy = super().from_pretrained(*args, **kwargs)
         finally:
             _LOADING_CHECKPOINT.reset(token)
+        if kwargs.get("dataset_meta") is not None:
+            provenance.announce_training_dataset(lambda: make_annotation_step(policy.config))
+        return policy
 
     @staticmethod
     def _frozen_copy(module: torch.nn.Module) -> torch.nn.Module:
@@ -91,15 +100,24 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
     def _load_teacher(self, teacher_path: str | None) -> None:
         """Loads the frozen teacher and warm-starts the student, EMA target and critic from it."""
+        generator_state, critic_state = self._read_teacher(teacher_path)
+        for module in (self.teacher, self.generator, self.ema):
+            module.load_state_dict(generator_state)
+        if self.critic is not None and critic_state:
+            self.critic.load_state_dict(critic_state)
+        logging.info("Loaded teacher from %s", teacher_path)
+
+    def _read_teacher(self, teacher_path: str | None) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """The EMA generator and critic weights of the teacher at `teacher_path` (a local folder or Hub repo id)."""
         if not teacher_path:
             raise ValueError(
                 "`stage=distill` needs a trained teacher: pass `--policy.teacher_path=<teacher run>/checkpoints/"
-                "last/pretrained_model` (made with `--policy.stage=teacher`)."
+                "last/pretrained_model` (made with `--policy.stage=teacher`) or the Hub repo id it was pushed to."
             )
-        weights = Path(teacher_path) / "model.safetensors"
         try:
-            teacher_cfg = PreTrainedConfig.from_pretrained(teacher_path)
-            state = load_file(weights)
+            folder = checkpointing.model_dir(teacher_path)
+            teacher_cfg = PreTrainedConfig.from_pretrained(folder)
+            state = load_file(folder / "model.safetensors")
         except Exception as err:  # noqa: BLE001 - any failure here means "no loadable teacher"
             raise ValueError(f"No loadable teacher at `teacher_path={teacher_path}`: {err}") from err
         if not isinstance(teacher_cfg, ContrastiveConsistencyConfig) or teacher_cfg.stage != "teacher":
@@ -119,12 +137,48 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         if mismatches:
             raise ValueError(f"Teacher at {teacher_path} does not match this policy: " + "; ".join(mismatches))
         generator_state = {k.removeprefix("ema."): v for k, v in state.items() if k.startswith("ema.")}
-        for module in (self.teacher, self.generator, self.ema):
-            module.load_state_dict(generator_state)
         critic_state = {k.removeprefix("critic."): v for k, v in state.items() if k.startswith("critic.")}
-        if self.critic is not None and critic_state:
-            self.critic.load_state_dict(critic_state)
-        logging.info("Loaded teacher from %s", teacher_path)
+        return generator_state, critic_state
+
+    # ------------------------------------------------------------------------- saving and loading
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
+        """A full checkpoint (for `--resume`), or within `checkpointing.inference_export()` what inference reads."""
+        if checkpointing.exporting():
+            state_dict = checkpointing.inference_state(self.state_dict() if state_dict is None else state_dict)
+        super()._save_pretrained(save_directory, state_dict=state_dict)
+
+    def push_model_to_hub(self, *args, **kwargs):
+        """LeRobot's push (lerobot-train's `--policy.push_to_hub=true`) of an inference export."""
+        with checkpointing.inference_export():
+            return super().push_model_to_hub(*args, **kwargs)
+
+    def push_to_hub(self, *args, **kwargs):
+        """`HubMixin.push_to_hub` of an inference export."""
+        with checkpointing.inference_export():
+            return super().push_to_hub(*args, **kwargs)
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """Loads a checkpoint, or an inference export: its EMA also seeds the online generator, and a distill
+        export's teacher is read from `teacher_path` if the policy is trained further (see `train`)."""
+        if not checkpointing.is_inference_export(model_file):
+            return super()._load_as_safetensor(model, model_file, map_location, strict)
+        missing, unexpected = load_model_as_safetensor(
+            model, model_file, strict=False, device=resolve_safetensors_device(map_location)
+        )
+        checkpointing.check_export_keys(missing, unexpected, model_file)
+        model.generator.load_state_dict(model.ema.state_dict())
+        model._teacher_pending = model.config.stage == "distill"
+        return model
+
+    def train(self, mode: bool = True):
+        """nn.Module.train; training a distill policy loaded from an inference export first reads its teacher."""
+        if mode and getattr(self, "_teacher_pending", False):
+            generator_state, _ = self._read_teacher(self.config.teacher_path)
+            self.teacher.load_state_dict(generator_state)
+            self._teacher_pending = False
+            logging.info("Loaded the frozen teacher of this inference export from %s", self.config.teacher_path)
+        return super().train(mode)
 
     def get_optim_params(self) -> list[torch.nn.Parameter]:
         return [p for p in self.parameters() if p.requires_grad]

@@ -23,6 +23,7 @@ def make_annotation_step(config: ContrastiveConsistencyConfig) -> ConsensusAnnot
         return ConsensusAnnotationStep()
     meta = getattr(config, "_runtime_dataset_meta", None)
     step = ConsensusAnnotationStep.from_dataset_root(meta.root) if meta is not None else ConsensusAnnotationStep()
+    step.dataset_repo_id = getattr(meta, "repo_id", None)
     if not step.has_labels():
         where = f"dataset at {meta.root}" if meta is not None else "the dataset (none was given)"
         raise ValueError(

@@ -1,28 +1,15 @@
-"""Test-only stand-in for the Hugging Face Hub, put on PYTHONPATH so real console scripts use it.
+"""Put on a subprocess's PYTHONPATH (with FAKE_HUB_URL set) so that real console scripts talk to the fake Hub.
 
-Replaces only the network calls of a push: `HfApi.create_repo`, `HfApi.upload_folder` (which copies the
-folder it would upload to $FAKE_HUB_DIR/<repo_id>) and `RepoCard.validate` (an HTTP request to the hub's
-YAML validator). Everything before those calls runs as in production.
+It only configures `huggingface_hub`'s HTTP client (see tests/fake_hub/server.py); HF_ENDPOINT does the rest.
 """
 
 import os
-import shutil
-from pathlib import Path
-from types import SimpleNamespace
 
-if os.environ.get("FAKE_HUB_DIR"):
-    from huggingface_hub import HfApi, RepoUrl
-    from huggingface_hub.repocard import RepoCard
+if os.environ.get("FAKE_HUB_URL"):
+    import importlib.util
+    from pathlib import Path
 
-    def _create_repo(self, repo_id, *args, **kwargs):
-        return RepoUrl(f"https://huggingface.co/{repo_id}")
-
-    def _upload_folder(self, *, repo_id, folder_path, allow_patterns=None, ignore_patterns=None, **kwargs):
-        destination = Path(os.environ["FAKE_HUB_DIR"]) / repo_id
-        ignore = shutil.ignore_patterns(*(ignore_patterns or []))
-        shutil.copytree(folder_path, destination, dirs_exist_ok=True, ignore=ignore)
-        return SimpleNamespace(repo_url=RepoUrl(f"https://huggingface.co/{repo_id}"), oid="0" * 40)
-
-    HfApi.create_repo = _create_repo
-    HfApi.upload_folder = _upload_folder
-    RepoCard.validate = lambda self, repo_type=None: None
+    spec = importlib.util.spec_from_file_location("_fake_hub_server", Path(__file__).with_name("server.py"))
+    server = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(server)
+    server.install_client(os.environ["FAKE_HUB_URL"])
