@@ -24,7 +24,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from lerobot.datasets.dataset_tools import add_features
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.datasets.utils import create_lerobot_dataset_card
 from lerobot.utils.constants import HF_LEROBOT_HOME
 from tqdm import tqdm
 
@@ -223,7 +222,7 @@ def annotate_dataset(
         raise
     steps.set_postfix_str("push" if push_to_hub else "done")
     if push_to_hub:
-        push_dataset(new_root, new_repo_id)
+        LeRobotDataset(new_repo_id, root=new_root).push_to_hub(tags=["consensus-annotation"])
     steps.update()
     steps.close()
     return AnnotationResult(new_repo_id, new_root, table, thr, mode, summary)
@@ -275,15 +274,3 @@ def _write_reports(out: Path, table: pd.DataFrame, thr: Threshold, mode: str, su
     fig.tight_layout()
     fig.savefig(out / "histogram.png", dpi=100)
     plt.close(fig)
-
-
-def push_dataset(root: Path, repo_id: str, private: bool = False) -> None:
-    """Upload the dataset folder to the Hub (dataset card written into the folder first)."""
-    from huggingface_hub import HfApi
-
-    info = LeRobotDatasetMetadata(repo_id, root=root).info
-    card = create_lerobot_dataset_card(tags=["LeRobot", "consensus-annotation"], dataset_info=info, repo_id=repo_id)
-    card.save(root / "README.md")
-    api = HfApi()
-    api.create_repo(repo_id=repo_id, repo_type="dataset", private=private, exist_ok=True)
-    api.upload_folder(repo_id=repo_id, folder_path=root, repo_type="dataset", ignore_patterns=["images/"])

@@ -95,13 +95,14 @@ class FakeHub:
 
     def patch_client(self, monkeypatch) -> None:
         """Points this process's `huggingface_hub` at the fake (it reads HF_ENDPOINT once, at import)."""
-        from huggingface_hub import constants
+        from huggingface_hub import constants, hf_api
 
         for name, value in self.env().items():
             monkeypatch.setenv(name, value)
         monkeypatch.setattr(constants, "ENDPOINT", self.url)
         monkeypatch.setattr(constants, "HUGGINGFACE_CO_URL_TEMPLATE", self.url + "/{repo_id}/resolve/{revision}/{filename}")
         monkeypatch.setattr(constants, "HF_HUB_OFFLINE", False)
+        monkeypatch.setattr(hf_api.api, "endpoint", self.url)  # the instance behind `upload_file` & co.
         install_client(self.url)
 
 
