@@ -78,26 +78,6 @@ def test_interrupted_run_leaves_nothing(small_dataset, tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_push_to_hub_uploads_a_loadable_dataset(small_dataset, tmp_path, monkeypatch):
-    import shutil
-
-    from huggingface_hub import HfApi
-
-    uploaded = tmp_path / "uploaded"
-    monkeypatch.setattr(HfApi, "create_repo", lambda self, **kw: None)  # network call before the upload
-    monkeypatch.setattr(
-        HfApi,
-        "upload_folder",
-        lambda self, folder_path, ignore_patterns, **kw: shutil.copytree(
-            folder_path, uploaded, ignore=shutil.ignore_patterns(*ignore_patterns)
-        ),
-    )
-    annotate_dataset("test/pusht6", small_dataset, "user/pusht6_ann", tmp_path / "out", push_to_hub=True)
-    ds = LeRobotDataset("user/pusht6_ann", root=uploaded)
-    assert "quality.label" in ds.meta.features and (uploaded / "README.md").exists()
-    assert ds[0]["quality.strength"].dtype.is_floating_point
-
-
 def test_corrupt_then_annotate_catches_ruined_episode(pusht_zarr):
     episodes = read_zarr_episodes(pusht_zarr, episodes=list(range(12)))
     ruined, flags = corrupt_episodes(episodes[3:4], p=1.0, seed=0, sigma=80.0)

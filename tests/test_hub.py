@@ -19,9 +19,10 @@ from lerobot_contrastive.data.zarr_import import write_pusht_dataset
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.fake_hub.server import FakeHub, install_client
 from tests.policy_helpers import make_batch, make_config
-from tests.test_lerobot_integration import BIN, FAKE_HUB, SMALL
+from tests.test_lerobot_integration import BIN, SMALL
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+FAKE_HUB = Path(__file__).parent / "fake_hub"  # its sitecustomize.py points a subprocess's client at the fake
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The plugin through stock LeRobot console scripts: discovery, both training stages, resume, eval, hub push.
+"""The plugin through stock LeRobot console scripts: discovery, both training stages, resume, eval (hub: test_hub.py).
 
 Runs on a tiny dataset made on the fly in gym-pusht (no ../shared data needed).
 """
@@ -24,7 +24,6 @@ from lerobot_contrastive.policy.modeling_contrastive_consistency import Contrast
 from tests.policy_helpers import make_batch, make_policy
 
 BIN = Path(sys.executable).parent
-FAKE_HUB = Path(__file__).parent / "fake_hub"
 SMALL = ["--policy.down_dims=[16,32]", "--policy.diffusion_step_embed_dim=16", "--policy.n_groups=4",
          "--policy.noise_samples_per_item=2", "--policy.device=cpu", "--batch_size=8", "--num_workers=0",
          "--wandb.enable=false", "--log_freq=1"]  # fmt: skip
@@ -97,18 +96,6 @@ def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained,
     assert info["overall"]["n_episodes"] == 2
     assert 0.0 <= info["overall"]["avg_max_reward"] <= 1.0
     assert len(info["per_task"][0]["metrics"]["max_rewards"]) == 2
-
-
-def test_hub_push_uploads_a_loadable_policy_with_a_model_card(annotated, tmp_path):
-    env = {"PYTHONPATH": str(FAKE_HUB), "FAKE_HUB_DIR": str(tmp_path / "hub")}
-    run("lerobot-train", *train_args(annotated, tmp_path / "run", "--steps=2", "--save_freq=2",
-        "--policy.push_to_hub=true", "--policy.repo_id=me/pusht_cc"), env=env)  # fmt: skip
-    pushed = tmp_path / "hub/me/pusht_cc"
-    card = (pushed / "README.md").read_text()
-    assert "contrastive_consistency" in card and "lerobot" in card
-    assert (pushed / "policy_preprocessor.json").exists() and (pushed / "train_config.json").exists()
-    policy = ContrastiveConsistencyPolicy.from_pretrained(pushed)
-    assert policy.config.type == "contrastive_consistency"
 
 
 def test_a_label_flipped_in_the_dataset_changes_the_loss(annotated, tmp_path):

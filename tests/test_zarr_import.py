@@ -1,11 +1,10 @@
-"""Zarr -> LeRobotDataset import, read-back, error cases and push_to_hub (with the upload call replaced)."""
+"""Zarr -> LeRobotDataset import, read-back and error cases (push_to_hub: test_hub.py)."""
 
 import shutil
 
 import numpy as np
 import pytest
 import zarr
-from huggingface_hub import HfApi
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_contrastive.annotation.pusht import goal_coverage, reward_from_coverage
@@ -108,21 +107,3 @@ def test_nan_state_names_episode(tmp_path):
     assert len(read_zarr_episodes(path, episodes=[0])) == 1
     with pytest.raises(ValueError, match="episode 1"):
         read_zarr_episodes(path)
-
-
-def test_push_to_hub_uploads_a_loadable_dataset(tmp_path, monkeypatch, sim_episodes):
-    uploaded = {}
-
-    def fake_upload_folder(self, *, folder_path, ignore_patterns=None, **kwargs):
-        shutil.copytree(folder_path, tmp_path / "uploaded", ignore=shutil.ignore_patterns(*ignore_patterns or []))
-        uploaded.update(kwargs)
-
-    monkeypatch.setattr(HfApi, "create_repo", lambda self, **kw: None)
-    monkeypatch.setattr(HfApi, "upload_folder", fake_upload_folder)
-    monkeypatch.setattr(HfApi, "create_tag", lambda self, *a, **kw: None)
-    monkeypatch.setattr(HfApi, "delete_tag", lambda self, *a, **kw: None)
-    monkeypatch.setattr("huggingface_hub.DatasetCard.push_to_hub", lambda self, **kw: None)
-    write_pusht_dataset(sim_episodes, "local/sim_hub", tmp_path / "ds", push_to_hub=True)
-    assert uploaded["repo_id"] == "local/sim_hub"
-    ds = LeRobotDataset("local/sim_hub", root=tmp_path / "uploaded")
-    assert ds.num_frames == 60 and "simulator.state" in ds.meta.features
