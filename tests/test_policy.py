@@ -230,3 +230,28 @@ def test_mode_off_from_the_command_line_is_not_a_yaml_boolean():
 
     assert draccus.parse(ContrastiveConfig, args=["--mode=off"]).mode == "off"
     assert draccus.parse(ContrastiveConfig, args=["--mode=binary"]).mode == "binary"
+
+
+@pytest.mark.parametrize(("reference", "teacher_kept"), [("amateur", False), ("initial", True)])
+def test_an_inference_export_keeps_the_teacher_only_when_decoding_reads_it(tmp_path, reference, teacher_kept):
+    from safetensors import safe_open
+
+    from lerobot_contrastive.policy import checkpointing
+
+    policy = make_policy(stage="distill", mode="binary", num_candidates=4, contrastive={"reference": reference})
+    for module in (policy.ema, policy.teacher):  # distinct weights, so a missing teacher would change the picks
+        for p in module.parameters():
+            p.data.normal_()
+    with checkpointing.inference_export():
+        policy.save_pretrained(tmp_path)
+    with safe_open(str(tmp_path / "model.safetensors"), framework="pt") as f:
+        keys = list(f.keys())
+    assert not any(k.startswith("generator.") for k in keys)
+    assert any(k.startswith("teacher.") for k in keys) == teacher_kept
+    loaded = ContrastiveConsistencyPolicy.from_pretrained(tmp_path)
+    policy.eval()
+    batch = make_batch(2)
+    torch.manual_seed(5)
+    expected = policy.predict_action_chunk(batch)
+    torch.manual_seed(5)
+    assert torch.equal(loaded.predict_action_chunk(batch), expected)
