@@ -5,7 +5,6 @@ import shutil
 import numpy as np
 import pytest
 import zarr
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_contrastive.annotation.pusht import goal_coverage, reward_from_coverage
 from lerobot_contrastive.data.simulated import simulate_episodes
