@@ -26,6 +26,7 @@ from torch import Tensor
 
 from lerobot_contrastive.policy import decoding
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
+from lerobot_contrastive.policy.distributed import gather_negatives
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
 from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss, infonce_loss, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
@@ -210,7 +211,8 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         Also returns, per sample, whether f ranks the sample's own chunk first (1) or not (0).
         """
         b = x0.shape[0]
-        candidates = x0.unsqueeze(0).expand(b, *x0.shape)  # (B, B, H, A): row i pairs s_i with every a_j
+        pool, _ = gather_negatives(x0, local_first=True)  # (world * B, H, A): every process's chunks, own first
+        candidates = pool.unsqueeze(0).expand(b, *pool.shape)  # (B, world * B, H, A): s_i with every a_j
         if self.config.contrastive.generator_negatives > 0:
             with torch.no_grad():
                 negatives = self._sample_chunks(obs, self.config.contrastive.generator_negatives)
