@@ -1,0 +1,125 @@
+"""`lerobot-train --config_path` files of the comparison grid, written from the flags of `variants.train_command`.
+
+One JSON file per profile, variant and stage (teacher; distill where the profile distils), plus LeRobot's own
+`diffusion` policy trained with the same profile on the vanilla baseline's data (the peer baseline). A file
+holds exactly the values the variant's command line sets, in the layout of the `train_config.json` that
+lerobot-train writes; everything else takes lerobot-train's defaults. Paths are relative to the directory
+`lerobot-train` runs in: the datasets are those that `examples/run_pusht_comparison.py` makes under
+`outputs/pusht_comparison/data/`.
+
+    python -m lerobot_contrastive.experiments.config_files --out configs/
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import draccus
+import yaml
+from lerobot.configs.train import TrainPipelineConfig
+from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+import lerobot_contrastive  # noqa: F401  (registers the contrastive_consistency policy type with draccus)
+from lerobot_contrastive.experiments.variants import PROFILES, SETTING_B, Profile, Variant, setting_a, train_command
+
+DATA_DIR = "outputs/pusht_comparison/data"
+RUNS_DIR = "outputs/runs"
+# good-only trains on the annotator's consensus-good episodes, known only once the dataset is annotated. The file
+# holds this text in their place, so lerobot-train stops with it ("`dataset.episodes`: could not decode ...")
+# until the list is given on the command line.
+GOOD_EPISODES = (
+    "pass --dataset.episodes=<the list in {root}/meta/quality/good_episodes.json>, written by lerobot-contrastive-annotate"
+)
+
+
+def variants() -> tuple[Variant, ...]:
+    """The grid of `variants.command_sheet`: setting (b), and setting (a) with the binary mode."""
+    return (*SETTING_B, *setting_a("binary"))
+
+
+def flags_to_config(flags: list[str]) -> dict:
+    """`--a.b=value` flags -> {"a": {"b": value}}, each value typed by draccus into TrainPipelineConfig's field.
+
+    The command-line strings are read as YAML (as draccus reads them) and decoded in one `draccus.decode`
+    (lerobot-train's argparse route builds the help of every policy type, ~2 s per command);
+    tests/test_config_files.py checks that lerobot-train's own parser reads the same values from each file.
+    """
+    paths = [flag.removeprefix("--").split("=", 1) for flag in flags]
+    raw = {}
+    for path, literal in paths:
+        *parents, leaf = path.split(".")
+        node = raw
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = yaml.safe_load(literal)
+    cfg, tree = draccus.decode(TrainPipelineConfig, raw), {}
+    for path, literal in paths:
+        *parents, leaf = path.split(".")
+        node, obj = tree, cfg
+        for name in parents:
+            node, obj = node.setdefault(name, {}), getattr(obj, name)
+        # PreTrainedConfig replaces a device this machine lacks (cuda on a CPU machine) by one it has: keep the flag.
+        node[leaf] = literal if path == "policy.device" else draccus.encode(getattr(obj, leaf))
+    return tree
+
+
+def diffusion_flags(flags: list[str]) -> list[str]:
+    """A contrastive_consistency command's flags for LeRobot's `diffusion`: its type, and of the --policy.* flags
+    those naming a DiffusionConfig field (network size, optimizer, schedule); the other flags unchanged."""
+    fields = {f.name for f in dataclasses.fields(DiffusionConfig)}
+    out = []
+    for flag in flags:
+        if flag.startswith("--policy.type="):
+            out.append("--policy.type=diffusion")
+        elif not flag.startswith("--policy.") or flag.removeprefix("--policy.").split("=")[0].split(".")[0] in fields:
+            out.append(flag)
+    return out
+
+
+def config_files(profile: Profile) -> dict[str, dict]:
+    """File name -> train config of every variant, stage and the diffusion peer of one profile."""
+    files = {}
+    for variant in variants():
+        name, run_dir = variant.dataset, f"{RUNS_DIR}/{profile.name}/{variant.name}"
+        repo_id, root = f"local/cmp_{name}", f"{DATA_DIR}/{name}"
+        stages = [stage for stage in ("teacher", "distill") if profile.steps(stage) > 0]
+        for stage in stages:
+            teacher = f"{run_dir}/teacher/checkpoints/last/pretrained_model" if stage == "distill" else None
+            flags = train_command(variant, profile, repo_id, root, f"{run_dir}/{stage}", stage, teacher_path=teacher)
+            config = flags_to_config(flags[1:])
+            if variant.good_only:
+                config["dataset"]["episodes"] = GOOD_EPISODES.format(root=root)
+            files[f"pusht_{profile.name}_{variant.name}_{stage}.json"] = config
+        if variant.mode == "off" and not variant.good_only:  # the vanilla baseline's data and budget
+            peer = f"{variant.setting}_diffusion"
+            flags = train_command(variant, profile, repo_id, root, f"{RUNS_DIR}/{profile.name}/{peer}", "teacher")
+            files[f"pusht_{profile.name}_{peer}.json"] = flags_to_config(diffusion_flags(flags[1:]))
+    return files
+
+
+def write(out: Path, profiles: list[str]) -> list[Path]:
+    """Writes the files of `profiles` into `out`; returns their paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in profiles:
+        for file_name, config in config_files(PROFILES[name]).items():
+            path = out / file_name
+            path.write_text(json.dumps(config, indent=4) + "\n")
+            paths.append(path)
+    return paths
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=Path("configs"))
+    parser.add_argument("--profiles", nargs="+", default=["cpu", "gpu"], choices=sorted(PROFILES))
+    args = parser.parse_args()
+    for path in write(args.out, args.profiles):
+        print(path)
+
+
+if __name__ == "__main__":
+    main()
