@@ -62,9 +62,10 @@ def test_lerobot_train_parses_every_value_of_the_file(name, monkeypatch, tmp_pat
     lerobot_train_argv(monkeypatch, f"--config_path={path}", f"--output_dir={tmp_path / 'run'}", *extra)
     cfg = parse()
     encoded = cfg.to_dict()
+    skip = {"output_dir", "dataset.episodes"} if good_only else {"output_dir"}  # replaced above
     for key, value in leaves(config):
-        if key == "output_dir" or (key == "policy.device" and value == "cuda") or (good_only and key == "dataset.episodes"):
-            continue  # replaced above / by PreTrainedConfig on a machine without CUDA
+        if key in skip or (key == "policy.device" and value == "cuda"):  # PreTrainedConfig: no CUDA here
+            continue
         node = encoded
         for name in key.split("."):
             node = node[name]

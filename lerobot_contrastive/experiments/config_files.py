@@ -31,13 +31,32 @@ RUNS_DIR = "outputs/runs"
 # holds this text in their place, so lerobot-train stops with it ("`dataset.episodes`: could not decode ...")
 # until the list is given on the command line.
 GOOD_EPISODES = (
-    "pass --dataset.episodes=<the list in {root}/meta/quality/good_episodes.json>, written by lerobot-contrastive-annotate"
+    "pass --dataset.episodes=<the list in {root}/meta/quality/good_episodes.json>, "
+    "written by lerobot-contrastive-annotate"
 )
 
 
 def variants() -> tuple[Variant, ...]:
     """The grid of `variants.command_sheet`: setting (b), and setting (a) with the binary mode."""
     return (*SETTING_B, *setting_a("binary"))
+
+
+def _nest(items) -> dict:
+    """(dotted path, value) pairs -> nested dicts: ("a.b", 1) -> {"a": {"b": 1}}."""
+    tree = {}
+    for path, value in items:
+        *parents, leaf = path.split(".")
+        node = tree
+        for name in parents:
+            node = node.setdefault(name, {})
+        node[leaf] = value
+    return tree
+
+
+def _field(obj, path: str):
+    for name in path.split("."):
+        obj = getattr(obj, name)
+    return obj
 
 
 def flags_to_config(flags: list[str]) -> dict:
@@ -47,23 +66,11 @@ def flags_to_config(flags: list[str]) -> dict:
     (lerobot-train's argparse route builds the help of every policy type, ~2 s per command);
     tests/test_config_files.py checks that lerobot-train's own parser reads the same values from each file.
     """
-    paths = [flag.removeprefix("--").split("=", 1) for flag in flags]
-    raw = {}
-    for path, literal in paths:
-        *parents, leaf = path.split(".")
-        node = raw
-        for name in parents:
-            node = node.setdefault(name, {})
-        node[leaf] = yaml.safe_load(literal)
-    cfg, tree = draccus.decode(TrainPipelineConfig, raw), {}
-    for path, literal in paths:
-        *parents, leaf = path.split(".")
-        node, obj = tree, cfg
-        for name in parents:
-            node, obj = node.setdefault(name, {}), getattr(obj, name)
-        # PreTrainedConfig replaces a device this machine lacks (cuda on a CPU machine) by one it has: keep the flag.
-        node[leaf] = literal if path == "policy.device" else draccus.encode(getattr(obj, leaf))
-    return tree
+    pairs = [flag.removeprefix("--").split("=", 1) for flag in flags]
+    cfg = draccus.decode(TrainPipelineConfig, _nest((path, yaml.safe_load(literal)) for path, literal in pairs))
+    # PreTrainedConfig replaces a device this machine lacks (cuda on a CPU machine) by one it has: keep the flag.
+    return _nest((path, literal if path == "policy.device" else draccus.encode(_field(cfg, path)))
+                 for path, literal in pairs)  # fmt: skip
 
 
 def diffusion_flags(flags: list[str]) -> list[str]:
