@@ -108,10 +108,12 @@ def config_files(profile: Profile) -> dict[str, dict]:
 
 
 def write(out: Path, profiles: list[str]) -> list[Path]:
-    """Writes the files of `profiles` into `out`; returns their paths."""
+    """Writes the files of `profiles` into `out` (replacing that profile's earlier files); returns their paths."""
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for name in profiles:
+        for stale in out.glob(f"pusht_{name}_*.json"):  # e.g. of a variant renamed since
+            stale.unlink()
         for file_name, config in config_files(PROFILES[name]).items():
             path = out / file_name
             path.write_text(json.dumps(config, indent=4) + "\n")
