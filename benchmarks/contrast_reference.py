@@ -18,7 +18,7 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from tests.policy_helpers import make_batch, make_policy  # noqa: E402  (the tests' tiny policy builders)
+from tests.policy_helpers import train_on_bad_chunks  # noqa: E402  (the tests' tiny policy and its training)
 
 OUT = REPO / "benchmarks" / "results"
 CASES = (  # (reference, label conditioning)
@@ -26,26 +26,6 @@ CASES = (  # (reference, label conditioning)
     ("ema", False),
     ("initial", False),
 )
-
-
-def train(reference: str, conditioned: bool, push: bool, bound: float, steps: int) -> dict:
-    torch.manual_seed(0)
-    contrastive = {"label_conditioning": conditioned, "reference": reference, "reward_bound": bound,
-                   "generator_weight": 1.0 if push else 0.0}  # fmt: skip
-    policy = make_policy(mode="binary", contrastive=contrastive)
-    batch = make_batch(8)
-    batch["quality.label"] = torch.zeros(8)
-    optimizer = torch.optim.Adam(policy.generator.parameters(), lr=1e-3)
-    for _ in range(steps):
-        loss, _ = policy.forward(batch)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        policy.update()
-    policy.eval()
-    torch.manual_seed(5)
-    logs = [policy.forward(batch)[1] for _ in range(4)]
-    return {key: sum(log[key] for log in logs) / len(logs) for key in ("dsm_loss", "reward_own")}
 
 
 def main() -> None:
@@ -57,8 +37,10 @@ def main() -> None:
     rows = []
     for reference, conditioned in CASES:
         for push, bound in ((False, 2.0), (True, 2.0), (True, 1e4)):
+            contrastive = {"label_conditioning": conditioned, "reference": reference, "reward_bound": bound,
+                           "generator_weight": 1.0 if push else 0.0}  # fmt: skip
             rows.append({"reference": reference, "label_conditioning": conditioned, "push": push, "bound": bound,
-                         **train(reference, conditioned, push, bound, args.steps)})  # fmt: skip
+                         **train_on_bad_chunks(contrastive, args.steps)})  # fmt: skip
             print(rows[-1], flush=True)
     lines = [
         "# Generator contrast: reference and bound vs the DSM loss on pushed-away bad chunks", "",

@@ -62,3 +62,23 @@ def make_batch(batch_size: int = 8, seed: int = 0, horizon: int = 16, n_obs: int
         "quality.score": torch.linspace(0, 1, batch_size),
         "quality.strength": torch.linspace(1, 0, batch_size),
     }
+
+
+def train_on_bad_chunks(contrastive: dict, steps: int) -> dict[str, float]:
+    """A tiny binary policy trained with Adam (lr 1e-3) for `steps` steps on one batch of 8 chunks all labelled bad,
+    with `contrastive` overrides; its DSM loss and own-chunk reward f afterwards (mean of 4 seeded evaluations)."""
+    torch.manual_seed(0)
+    policy = make_policy(mode="binary", contrastive=contrastive)
+    batch = make_batch(8)
+    batch["quality.label"] = torch.zeros(8)
+    optimizer = torch.optim.Adam(policy.generator.parameters(), lr=1e-3)
+    for _ in range(steps):
+        loss, _ = policy.forward(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        policy.update()
+    policy.eval()
+    torch.manual_seed(5)
+    logs = [policy.forward(batch)[1] for _ in range(4)]
+    return {key: sum(log[key] for log in logs) / len(logs) for key in ("dsm_loss", "reward_own")}

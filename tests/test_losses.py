@@ -7,7 +7,7 @@ import torch
 
 from lerobot_contrastive.policy.losses import ctm_loss, implicit_reward, infonce_loss, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import Critic
-from tests.policy_helpers import make_batch, make_policy
+from tests.policy_helpers import make_batch, make_policy, train_on_bad_chunks
 
 
 def _log_softmax_diag(logits: list[list[float]]) -> list[float]:
@@ -207,32 +207,15 @@ def test_the_generators_contrast_pulls_good_chunks_up_and_pushes_bad_ones_down()
     assert _own_reward_gap_after_contrast_training(1 - labels) < 0
 
 
-def _dsm_after_training_on_bad_chunks(generator_weight: float, **contrastive) -> tuple[float, float]:
-    """(DSM loss, own-chunk reward) on a batch of bad chunks after 100 Adam steps on it."""
-    torch.manual_seed(0)
-    policy = make_policy(mode="binary", contrastive={"generator_weight": generator_weight, **contrastive})
-    batch = make_batch(8)
-    batch["quality.label"] = torch.zeros(8)
-    optimizer = torch.optim.Adam(policy.generator.parameters(), lr=1e-3)
-    for _ in range(100):
-        loss, _ = policy.forward(batch)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        policy.update()
-    policy.eval()
-    torch.manual_seed(5)
-    logs = [policy.forward(batch)[1] for _ in range(4)]
-    return sum(log["dsm_loss"] for log in logs) / 4, sum(log["reward_own"] for log in logs) / 4
-
-
 @pytest.mark.slow
 def test_pushing_bad_chunks_away_does_not_wreck_the_denoising_loss():
     """With the default (amateur) reference the push saturates; a moving EMA reference lets it drift."""
-    plain, _ = _dsm_after_training_on_bad_chunks(0.0)
-    pushed, reward = _dsm_after_training_on_bad_chunks(1.0)
-    assert reward < -1.0  # the bad chunks were pushed away (bound 2) ...
-    assert pushed < 1.5 * plain  # ... and denoising them under their own (bad) condition still works
-    plain_ema, _ = _dsm_after_training_on_bad_chunks(0.0, label_conditioning=False, reference="ema")
-    drifted, _ = _dsm_after_training_on_bad_chunks(1.0, label_conditioning=False, reference="ema")
-    assert drifted > 2.0 * plain_ema
+    steps = 100
+    plain = train_on_bad_chunks({"generator_weight": 0.0}, steps)
+    pushed = train_on_bad_chunks({}, steps)
+    assert pushed["reward_own"] < -1.0  # the bad chunks were pushed away (bound 2) ...
+    assert pushed["dsm_loss"] < 1.5 * plain["dsm_loss"]  # ... and denoising them under their own condition works
+    ema = {"label_conditioning": False, "reference": "ema"}
+    plain_ema = train_on_bad_chunks({**ema, "generator_weight": 0.0}, steps)
+    drifted = train_on_bad_chunks(ema, steps)
+    assert drifted["dsm_loss"] > 2.0 * plain_ema["dsm_loss"]

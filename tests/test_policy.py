@@ -80,13 +80,7 @@ def test_save_pretrained_round_trip_gives_the_same_actions(tmp_path, stage):
     policy = make_policy(stage=stage, mode="binary", num_candidates=4)
     policy.save_pretrained(tmp_path)
     loaded = ContrastiveConsistencyPolicy.from_pretrained(tmp_path)
-    for p in (policy, loaded):
-        p.eval()
-    batch = make_batch(2)
-    torch.manual_seed(5)
-    expected = policy.predict_action_chunk(batch)
-    torch.manual_seed(5)
-    assert torch.equal(loaded.predict_action_chunk(batch), expected)
+    assert_same_chunks(policy, loaded)
     assert loaded.config.decoding.num_candidates == 4 and loaded.config.contrastive.mode == "binary"
 
 
@@ -248,8 +242,13 @@ def test_an_inference_export_keeps_the_teacher_only_when_decoding_reads_it(tmp_p
         keys = list(f.keys())
     assert not any(k.startswith("generator.") for k in keys)
     assert any(k.startswith("teacher.") for k in keys) == teacher_kept
-    loaded = ContrastiveConsistencyPolicy.from_pretrained(tmp_path)
-    policy.eval()
+    assert_same_chunks(policy, ContrastiveConsistencyPolicy.from_pretrained(tmp_path))
+
+
+def assert_same_chunks(policy: ContrastiveConsistencyPolicy, loaded: ContrastiveConsistencyPolicy) -> None:
+    """Both policies give the same action chunks under the same seed (eval mode)."""
+    for p in (policy, loaded):
+        p.eval()
     batch = make_batch(2)
     torch.manual_seed(5)
     expected = policy.predict_action_chunk(batch)
