@@ -11,9 +11,10 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_contrastive.annotation import annotate as annotate_module
-from lerobot_contrastive.annotation.annotate import annotate_dataset, annotate_frames, read_columns
+from lerobot_contrastive.annotation.annotate import OLD_DEFAULTS, annotate_dataset, annotate_frames, read_columns
 from lerobot_contrastive.annotation.noise import corrupt_episodes
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
+from lerobot_contrastive.cli.annotate import AnnotateConfig
 from lerobot_contrastive.data.zarr_import import import_zarr, read_zarr_episodes
 
 CLI = Path(sys.executable).parent / "lerobot-contrastive-annotate"
@@ -109,6 +110,28 @@ def test_corrupt_then_annotate_catches_ruined_episode(pusht_zarr):
         "simulator.state": states,
         "observation.state": states[:, :2],
     }
-    table, _ = annotate_frames(frames)
+    table, thr = annotate_frames(frames)
     assert table["score"].idxmin() == 3
     assert table["label"].tolist() == [1, 1, 1, 0] + [1] * 8
+    assert thr.statistic == "clipped" and thr.k == 3.0
+    old, old_thr = annotate_frames(frames, **OLD_DEFAULTS)
+    assert (old_thr.statistic, old_thr.k) == ("mean_std", 1.6)
+    assert old["label"].tolist() == [1, 1, 1, 0] + [1] * 8
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [
+        ("statistic", "mad", r"--statistic must be one of \('clipped', 'median_mad', 'mixture', 'mean_std'\), got 'mad'"),
+        ("rule", "upper", r"--rule must be one of \('lower_outliers', 'paper_upper'\)"),
+        ("mode", "knn", r"--mode must be one of \('score', 'consensus', 'combined'\)"),
+        ("frame", "first", r"--frame must be one of \('last', 'best'\)"),
+        ("k", 0.0, r"--k must be > 0, got 0.0"),
+        ("tail", 1.5, r"--tail must be in \(0, 1\], got 1.5"),
+        ("n_neighbors", 0, r"--n_neighbors must be >= 1"),
+        ("length", 1, r"--length must be >= 2"),
+    ],
+)
+def test_cli_config_rejects_bad_values_naming_the_flag(flag, value, message):
+    with pytest.raises(ValueError, match=message):
+        AnnotateConfig(repo_id="local/pusht", **{flag: value})

@@ -1,6 +1,7 @@
 """Trajectory consensus: embeddings and strength falling for an outlier trajectory."""
 
 import numpy as np
+import pytest
 
 from lerobot_contrastive.annotation.annotate import annotate_frames
 from lerobot_contrastive.annotation.consensus import consensus, embed_trajectories
@@ -43,3 +44,51 @@ def test_strength_falls_for_outlier_and_consensus_mode_labels_it_bad():
     assert table["label"].tolist() == [1] * 11 + [0]
     clean, _ = annotate_frames(_similar_demos(outlier=False), mode="consensus", k=2.5)
     assert clean["label"].all()
+
+
+def _twin_demos(n=12, seed=0):
+    """n demos from distinct starts converging on the goal, plus (last) a copy of demo 0 from the same start
+    that follows it for two thirds of the time and then drifts 60 px off: a corrupted twin."""
+    rng = np.random.default_rng(seed)
+    starts = rng.uniform(60, 450, (n, 2))
+    frames = {"episode_index": [], "simulator.state": [], "observation.state": []}
+    t = np.linspace(0, 1, 60)[:, None]
+    for e in range(n + 1):
+        agent = (1 - t) * starts[e % n] + t * [256, 256] + rng.normal(0, 1, (len(t), 2))
+        if e == n:
+            agent = agent + np.clip(3 * t - 2, 0, 1) * [60, 0]
+        block = np.column_stack([agent + [0, 30], np.full(len(t), GOAL_POSE[2])])
+        frames["episode_index"].append(np.full(len(t), e))
+        frames["observation.state"].append(agent)
+        frames["simulator.state"].append(np.column_stack([agent, block]))
+    return {k: np.concatenate(v) for k, v in frames.items()}
+
+
+def test_corrupted_twin_is_caught_only_with_tail_and_same_start_exclusion():
+    frames = _twin_demos()
+    args = (frames["episode_index"], frames["simulator.state"][:, 2:], frames["observation.state"])
+    start = embed_trajectories(*args, length=1)
+    good, weights = np.ones(13, bool), np.ones(13)
+    old = consensus(embed_trajectories(*args, tail=1.0), good, weights, n_neighbors=1)
+    new = consensus(embed_trajectories(*args, tail=1 / 3), good, weights, n_neighbors=1, start=start)
+    # Whole trajectories, twins counted: the copy's nearest neighbour is its twin, and it is not the outlier.
+    assert old.knn_distance[12] == pytest.approx(old.knn_distance[0]) and np.argmin(old.strength) != 12
+    assert np.argmin(new.strength) == 12 and np.argmax(new.knn_distance) == 12
+    # With the exclusion, demo 0 no longer finds its corrupted copy as its agreeing neighbour either.
+    assert new.knn_distance[0] < new.knn_distance[12]
+
+
+def test_tail_embedding_starts_later_and_same_start_falls_back():
+    frames = _similar_demos(outlier=False)  # every demo starts at (100, 100)
+    args = (frames["episode_index"], frames["simulator.state"][:, 2:], frames["observation.state"])
+    tail = embed_trajectories(*args, length=8, tail=0.5).reshape(12, 8, 6)
+    np.testing.assert_allclose(tail[:, 0, :2], 178 / 512, atol=0.02)  # halfway from (100, 100) to (256, 256)
+    start = embed_trajectories(*args, length=1)
+    assert start.shape == (12, 6)
+    emb = embed_trajectories(*args)
+    c = consensus(emb, np.ones(12, bool), np.ones(12), start=start)  # all same start: exclusion falls back
+    np.testing.assert_allclose(c.knn_distance, consensus(emb, np.ones(12, bool), np.ones(12)).knn_distance)
+    with pytest.raises(ValueError, match=r"tail must be in \(0, 1\]"):
+        embed_trajectories(*args, tail=0.0)
+    with pytest.raises(ValueError, match="n_neighbors must be >= 1"):
+        consensus(emb, np.ones(12, bool), np.ones(12), n_neighbors=0)

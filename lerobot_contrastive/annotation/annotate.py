@@ -9,7 +9,11 @@ Labelling modes (the per-demonstration value that the binary ``rule`` thresholds
 
 - ``score``: the consensus score (paper 3.3);
 - ``consensus``: minus the trajectory consensus distance (neighbour-consensus outliers are bad);
-- ``combined``: z(score) - z(consensus distance), both standardised over the dataset.
+- ``combined``: z(score) - z(consensus distance), both robustly standardised over the dataset (median and
+  normal-consistent MAD, so corrupted demos cannot shrink either term).
+
+Defaults (``statistic="clipped"``, ``k=3``, ``tail=1/3``, same-start neighbours excluded) were chosen in
+``benchmarks/label_quality.py``; ``OLD_DEFAULTS`` gives the labels of the paper's mu / sigma rule before.
 """
 
 import json
@@ -31,13 +35,16 @@ from tqdm import tqdm
 from lerobot_contrastive.annotation.consensus import (
     DEFAULT_LENGTH,
     DEFAULT_NEIGHBORS,
+    DEFAULT_TAIL,
     consensus,
     embed_trajectories,
 )
 from lerobot_contrastive.annotation.pusht import block_pose_from_keypoints
 from lerobot_contrastive.annotation.scoring import (
     DEFAULT_K,
+    DEFAULT_STATISTIC,
     KEYPOINTS,
+    MAD_TO_STD,
     REWARD,
     SIM_STATE,
     Threshold,
@@ -51,6 +58,8 @@ MODES = ("score", "consensus", "combined")
 AGENT = "observation.state"
 QUALITY_DIR = "meta/quality"
 QUALITY_FEATURE = {"dtype": "float32", "shape": (1,), "names": None}
+# The labelling before issue 11 (paper's mu / sigma, k = 1.6, whole trajectories, twins counted as neighbours).
+OLD_DEFAULTS = {"statistic": "mean_std", "k": 1.6, "tail": 1.0, "exclude_same_start": False}
 
 
 def data_files(root: Path | str) -> list[Path]:
@@ -87,9 +96,14 @@ def annotate_frames(
     frame: str = "last",
     n_neighbors: int = DEFAULT_NEIGHBORS,
     length: int = DEFAULT_LENGTH,
+    statistic: str = DEFAULT_STATISTIC,
+    tail: float = DEFAULT_TAIL,
+    exclude_same_start: bool = True,
 ) -> tuple[pd.DataFrame, Threshold]:
     """Per-episode annotation of per-frame columns (see ``scoring.score_episodes``; ``observation.state``
-    (N, 2) is also needed for the trajectory consensus).
+    (N, 2) is also needed for the trajectory consensus). ``statistic``, ``k``, ``rule``: the binary label
+    (``scoring.threshold``); ``tail``, ``length``, ``n_neighbors``, ``exclude_same_start``: the trajectory
+    consensus (``consensus.consensus``).
 
     Returns a table with one row per episode (episode_index, score, coverage, alignment_deg, score_norm,
     consensus_distance, strength, value, label) and the threshold applied to ``value`` (the mode's
@@ -107,16 +121,17 @@ def annotate_frames(
         block_pose = block_pose_from_keypoints(np.asarray(frames[KEYPOINTS], dtype=np.float64))
     else:
         block_pose = None
-    embedding = embed_trajectories(frames["episode_index"], block_pose, frames[AGENT], length=length)
-    score_good = threshold(scores.score, k=k, rule=rule).good
-    cons = consensus(embedding, score_good, score_norm, n_neighbors=n_neighbors)
+    embedding = embed_trajectories(frames["episode_index"], block_pose, frames[AGENT], length=length, tail=tail)
+    start = embed_trajectories(frames["episode_index"], block_pose, frames[AGENT], length=1)
+    score_good = threshold(scores.score, k=k, rule=rule, statistic=statistic).good
+    cons = consensus(embedding, score_good, score_norm, n_neighbors, start=start if exclude_same_start else None)
     if mode == "score":
         value = scores.score
     elif mode == "consensus":
         value = -cons.distance
     else:
-        value = _zscore(scores.score) - _zscore(cons.distance)
-    thr = threshold(value, k=k, rule=rule)
+        value = _robust_z(scores.score) - _robust_z(cons.distance)
+    thr = threshold(value, k=k, rule=rule, statistic=statistic)
     table = pd.DataFrame(
         {
             "episode_index": scores.episode_index.astype(np.int64),
@@ -133,9 +148,11 @@ def annotate_frames(
     return table, thr
 
 
-def _zscore(x: np.ndarray) -> np.ndarray:
-    std = x.std()
-    return (x - x.mean()) / std if std > 0 else np.zeros_like(x)
+def _robust_z(x: np.ndarray) -> np.ndarray:
+    """(x - median) / (1.4826 MAD); the std when MAD is 0; zeros when all equal."""
+    center = np.median(x)
+    scale = MAD_TO_STD * np.median(np.abs(x - center)) or x.std()
+    return (x - center) / scale if scale > 0 else np.zeros_like(x)
 
 
 @dataclass(frozen=True)
@@ -166,6 +183,9 @@ def annotate_dataset(
     n_neighbors: int = DEFAULT_NEIGHBORS,
     length: int = DEFAULT_LENGTH,
     push_to_hub: bool = False,
+    statistic: str = DEFAULT_STATISTIC,
+    tail: float = DEFAULT_TAIL,
+    exclude_same_start: bool = True,
 ) -> AnnotationResult:
     """Annotate the dataset at ``root`` into a new dataset at ``new_root`` (must not exist).
 
@@ -192,7 +212,9 @@ def annotate_dataset(
     steps.update()
 
     steps.set_postfix_str("score")
-    table, thr = annotate_frames(frames, mode, rule, k, frame, n_neighbors, length)
+    table, thr = annotate_frames(
+        frames, mode, rule, k, frame, n_neighbors, length, statistic, tail, exclude_same_start
+    )
     row = pd.Index(table["episode_index"]).get_indexer(frames["episode_index"])
     per_frame = {
         "quality.label": table["label"].to_numpy(np.float32)[row],
@@ -240,8 +262,8 @@ def _summary(table: pd.DataFrame, thr: Threshold, mode: str, source: str) -> str
     return "\n".join(
         [
             f"demonstrations: {len(table)}  good: {good}  bad: {len(table) - good}",
-            f"mode: {mode}  rule: {thr.rule}  k: {thr.k}  source: {source}",
-            f"labelled value: mu={thr.mu:.4f}  sigma={thr.sigma:.4f}  threshold={thr.threshold:.4f}",
+            f"mode: {mode}  rule: {thr.rule}  statistic: {thr.statistic}  k: {thr.k}  source: {source}",
+            f"labelled value: center={thr.mu:.4f}  scale={thr.sigma:.4f}  threshold={thr.threshold:.4f}",
             f"score: mean={score.mean():.4f}  std={score.std(ddof=0):.4f}  min={score.min():.4f}  "
             f"max={score.max():.4f}",
             f"strength: mean={table['strength'].mean():.3f}  min={table['strength'].min():.3f}",
@@ -267,7 +289,7 @@ def _write_reports(out: Path, table: pd.DataFrame, thr: Threshold, mode: str, su
     (out / "summary.txt").write_text(summary + "\n")
     fig, ax = plt.subplots(figsize=(6, 3.5))
     ax.hist(table["value"], bins=40, color="0.6")
-    ax.axvline(thr.mu, color="k", label=f"mu = {thr.mu:.3f}")
+    ax.axvline(thr.mu, color="k", label=f"center ({thr.statistic}) = {thr.mu:.3f}")
     ax.axvline(thr.threshold, color="r", ls="--", label=f"threshold ({thr.rule}, k={thr.k}) = {thr.threshold:.3f}")
     ax.set_xlabel("score" if mode == "score" else f"{mode} value")
     ax.set_ylabel("demonstrations")

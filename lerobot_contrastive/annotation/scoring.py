@@ -3,6 +3,17 @@
 ``score = coverage + (1 - alignment / 180)`` per demonstration, from the block pose at its last frame
 (or its best frame): coverage in [0, 1] of the goal T (gym-pusht geometry), alignment = absolute wrapped
 angle error to the goal in degrees, so score is in [0, 2].
+
+Binary labels threshold a per-demonstration value at ``center -/+ k scale``. The center and scale come from
+one of ``STATISTICS``; the robust ones estimate the good majority's spread, which corrupted demonstrations
+cannot inflate (the paper's mean / population std can be dragged far by them):
+
+- ``clipped`` (default): mean and std of the values within ``CLIP`` scales of the center, iterated from the
+  median and the normal-consistent MAD until no value changes side;
+- ``median_mad``: median and 1.4826 x median absolute deviation (breakdown point 50 %);
+- ``mixture``: a two-component Gaussian mixture (sklearn) when BIC prefers it to one Gaussian; the
+  higher-mean component's mean and std (handles half the demos bad); else mean and std;
+- ``mean_std``: the paper's mu and sigma.
 """
 
 import warnings
@@ -10,6 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from sklearn.mixture import GaussianMixture
 
 from lerobot_contrastive.annotation.pusht import (
     SUCCESS_COVERAGE,
@@ -24,7 +36,11 @@ KEYPOINTS = "observation.environment_state"
 REWARD = "next.reward"
 RULES = ("lower_outliers", "paper_upper")
 FRAMES = ("last", "best")
-DEFAULT_K = 1.6
+STATISTICS = ("clipped", "median_mad", "mixture", "mean_std")
+DEFAULT_STATISTIC = "clipped"
+DEFAULT_K = 3.0
+CLIP = 3.0
+MAD_TO_STD = 1.4826  # MAD of a normal distribution x 1.4826 = its std
 
 
 @dataclass(frozen=True)
@@ -44,7 +60,7 @@ class EpisodeScores:
 
 @dataclass(frozen=True)
 class Threshold:
-    """A binary labelling: ``good`` (E,) bool, and the mean, population std and cut it came from."""
+    """A binary labelling: ``good`` (E,) bool, and the center ``mu``, scale ``sigma`` and cut it came from."""
 
     good: np.ndarray
     mu: float
@@ -52,6 +68,7 @@ class Threshold:
     threshold: float
     rule: str
     k: float
+    statistic: str = "mean_std"
 
 
 def score_from_poses(block_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -120,32 +137,73 @@ def score_episodes(frames: Mapping[str, np.ndarray], frame: str = "last") -> Epi
     return EpisodeScores(episodes, coverage, alignment, score, source)
 
 
-def threshold(values: np.ndarray, k: float = DEFAULT_K, rule: str = "lower_outliers") -> Threshold:
-    """Binary labels from (E,) values (higher is better), mean mu and population std sigma.
+def location_scale(values: np.ndarray, statistic: str = DEFAULT_STATISTIC) -> tuple[float, float]:
+    """Center and scale (same units as ``values`` (E,)) of the good majority, by ``statistic`` (module doc)."""
+    if statistic not in STATISTICS:
+        raise ValueError(f"statistic must be one of {STATISTICS}, got {statistic!r}")
+    values = np.asarray(values, dtype=np.float64)
+    if np.ptp(values) == 0:
+        return float(values[0]), 0.0
+    if statistic == "mean_std":
+        return float(values.mean()), float(values.std())
+    if statistic == "mixture":
+        return _mixture(values)
+    center = float(np.median(values))
+    scale = MAD_TO_STD * float(np.median(np.abs(values - center)))
+    if statistic == "median_mad":
+        return center, scale
+    # Written by hand: scipy.stats.sigmaclip starts from the mean and std, which the outliers have already
+    # dragged; starting from the median and MAD is what makes the clipping robust.
+    kept = np.abs(values - center) <= CLIP * scale
+    for _ in range(100):  # converges in a few steps; the cap only guards against a 2-cycle
+        center, scale = float(values[kept].mean()), float(values[kept].std())
+        now = np.abs(values - center) <= CLIP * scale
+        if (now == kept).all():
+            break
+        kept = now
+    return center, scale
+
+
+def _mixture(values: np.ndarray) -> tuple[float, float]:
+    # Fitted on standardised values so sklearn's covariance floor (reg_covar) is scale-free.
+    mean, std = values.mean(), values.std()
+    x = ((values - mean) / std)[:, None]
+    one = GaussianMixture(1, random_state=0).fit(x)
+    two = GaussianMixture(2, n_init=3, random_state=0).fit(x)
+    if len(values) < 4 or two.bic(x) >= one.bic(x):
+        return float(mean), float(std)
+    high = int(np.argmax(two.means_[:, 0]))
+    return float(mean + std * two.means_[high, 0]), float(std * np.sqrt(two.covariances_[high].ravel()[0]))
+
+
+def threshold(
+    values: np.ndarray, k: float = DEFAULT_K, rule: str = "lower_outliers", statistic: str = DEFAULT_STATISTIC
+) -> Threshold:
+    """Binary labels from (E,) values (higher is better), center mu and scale sigma from ``statistic``.
 
     ``lower_outliers``: good iff value >= mu - k sigma (most demos good, low outliers bad);
     ``paper_upper``: good iff value > mu + k sigma (the paper's D_consensus).
-    sigma = 0 labels every demo good (with a warning); no good demo raises, suggesting a k.
+    All values equal labels every demo good (with a warning); no good demo raises, suggesting a k.
     """
     if not k > 0:
         raise ValueError(f"k must be > 0, got {k}")
     if rule not in RULES:
         raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
     values = np.asarray(values, dtype=np.float64)
-    mu, sigma = float(values.mean()), float(values.std())
+    mu, sigma = location_scale(values, statistic)
     cut = mu - k * sigma if rule == "lower_outliers" else mu + k * sigma
-    if sigma == 0.0:
-        warnings.warn("all scores are equal (sigma = 0): every demonstration is labelled good", stacklevel=2)
-        return Threshold(np.ones(len(values), dtype=bool), mu, sigma, cut, rule, k)
+    if np.ptp(values) == 0:
+        warnings.warn("all values are equal (sigma = 0): every demonstration is labelled good", stacklevel=2)
+        return Threshold(np.ones(len(values), dtype=bool), mu, sigma, cut, rule, k, statistic)
     good = values >= cut if rule == "lower_outliers" else values > cut
     if not good.any():
         # Largest k that keeps the best demo: (max - mu) / sigma for paper_upper.
-        suggestion = 0.9 * (values.max() - mu) / sigma
+        suggestion = 0.9 * (values.max() - mu) / sigma if sigma > 0 else 0.0
         raise ValueError(
-            f"no demonstration is good under rule {rule!r} with k={k} (mu={mu:.4f}, sigma={sigma:.4f}, "
-            f"max={values.max():.4f}); try k <= {suggestion:.2f} or rule='lower_outliers'"
+            f"no demonstration is good under rule {rule!r} with k={k}, statistic {statistic!r} (mu={mu:.4f}, "
+            f"sigma={sigma:.4f}, max={values.max():.4f}); try k <= {suggestion:.2f} or rule='lower_outliers'"
         )
-    return Threshold(good, mu, sigma, cut, rule, k)
+    return Threshold(good, mu, sigma, cut, rule, k, statistic)
 
 
 def normalise(score: np.ndarray) -> np.ndarray:

@@ -1,9 +1,12 @@
 """``lerobot-contrastive-annotate``: consensus-label a Push-T LeRobotDataset into a new dataset.
 
-Example::
+Example (the defaults: robust clipped center / scale, k = 3, lower outliers bad)::
 
     lerobot-contrastive-annotate --repo_id=local/pusht --root=data/pusht \
-        --new_repo_id=local/pusht_annotated --new_root=data/pusht_annotated --mode=score --k=1.6
+        --new_repo_id=local/pusht_annotated --new_root=data/pusht_annotated
+
+The labels before issue 11 (the paper's mu / sigma with k = 1.6, whole-trajectory consensus with twins):
+``--statistic=mean_std --k=1.6 --tail=1.0 --exclude_same_start=false``.
 """
 
 import logging
@@ -12,8 +15,8 @@ from dataclasses import dataclass
 from lerobot.configs import parser
 
 from lerobot_contrastive.annotation.annotate import MODES, annotate_dataset, train_episodes_flag
-from lerobot_contrastive.annotation.consensus import DEFAULT_LENGTH, DEFAULT_NEIGHBORS
-from lerobot_contrastive.annotation.scoring import DEFAULT_K, FRAMES, RULES
+from lerobot_contrastive.annotation.consensus import DEFAULT_LENGTH, DEFAULT_NEIGHBORS, DEFAULT_TAIL
+from lerobot_contrastive.annotation.scoring import DEFAULT_K, DEFAULT_STATISTIC, FRAMES, RULES, STATISTICS
 
 
 @dataclass
@@ -30,26 +33,39 @@ class AnnotateConfig:
     push_to_hub: bool = False
     # Labelling mode: score | consensus | combined.
     mode: str = "score"
-    # Binary rule: lower_outliers (good iff value >= mu - k sigma) | paper_upper (value > mu + k sigma).
+    # Binary rule: lower_outliers (good iff value >= center - k scale) | paper_upper (value > center + k scale).
     rule: str = "lower_outliers"
-    # Number of standard deviations of the threshold (> 0).
+    # Center and scale of the rule: clipped (iteratively 3-scale-clipped mean / std from median / MAD) |
+    # median_mad | mixture (higher component of a 2-Gaussian mixture) | mean_std (the paper's mu / sigma).
+    statistic: str = DEFAULT_STATISTIC
+    # Number of scales of the threshold (> 0).
     k: float = DEFAULT_K
     # Frame scored per demonstration: last | best.
     frame: str = "last"
-    # Trajectory consensus: nearest neighbours and resampled time points per trajectory.
+    # Trajectory consensus: nearest neighbours, resampled time points per trajectory, the compared fraction
+    # of each trajectory (its end; 1.0 = whole), and whether neighbours from the same start state are skipped.
     n_neighbors: int = DEFAULT_NEIGHBORS
     length: int = DEFAULT_LENGTH
+    tail: float = DEFAULT_TAIL
+    exclude_same_start: bool = True
 
     def __post_init__(self) -> None:
         for name, value, allowed in (
             ("mode", self.mode, MODES),
             ("rule", self.rule, RULES),
+            ("statistic", self.statistic, STATISTICS),
             ("frame", self.frame, FRAMES),
         ):
             if value not in allowed:
                 raise ValueError(f"--{name} must be one of {allowed}, got {value!r}")
         if not self.k > 0:
             raise ValueError(f"--k must be > 0, got {self.k}")
+        if not 0 < self.tail <= 1:
+            raise ValueError(f"--tail must be in (0, 1], got {self.tail}")
+        if self.n_neighbors < 1:
+            raise ValueError(f"--n_neighbors must be >= 1, got {self.n_neighbors}")
+        if self.length < 2:
+            raise ValueError(f"--length must be >= 2, got {self.length}")
 
 
 @parser.wrap()
@@ -66,6 +82,9 @@ def annotate(cfg: AnnotateConfig) -> None:
         n_neighbors=cfg.n_neighbors,
         length=cfg.length,
         push_to_hub=cfg.push_to_hub,
+        statistic=cfg.statistic,
+        tail=cfg.tail,
+        exclude_same_start=cfg.exclude_same_start,
     )
     print(result.summary)
     print(f"annotated dataset: {result.root} ({result.repo_id}); reports in {result.root / 'meta/quality'}")
