@@ -1,10 +1,14 @@
 """lerobot-contrastive: consensus-annotated demonstrations and a contrastive Consistency Policy for LeRobot.
 
 Importing the package registers, with LeRobot, the ``contrastive_consistency`` policy config
-(draccus choice registry) and the ``consensus_annotation`` processor step (ProcessorStepRegistry).
+(draccus choice registry) and the ``consensus_annotation`` processor step (ProcessorStepRegistry), and
+makes LeRobot's async Push-T eval workers able to build the env (see ``pusht_env``).
 """
 
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
+from lerobot_contrastive.pusht_env import preload_in_env_workers
+
+preload_in_env_workers()
 
 __all__ = ["ConsensusAnnotationStep", "ContrastiveConsistencyConfig"]

@@ -29,6 +29,7 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import Con
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
 from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss, infonce_loss, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
+from lerobot_contrastive.pusht_env import check_observation
 
 # The frozen teacher of a distill run is read from `teacher_path` when the policy is built for training;
 # when a distill checkpoint is loaded (eval, resume) its teacher weights come from the checkpoint itself,
@@ -330,6 +331,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """One action (B, A) per call; a new chunk is generated every n_action_steps calls."""
+        check_observation(list(self.config.input_features), batch)
         batch = {k: v for k, v in batch.items() if k != ACTION}
         self._queues = populate_queues(self._queues, batch)
         if len(self._queues[ACTION]) == 0:
