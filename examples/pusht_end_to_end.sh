@@ -43,7 +43,7 @@ fi
 decoding=1; [ "$MODE" = off ] || decoding="$CANDIDATES"
 lerobot-eval --policy.path="$model" --env.type=pusht \
   --env.obs_type=environment_state_agent_pos --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=50 \
-  --eval.use_async_envs=false --policy.device=cpu --policy.decoding.num_candidates="$decoding" --seed=1000 \
+  --policy.device=cpu --policy.decoding.num_candidates="$decoding" --seed=1000 \
   --output_dir="$OUT/eval"
 python - "$OUT/eval/eval_info.json" <<'PY'
 import json, sys

@@ -79,7 +79,7 @@ def test_commands_share_seed_budget_and_eval_seeds():
     good = train_command(SETTING_B[1], profile, "r", "root", "out", "teacher", episodes=[0, 2])
     assert "--dataset.episodes=[0,2]" in good
     ev = eval_command("ckpt", profile, 16, "out")
-    assert f"--seed={EVAL_SEED}" in ev and "--eval.use_async_envs=false" in ev
+    assert f"--seed={EVAL_SEED}" in ev and not any("use_async_envs" in arg for arg in ev)
     assert "--policy.decoding.num_candidates=16" in ev and f"--eval.n_episodes={profile.eval_episodes}" in ev
 
 

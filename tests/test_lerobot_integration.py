@@ -91,7 +91,7 @@ def test_resume_continues_from_the_last_checkpoint(trained):
 def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained, tmp_path):
     run("lerobot-eval", f"--policy.path={trained / 'distill/checkpoints/last/pretrained_model'}",
         "--env.type=pusht", "--env.obs_type=environment_state_agent_pos", "--eval.n_episodes=2",
-        "--eval.batch_size=2", "--eval.use_async_envs=false", "--policy.device=cpu",
+        "--eval.batch_size=2", "--policy.device=cpu",
         "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path}")  # fmt: skip
     info = json.loads((tmp_path / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2

@@ -147,7 +147,7 @@ def eval_command(checkpoint: str, profile: Profile, num_candidates: int, output_
     return [
         "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=pusht",
         "--env.obs_type=environment_state_agent_pos", f"--eval.n_episodes={profile.eval_episodes}",
-        f"--eval.batch_size={profile.eval_batch_size}", "--eval.use_async_envs=false",
+        f"--eval.batch_size={profile.eval_batch_size}",
         f"--policy.device={profile.device}", f"--seed={EVAL_SEED}", f"--output_dir={output_dir}",
         f"--policy.decoding.num_candidates={num_candidates}",
     ]  # fmt: skip
