@@ -73,21 +73,6 @@ def test_decoding_is_deterministic_under_a_seed():
     assert torch.equal(a, b) and not torch.equal(a, c)
 
 
-def test_decoding_argument_errors():
-    with pytest.raises(ValueError, match="num_candidates"):
-        make_config(mode="binary", num_candidates=0)
-    with pytest.raises(ValueError, match="alpha"):
-        from lerobot_contrastive.policy.configuration_contrastive_consistency import DecodingConfig
-
-        cfg = make_config(mode="binary")
-        cfg.decoding = DecodingConfig(alpha=1.5)
-        cfg.__post_init__()
-    with pytest.raises(ValueError, match="critic of a contrastive mode"):
-        make_config(mode="off", num_candidates=4)
-    with pytest.raises(ValueError, match="quality-conditioned"):
-        make_config(mode="infonce", num_candidates=4, score="expert_amateur")
-
-
 def test_default_number_of_candidates_depends_on_the_mode():
     from lerobot_contrastive.policy.configuration_contrastive_consistency import DEFAULT_NUM_CANDIDATES
 

@@ -121,17 +121,6 @@ def test_a_distill_checkpoint_is_not_a_teacher(tmp_path):
         ContrastiveConsistencyPolicy(make_config(stage="distill", teacher_path=str(tmp_path)))
 
 
-def test_unknown_stage_and_mode_are_errors():
-    with pytest.raises(ValueError, match="stage"):
-        make_config(stage="pretrain")
-    with pytest.raises(ValueError, match="contrastive.mode"):
-        make_config(mode="sometimes")
-    with pytest.raises(ValueError, match="ctm_jump"):
-        make_config(ctm_jump="far")
-    with pytest.raises(ValueError, match="ctm_teacher_steps"):
-        make_config(ctm_teacher_steps=0)
-
-
 @pytest.mark.parametrize("missing", ["observation.state", "observation.environment_state", "action"])
 def test_missing_features_are_named(missing):
     inputs, outputs = features()

@@ -14,6 +14,7 @@ from lerobot.configs import parser
 from lerobot_contrastive.annotation.annotate import MODES, annotate_dataset, train_episodes_flag
 from lerobot_contrastive.annotation.consensus import DEFAULT_LENGTH, DEFAULT_NEIGHBORS
 from lerobot_contrastive.annotation.scoring import DEFAULT_K, FRAMES, RULES
+from lerobot_contrastive.flags import check, check_choice
 
 
 @dataclass
@@ -41,15 +42,12 @@ class AnnotateConfig:
     length: int = DEFAULT_LENGTH
 
     def __post_init__(self) -> None:
-        for name, value, allowed in (
-            ("mode", self.mode, MODES),
-            ("rule", self.rule, RULES),
-            ("frame", self.frame, FRAMES),
-        ):
-            if value not in allowed:
-                raise ValueError(f"--{name} must be one of {allowed}, got {value!r}")
-        if not self.k > 0:
-            raise ValueError(f"--k must be > 0, got {self.k}")
+        check_choice("mode", self.mode, MODES)
+        check_choice("rule", self.rule, RULES)
+        check_choice("frame", self.frame, FRAMES)
+        check("k", self.k, self.k > 0, "a number > 0")
+        check("n_neighbors", self.n_neighbors, self.n_neighbors >= 1, "an integer >= 1")
+        check("length", self.length, self.length >= 2, "an integer >= 2")
 
 
 @parser.wrap()

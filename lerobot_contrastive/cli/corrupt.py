@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 from lerobot.configs import parser
 
-from lerobot_contrastive.annotation.noise import corrupt_episodes
+from lerobot_contrastive.annotation.noise import NOISE_KINDS, corrupt_episodes
 from lerobot_contrastive.cli.import_zarr import default_root
 from lerobot_contrastive.data.zarr_import import read_dataset_episodes, read_zarr_episodes, write_pusht_dataset
+from lerobot_contrastive.flags import check, check_choice
 
 CORRUPTION_JSON = "corruption.json"
 
@@ -52,16 +53,26 @@ class CorruptConfig:
     # Upload the new dataset with LeRobotDataset.push_to_hub.
     push_to_hub: bool = False
 
+    def __post_init__(self) -> None:
+        check("repo_id", self.repo_id, self.repo_id is not None or self.zarr_path is not None,
+              "a LeRobotDataset id (with --root), or give --zarr_path instead")  # fmt: skip
+        check("p", self.p, 0 <= self.p <= 1, "a probability in [0, 1]")
+        check_choice("kind", self.kind, NOISE_KINDS)
+        check("sigma", self.sigma, self.sigma >= 0, "a number of px >= 0")
+        check("theta", self.theta, 0 < self.theta <= 1, "a mean reversion per step in (0, 1]")
+        check("magnitude", self.magnitude, self.magnitude >= 0, "a number of px >= 0")
+        check("duration", self.duration, self.duration >= 1, "an integer number of steps >= 1")
+        check("episodes", self.episodes, self.episodes is None or min(self.episodes, default=0) >= 0,
+              "a list of episode indices >= 0")  # fmt: skip
+
 
 @parser.wrap()
 def main(cfg: CorruptConfig) -> None:
     logging.basicConfig(level=logging.INFO)
     if cfg.zarr_path is not None:
         episodes = read_zarr_episodes(cfg.zarr_path, cfg.episodes)
-    elif cfg.repo_id is not None:
-        episodes = read_dataset_episodes(cfg.root or default_root(cfg.repo_id), cfg.repo_id)
     else:
-        raise ValueError("give an input: --zarr_path, or --repo_id (and --root)")
+        episodes = read_dataset_episodes(cfg.root or default_root(cfg.repo_id), cfg.repo_id)
     new_eps, corrupted = corrupt_episodes(
         episodes, cfg.p, cfg.seed, cfg.kind, cfg.sigma, cfg.theta, cfg.magnitude, cfg.duration
     )

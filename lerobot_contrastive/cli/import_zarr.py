@@ -13,6 +13,7 @@ from pathlib import Path
 from lerobot.configs import parser
 
 from lerobot_contrastive.data.zarr_import import import_zarr
+from lerobot_contrastive.flags import check
 
 
 @dataclass
@@ -29,6 +30,10 @@ class ImportZarrConfig:
     images: bool = False
     # Upload with LeRobotDataset.push_to_hub once written.
     push_to_hub: bool = False
+
+    def __post_init__(self) -> None:
+        check("episodes", self.episodes, self.episodes is None or min(self.episodes, default=0) >= 0,
+              "a list of episode indices >= 0")  # fmt: skip
 
 
 def default_root(repo_id: str) -> Path:

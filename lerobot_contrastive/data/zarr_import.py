@@ -61,30 +61,50 @@ class Episode:
     images: np.ndarray | None = None
 
 
+def _unreadable(what: str, error: Exception) -> ValueError:
+    return ValueError(f"cannot read {what}: {type(error).__name__}: {error}")
+
+
+def _open_zarr_group(zarr_path: Path) -> zarr.Group:
+    """The store's root group; a broken or missing `.zgroup` / `.zattrs` is a ValueError naming them."""
+    try:
+        return zarr.open_group(str(zarr_path), mode="r", zarr_format=2)
+    except Exception as e:  # JSONDecodeError, GroupNotFoundError, ...: zarr does not say which file
+        raise _unreadable(f"{zarr_path} as a zarr v2 group (its .zgroup / .zattrs metadata)", e) from e
+
+
+def _read_array(root: zarr.Group, zarr_path: Path, name: str, selection: slice = slice(None)) -> np.ndarray:
+    """`root[name][selection]`; broken metadata (`.zarray`) or chunks are a ValueError naming the array."""
+    try:
+        return root[name][selection]
+    except Exception as e:  # JSONDecodeError, codec RuntimeError, OSError, ...
+        raise _unreadable(f"array '{name}' of {zarr_path} (folder {zarr_path / name})", e) from e
+
+
 def read_zarr_episodes(zarr_path, episodes: Sequence[int] | None = None, images: bool = False) -> list[Episode]:
     """Read episodes (all when `episodes` is None) of a Diffusion Policy replay zarr (v2 store)."""
     zarr_path = Path(zarr_path)
     if not zarr_path.exists():
         raise FileNotFoundError(f"zarr store not found: {zarr_path}")
-    root = zarr.open_group(str(zarr_path), mode="r", zarr_format=2)
+    root = _open_zarr_group(zarr_path)
     needed = ["data/state", "data/action", "meta/episode_ends"] + (["data/img"] if images else [])
     for name in needed:
-        if name not in root:
+        if not (zarr_path / name).is_dir():
             raise KeyError(f"{zarr_path} has no array '{name}' (needed: {needed})")
-    ends = np.asarray(root["meta/episode_ends"][:], dtype=np.int64)
+    ends = np.asarray(_read_array(root, zarr_path, "meta/episode_ends"), dtype=np.int64)
     starts = np.concatenate([[0], ends[:-1]])
     indices = range(len(ends)) if episodes is None else list(episodes)
     bad = [i for i in indices if not 0 <= i < len(ends)]
     if bad:
         raise IndexError(f"episode indices {bad} out of range: {zarr_path} has {len(ends)} episodes")
-    states, actions = root["data/state"][:], root["data/action"][:]
+    states, actions = _read_array(root, zarr_path, "data/state"), _read_array(root, zarr_path, "data/action")
     out = []
     for i in indices:
         sl = slice(starts[i], ends[i])
         ep_states = np.asarray(states[sl], dtype=np.float32)
         if not np.isfinite(ep_states).all():
             raise ValueError(f"episode {i} of {zarr_path} has NaN/inf states")
-        ep_images = np.asarray(root["data/img"][sl]).astype(np.uint8) if images else None
+        ep_images = np.asarray(_read_array(root, zarr_path, "data/img", sl)).astype(np.uint8) if images else None
         out.append(Episode(ep_states, np.asarray(actions[sl], dtype=np.float32), ep_images))
     return out
 

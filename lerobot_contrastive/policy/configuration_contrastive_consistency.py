@@ -10,16 +10,22 @@ quality, and contrastive decoding over N candidate chunks at inference.
 
 from dataclasses import dataclass, field
 
+from diffusers.optimization import SchedulerType
+
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+
+from lerobot_contrastive.flags import check, check_choice
 
 STAGES = ("teacher", "distill")
 CTM_JUMPS = ("neighbour", "uniform")
 CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
 DECODING_SCORES = ("critic", "expert_amateur", "both")
 DEFAULT_NUM_CANDIDATES = 4
+# The LR schedules `DiffuserSchedulerConfig` can build.
+SCHEDULERS = tuple(s.value for s in SchedulerType)
 
 
 @dataclass
@@ -169,47 +175,86 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.stage not in STAGES:
-            raise ValueError(f"`stage` must be one of {STAGES}, got {self.stage!r}.")
-        if self.contrastive.mode not in CONTRASTIVE_MODES:
-            raise ValueError(f"`contrastive.mode` must be one of {CONTRASTIVE_MODES}, got {self.contrastive.mode!r}.")
-        if self.decoding.score not in DECODING_SCORES:
-            raise ValueError(f"`decoding.score` must be one of {DECODING_SCORES}, got {self.decoding.score!r}.")
         if self.decoding.num_candidates is None:
             self.decoding.num_candidates = DEFAULT_NUM_CANDIDATES if self.uses_critic else 1
-        if self.decoding.num_candidates < 1:
-            raise ValueError(f"`decoding.num_candidates` must be >= 1, got {self.decoding.num_candidates}.")
-        if not 0 < self.decoding.alpha <= 1:
-            raise ValueError(f"`decoding.alpha` must be in (0, 1], got {self.decoding.alpha}.")
-        if self.decoding.num_candidates > 1 and not self.uses_critic:
-            raise ValueError(
-                "Contrastive decoding (`decoding.num_candidates` > 1) needs the critic of a contrastive mode: "
-                "set `contrastive.mode=binary|continuous|infonce` or `decoding.num_candidates=1`."
-            )
-        if self.decoding.score != "critic" and not self.uses_quality_condition:
-            raise ValueError(
-                f"`decoding.score={self.decoding.score}` needs a quality-conditioned generator: use "
-                "`contrastive.mode=binary|continuous` with `contrastive.label_conditioning=true`."
-            )
-        if not 0 <= self.contrastive.label_dropout < 1:
-            raise ValueError(f"`contrastive.label_dropout` must be in [0, 1), got {self.contrastive.label_dropout}.")
-        if self.inference_steps < 1 or self.teacher_inference_steps < 1:
-            raise ValueError("`inference_steps` and `teacher_inference_steps` must be >= 1.")
-        if self.ctm_jump not in CTM_JUMPS:
-            raise ValueError(f"`ctm_jump` must be one of {CTM_JUMPS}, got {self.ctm_jump!r}.")
-        if self.ctm_teacher_steps < 1:
-            raise ValueError(f"`ctm_teacher_steps` must be >= 1, got {self.ctm_teacher_steps}.")
-        if self.noise_samples_per_item < 1:
-            raise ValueError(f"`noise_samples_per_item` must be >= 1, got {self.noise_samples_per_item}.")
-        if not 0 < self.sigma_min < self.sigma_max:
-            raise ValueError(f"Need 0 < sigma_min < sigma_max, got {self.sigma_min}, {self.sigma_max}.")
-        if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
-            raise ValueError("`n_action_steps` must be <= horizon - n_obs_steps + 1.")
-        if self.horizon % (2 ** (len(self.down_dims) - 1)) != 0:
-            raise ValueError(
-                f"`horizon` ({self.horizon}) must be a multiple of the U-Net's downsampling factor "
-                f"{2 ** (len(self.down_dims) - 1)} (len(down_dims) = {len(self.down_dims)})."
-            )
+        self._check_values()
+        self._check_combinations()
+
+    def _check_values(self) -> None:
+        """Each flag on its own: raises InvalidFlag naming `--policy.<flag>` and its allowed values."""
+        c, d = self.contrastive, self.decoding
+        for flag, value, choices in (
+            ("stage", self.stage, STAGES),
+            ("contrastive.mode", c.mode, CONTRASTIVE_MODES),
+            ("decoding.score", d.score, DECODING_SCORES),
+            ("ctm_jump", self.ctm_jump, CTM_JUMPS),
+            ("scheduler_name", self.scheduler_name, SCHEDULERS),
+        ):
+            check_choice(f"policy.{flag}", value, choices)
+        positive_int, non_negative = "an integer >= 1", "a number >= 0"
+        for flag, value, ok, allowed in (
+            ("n_obs_steps", self.n_obs_steps, self.n_obs_steps >= 1, positive_int),
+            ("horizon", self.horizon, self.horizon >= 1, positive_int),
+            ("drop_n_last_frames", self.drop_n_last_frames, self.drop_n_last_frames >= 0, "an integer >= 0"),
+            ("down_dims", list(self.down_dims), len(self.down_dims) > 0 and min(self.down_dims) >= 1,
+             "a non-empty list of integers >= 1"),
+            ("kernel_size", self.kernel_size, self.kernel_size >= 1 and self.kernel_size % 2 == 1,
+             "an odd integer >= 1"),
+            ("n_groups", self.n_groups, self.n_groups >= 1 and all(n % self.n_groups == 0 for n in self.down_dims),
+             f"an integer >= 1 that divides every down_dims entry {list(self.down_dims)}"),
+            ("diffusion_step_embed_dim", self.diffusion_step_embed_dim, self.diffusion_step_embed_dim >= 1,
+             positive_int),
+            ("sigma_min", self.sigma_min, 0 < self.sigma_min < self.sigma_max,
+             f"a number in (0, sigma_max={self.sigma_max})"),
+            ("sigma_data", self.sigma_data, self.sigma_data > 0, "a number > 0"),
+            ("rho", self.rho, self.rho > 0, "a number > 0"),
+            ("num_bins", self.num_bins, self.num_bins >= 2, "an integer >= 2"),
+            ("p_std", self.p_std, self.p_std > 0, "a number > 0"),
+            ("huber_c", self.huber_c, self.huber_c is None or self.huber_c > 0, "null (automatic) or a number > 0"),
+            ("noise_samples_per_item", self.noise_samples_per_item, self.noise_samples_per_item >= 1, positive_int),
+            ("ctm_weight", self.ctm_weight, self.ctm_weight >= 0, non_negative),
+            ("dsm_weight", self.dsm_weight, self.dsm_weight >= 0, non_negative),
+            ("ctm_teacher_steps", self.ctm_teacher_steps, self.ctm_teacher_steps >= 1, positive_int),
+            ("ema_decay", self.ema_decay, 0 <= self.ema_decay < 1, "a number in [0, 1)"),
+            ("inference_steps", self.inference_steps, self.inference_steps >= 1, positive_int),
+            ("teacher_inference_steps", self.teacher_inference_steps, self.teacher_inference_steps >= 1,
+             positive_int),
+            ("contrastive.critic_weight", c.critic_weight, c.critic_weight >= 0, non_negative),
+            ("contrastive.critic_hidden_dims", list(c.critic_hidden_dims),
+             all(n >= 1 for n in c.critic_hidden_dims), "a list of integers >= 1"),
+            ("contrastive.label_dropout", c.label_dropout, 0 <= c.label_dropout < 1, "a number in [0, 1)"),
+            ("contrastive.min_sample_weight", c.min_sample_weight, 0 <= c.min_sample_weight <= 1,
+             "a number in [0, 1]"),
+            ("contrastive.generator_negatives", c.generator_negatives, c.generator_negatives >= 0, "an integer >= 0"),
+            ("decoding.num_candidates", d.num_candidates, d.num_candidates >= 1, positive_int),
+            ("decoding.alpha", d.alpha, 0 < d.alpha <= 1, "a number in (0, 1]"),
+            ("decoding.expert_amateur_sigma", d.expert_amateur_sigma, d.expert_amateur_sigma > 0, "a number > 0"),
+            ("optimizer_lr", self.optimizer_lr, self.optimizer_lr > 0, "a number > 0"),
+            ("optimizer_betas", list(self.optimizer_betas), all(0 <= b < 1 for b in self.optimizer_betas),
+             "two numbers in [0, 1)"),
+            ("optimizer_eps", self.optimizer_eps, self.optimizer_eps > 0, "a number > 0"),
+            ("optimizer_weight_decay", self.optimizer_weight_decay, self.optimizer_weight_decay >= 0, non_negative),
+            ("optimizer_grad_clip_norm", self.optimizer_grad_clip_norm, self.optimizer_grad_clip_norm > 0,
+             "a number > 0"),
+            ("scheduler_warmup_steps", self.scheduler_warmup_steps, self.scheduler_warmup_steps >= 0,
+             "an integer >= 0"),
+        ):  # fmt: skip
+            check(f"policy.{flag}", value, ok, allowed)
+
+    def _check_combinations(self) -> None:
+        """Flags that constrain each other; the message names the flag to change and what it may be."""
+        downsampling = 2 ** (len(self.down_dims) - 1)
+        check("policy.n_action_steps", self.n_action_steps, 1 <= self.n_action_steps <= self.horizon - self.n_obs_steps + 1,
+              f"an integer in [1, horizon - n_obs_steps + 1 = {self.horizon - self.n_obs_steps + 1}]")  # fmt: skip
+        check("policy.horizon", self.horizon, self.horizon % downsampling == 0,
+              f"a multiple of {downsampling}, the U-Net's downsampling with {len(self.down_dims)} down_dims")  # fmt: skip
+        check("policy.decoding.num_candidates", self.decoding.num_candidates,
+              self.decoding.num_candidates == 1 or self.uses_critic,
+              "1 with --policy.contrastive.mode=off (contrastive decoding needs the critic of "
+              f"--policy.contrastive.mode={'|'.join(CONTRASTIVE_MODES[1:])})")  # fmt: skip
+        check("policy.decoding.score", self.decoding.score, self.decoding.score == "critic" or self.uses_quality_condition,
+              "critic without a quality-conditioned generator (the others need --policy.contrastive.mode=binary|continuous "
+              "and --policy.contrastive.label_conditioning=true)")  # fmt: skip
 
     @property
     def uses_labels(self) -> bool:
