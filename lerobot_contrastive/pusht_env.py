@@ -41,7 +41,10 @@ def _add_task_wrapper() -> None:
     """Appends PushTTask to the registered spec's `additional_wrappers`, which `gym.make` applies last."""
     spec = gym.registry[GYM_ID]
     if not any(w.name == PushTTask.__name__ for w in spec.additional_wrappers):
-        spec.additional_wrappers = (*spec.additional_wrappers, WrapperSpec(PushTTask.__name__, f"{__name__}:PushTTask", {}))
+        spec.additional_wrappers = (
+            *spec.additional_wrappers,
+            WrapperSpec(PushTTask.__name__, f"{__name__}:PushTTask", {}),
+        )
 
 
 def preload_in_env_workers() -> None:

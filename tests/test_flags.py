@@ -167,7 +167,10 @@ def test_a_broken_zarr_names_what_it_cannot_read(tmp_path, broken_file, content,
 
 def run_last_line(script: str, *args: str) -> str:
     """Runs an installed console script that must fail; returns its last non-empty output line."""
-    env = os.environ | {"HF_HUB_OFFLINE": "1", "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    env = os.environ | {
+        "HF_HUB_OFFLINE": "1",
+        "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+    }
     proc = subprocess.run([str(BIN / script), *args], capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode != 0
     return (proc.stdout + proc.stderr).strip().splitlines()[-1]
