@@ -5,6 +5,7 @@ Importing the package registers, with LeRobot, the ``contrastive_consistency`` p
 makes LeRobot's async Push-T eval workers able to build the env (see ``pusht_env``).
 """
 
+from lerobot_contrastive import quiet  # noqa: F401, I001  (first: silences pygame's import warning)
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.pusht_env import preload_in_env_workers

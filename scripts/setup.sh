@@ -9,3 +9,13 @@ if [ ! -x .venv/bin/python ]; then
   .venv/bin/pip install --upgrade pip
 fi
 .venv/bin/pip install -e ".[test]"
+# torchcodec, LeRobot's default video decoder, loads FFmpeg's shared libraries (versions 4-8); without them every
+# LeRobot console script starts with a ~40-line loading report. Install them where we can (root with apt).
+if ! .venv/bin/python -c "import torchcodec" >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends ffmpeg >/dev/null
+  else
+    echo "setup: install FFmpeg 4-8 (e.g. 'sudo apt-get install ffmpeg') so LeRobot scripts start without torchcodec's loading report" >&2
+  fi
+fi
