@@ -162,8 +162,10 @@ def selection(sets: list[dict]) -> list[dict]:
                 | {f"min_{m}": min(r[m] for r in tuned) for m in ("recall", "precision")}
                 | {f"mean_{m}": float(np.mean([r[m] for r in tuned])) for m in ("recall", "precision")}
                 | {"sets_meeting_targets": int(sum(_meets(r) for r in tuned)), "sets": len(tuned)}
-                | {"heldout_mean_recall": float(np.mean([r["recall"] for r in held])),
-                   "heldout_mean_precision": float(np.mean([r["precision"] for r in held]))}  # fmt: skip
+                | {
+                    "heldout_mean_recall": float(np.mean([r["recall"] for r in held])),
+                    "heldout_mean_precision": float(np.mean([r["precision"] for r in held])),
+                }  # fmt: skip
             )
     return rows
 
@@ -184,11 +186,16 @@ def k_sweep(clean_score: np.ndarray, sets: list[dict]) -> list[dict]:
                 runs = [(bad, score, _good(score, k, rule, statistic)) for bad, score in scores]
                 m = [metrics(bad, ~good, score) for bad, score, good in runs]
                 rows.append(
-                    {"rule": rule, "statistic": statistic, "k": float(k), "clean_kept": int(clean_good.sum()),
-                     "corrupted_kept": float(np.mean([good.sum() for _, _, good in runs])),
-                     "precision": float(np.mean([x["precision"] for x in m])),
-                     "recall": float(np.mean([x["recall"] for x in m])),
-                     "kept_corrupted_share": float(np.mean([(b & g).sum() / max(g.sum(), 1) for b, _, g in runs]))}  # fmt: skip
+                    {
+                        "rule": rule,
+                        "statistic": statistic,
+                        "k": float(k),
+                        "clean_kept": int(clean_good.sum()),
+                        "corrupted_kept": float(np.mean([good.sum() for _, _, good in runs])),
+                        "precision": float(np.mean([x["precision"] for x in m])),
+                        "recall": float(np.mean([x["recall"] for x in m])),
+                        "kept_corrupted_share": float(np.mean([(b & g).sum() / max(g.sum(), 1) for b, _, g in runs])),
+                    }  # fmt: skip
                 )
     return rows
 
@@ -302,7 +309,10 @@ def summarise(rows: list[dict]) -> list[dict]:
         group = [r for r in rows if (r["setting"], r["noise"], r["p"], r["config"], r["mode"]) == key]
         out.append(
             dict(zip(("setting", "noise", "p", "config", "mode"), key, strict=True))
-            | {m: float(np.mean([r[m] for r in group])) for m in ("n_corrupted", "n_labelled_bad", "precision", "recall", "roc_auc")}  # fmt: skip
+            | {
+                m: float(np.mean([r[m] for r in group]))
+                for m in ("n_corrupted", "n_labelled_bad", "precision", "recall", "roc_auc")
+            }  # fmt: skip
             | {"min_recall": min(r["recall"] for r in group), "min_precision": min(r["precision"] for r in group)}
         )
     return out

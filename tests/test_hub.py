@@ -92,7 +92,8 @@ def test_corrupted_dataset_pushed_by_the_console_script_loads_by_repo_id(client,
 def annotated(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("data")
     write_pusht_dataset(simulate_episodes(4, 40, seed=0), "local/sim", root / "raw")
-    annotate_dataset("local/sim", root / "raw", "local/sim_annotated", root / "annotated")
+    # k = 1: a threshold tight enough that the few scripted demos include bad-labelled ones for the contrast.
+    annotate_dataset("local/sim", root / "raw", "local/sim_annotated", root / "annotated", k=1.0)
     return root / "annotated"
 
 

@@ -42,7 +42,8 @@ def run(script: str, *args: str, env: dict | None = None) -> str:
 def annotated(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("data")
     write_pusht_dataset(simulate_episodes(6, 48, seed=0), "local/sim", root / "raw")
-    annotate_dataset("local/sim", root / "raw", "local/sim_annotated", root / "annotated")
+    # k = 1: a threshold tight enough that the few scripted demos include bad-labelled ones for the contrast.
+    annotate_dataset("local/sim", root / "raw", "local/sim_annotated", root / "annotated", k=1.0)
     return root / "annotated"
 
 
@@ -91,7 +92,7 @@ def test_resume_continues_from_the_last_checkpoint(trained):
 def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained, tmp_path):
     run("lerobot-eval", f"--policy.path={trained / 'distill/checkpoints/last/pretrained_model'}",
         "--env.type=pusht", "--env.obs_type=environment_state_agent_pos", "--eval.n_episodes=2",
-        "--eval.batch_size=2", "--eval.use_async_envs=false", "--policy.device=cpu",
+        "--eval.batch_size=2", "--policy.device=cpu",
         "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path}")  # fmt: skip
     info = json.loads((tmp_path / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2

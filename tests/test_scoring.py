@@ -121,7 +121,9 @@ def test_normalise():
 def test_bad_k_statistic_and_no_good():
     with pytest.raises(ValueError, match="k must be > 0"):
         threshold(np.arange(3.0), k=0)
-    with pytest.raises(ValueError, match=r"statistic must be one of \('clipped', 'median_mad', 'mixture', 'mean_std'\)"):
+    with pytest.raises(
+        ValueError, match=r"statistic must be one of \('clipped', 'median_mad', 'mixture', 'mean_std'\)"
+    ):
         threshold(np.arange(3.0), statistic="mad")
     with pytest.raises(ValueError, match="try k <="):
         threshold(np.array([1.0, 1.0, 2.0]), k=3.0, rule="paper_upper", statistic="mean_std")

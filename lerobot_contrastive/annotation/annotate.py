@@ -211,9 +211,7 @@ def annotate_dataset(
     steps.update()
 
     steps.set_postfix_str("score")
-    table, thr = annotate_frames(
-        frames, mode, rule, k, frame, n_neighbors, length, statistic, tail, exclude_same_start
-    )
+    table, thr = annotate_frames(frames, mode, rule, k, frame, n_neighbors, length, statistic, tail, exclude_same_start)
     row = pd.Index(table["episode_index"]).get_indexer(frames["episode_index"])
     per_frame = {
         "quality.label": table["label"].to_numpy(np.float32)[row],

@@ -17,6 +17,7 @@ from lerobot.configs import parser
 from lerobot_contrastive.annotation.annotate import MODES, annotate_dataset, train_episodes_flag
 from lerobot_contrastive.annotation.consensus import DEFAULT_LENGTH, DEFAULT_NEIGHBORS, DEFAULT_TAIL
 from lerobot_contrastive.annotation.scoring import DEFAULT_K, DEFAULT_STATISTIC, FRAMES, RULES, STATISTICS
+from lerobot_contrastive.flags import check, check_choice
 
 
 @dataclass
@@ -50,22 +51,14 @@ class AnnotateConfig:
     exclude_same_start: bool = True
 
     def __post_init__(self) -> None:
-        for name, value, allowed in (
-            ("mode", self.mode, MODES),
-            ("rule", self.rule, RULES),
-            ("statistic", self.statistic, STATISTICS),
-            ("frame", self.frame, FRAMES),
-        ):
-            if value not in allowed:
-                raise ValueError(f"--{name} must be one of {allowed}, got {value!r}")
-        if not self.k > 0:
-            raise ValueError(f"--k must be > 0, got {self.k}")
-        if not 0 < self.tail <= 1:
-            raise ValueError(f"--tail must be in (0, 1], got {self.tail}")
-        if self.n_neighbors < 1:
-            raise ValueError(f"--n_neighbors must be >= 1, got {self.n_neighbors}")
-        if self.length < 2:
-            raise ValueError(f"--length must be >= 2, got {self.length}")
+        check_choice("mode", self.mode, MODES)
+        check_choice("rule", self.rule, RULES)
+        check_choice("statistic", self.statistic, STATISTICS)
+        check_choice("frame", self.frame, FRAMES)
+        check("k", self.k, self.k > 0, "a number > 0")
+        check("tail", self.tail, 0 < self.tail <= 1, "a number in (0, 1]")
+        check("n_neighbors", self.n_neighbors, self.n_neighbors >= 1, "an integer >= 1")
+        check("length", self.length, self.length >= 2, "an integer >= 2")
 
 
 @parser.wrap()

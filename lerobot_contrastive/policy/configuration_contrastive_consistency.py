@@ -10,10 +10,14 @@ quality, and contrastive decoding over N candidate chunks at inference.
 
 from dataclasses import dataclass, field
 
+from diffusers.optimization import SchedulerType
+
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+
+from lerobot_contrastive.flags import check, check_choice
 
 STAGES = ("teacher", "distill")
 CTM_JUMPS = ("neighbour", "uniform")
@@ -22,6 +26,8 @@ CONTRASTS = ("generator", "critic", "both")
 REFERENCES = ("initial", "ema", "amateur")
 DECODING_SCORES = ("generator", "critic", "both")
 DEFAULT_NUM_CANDIDATES = 4
+# The LR schedules `DiffuserSchedulerConfig` can build.
+SCHEDULERS = tuple(s.value for s in SchedulerType)
 
 
 @dataclass
@@ -196,73 +202,111 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        if self.stage not in STAGES:
-            raise ValueError(f"`stage` must be one of {STAGES}, got {self.stage!r}.")
-        if self.contrastive.mode not in CONTRASTIVE_MODES:
-            raise ValueError(f"`contrastive.mode` must be one of {CONTRASTIVE_MODES}, got {self.contrastive.mode!r}.")
-        contrastive = self.contrastive
-        if contrastive.reference is None:
-            contrastive.reference = "amateur" if self.uses_quality_condition else "initial"
-        if contrastive.contrast not in CONTRASTS:
-            raise ValueError(f"`contrastive.contrast` must be one of {CONTRASTS}, got {contrastive.contrast!r}.")
-        if contrastive.reference not in REFERENCES:
-            raise ValueError(f"`contrastive.reference` must be one of {REFERENCES}, got {contrastive.reference!r}.")
-        if self.uses_generator_contrast and contrastive.reference == "amateur" and not self.uses_quality_condition:
-            raise ValueError(
-                "`contrastive.reference=amateur` needs a quality-conditioned generator: use "
-                "`contrastive.mode=binary|continuous` with `contrastive.label_conditioning=true`, or "
-                "`contrastive.reference=initial|ema`."
-            )
-        for name in ("beta", "reward_bound"):
-            if not getattr(contrastive, name) > 0:
-                raise ValueError(f"`contrastive.{name}` must be > 0, got {getattr(contrastive, name)}.")
-        if contrastive.generator_negatives < 1:
-            raise ValueError(f"`contrastive.generator_negatives` must be >= 1, got {contrastive.generator_negatives}.")
-        if self.decoding.score is None:
-            decodable = self.uses_generator_contrast and contrastive.reference != "ema"
-            self.decoding.score = "generator" if decodable or not self.uses_critic else "critic"
-        if self.decoding.score not in DECODING_SCORES:
-            raise ValueError(f"`decoding.score` must be one of {DECODING_SCORES}, got {self.decoding.score!r}.")
-        if self.decoding.num_candidates is None:
-            self.decoding.num_candidates = DEFAULT_NUM_CANDIDATES if contrastive.mode != "off" else 1
-        if self.decoding.num_candidates < 1:
-            raise ValueError(f"`decoding.num_candidates` must be >= 1, got {self.decoding.num_candidates}.")
-        if not 0 < self.decoding.alpha <= 1:
-            raise ValueError(f"`decoding.alpha` must be in (0, 1], got {self.decoding.alpha}.")
-        if self.decoding.num_candidates > 1:
-            needs_critic = self.decoding.score in ("critic", "both")
-            needs_generator = self.decoding.score in ("generator", "both")
-            if contrastive.mode == "off" or (needs_critic and not self.uses_critic):
-                raise ValueError(
-                    f"Contrastive decoding (`decoding.num_candidates` > 1) with `decoding.score={self.decoding.score}` "
-                    "needs what a contrastive mode trains: set `contrastive.mode=binary|continuous|infonce` (with "
-                    "`contrastive.contrast=critic|both` for a critic score) or `decoding.num_candidates=1`."
-                )
-            if needs_generator and (not self.uses_generator_contrast or contrastive.reference == "ema"):
-                raise ValueError(
-                    "`decoding.score=generator` needs the generator's contrast with a fixed reference: "
-                    "`contrastive.contrast=generator|both` and `contrastive.reference=initial|amateur` "
-                    "(the EMA is the inference network itself)."
-                )
-        if not 0 <= self.contrastive.label_dropout < 1:
-            raise ValueError(f"`contrastive.label_dropout` must be in [0, 1), got {self.contrastive.label_dropout}.")
-        if self.inference_steps < 1 or self.teacher_inference_steps < 1:
-            raise ValueError("`inference_steps` and `teacher_inference_steps` must be >= 1.")
-        if self.ctm_jump not in CTM_JUMPS:
-            raise ValueError(f"`ctm_jump` must be one of {CTM_JUMPS}, got {self.ctm_jump!r}.")
-        if self.ctm_teacher_steps < 1:
-            raise ValueError(f"`ctm_teacher_steps` must be >= 1, got {self.ctm_teacher_steps}.")
-        if self.noise_samples_per_item < 1:
-            raise ValueError(f"`noise_samples_per_item` must be >= 1, got {self.noise_samples_per_item}.")
-        if not 0 < self.sigma_min < self.sigma_max:
-            raise ValueError(f"Need 0 < sigma_min < sigma_max, got {self.sigma_min}, {self.sigma_max}.")
-        if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
-            raise ValueError("`n_action_steps` must be <= horizon - n_obs_steps + 1.")
-        if self.horizon % (2 ** (len(self.down_dims) - 1)) != 0:
-            raise ValueError(
-                f"`horizon` ({self.horizon}) must be a multiple of the U-Net's downsampling factor "
-                f"{2 ** (len(self.down_dims) - 1)} (len(down_dims) = {len(self.down_dims)})."
-            )
+        self._resolve_defaults()
+        self._check_values()
+        self._check_combinations()
+
+    def _resolve_defaults(self) -> None:
+        """Defaults that follow other flags: the contrast's reference, the decoding score and N."""
+        c, d = self.contrastive, self.decoding
+        if c.reference is None:
+            c.reference = "amateur" if self.uses_quality_condition else "initial"
+        if d.score is None:
+            decodable = self.uses_generator_contrast and c.reference != "ema"
+            d.score = "generator" if decodable or not self.uses_critic else "critic"
+        if d.num_candidates is None:
+            d.num_candidates = DEFAULT_NUM_CANDIDATES if c.mode != "off" else 1
+
+    def _check_values(self) -> None:
+        """Each flag on its own: raises InvalidFlag naming `--policy.<flag>` and its allowed values."""
+        c, d = self.contrastive, self.decoding
+        for flag, value, choices in (
+            ("stage", self.stage, STAGES),
+            ("contrastive.mode", c.mode, CONTRASTIVE_MODES),
+            ("contrastive.contrast", c.contrast, CONTRASTS),
+            ("contrastive.reference", c.reference, REFERENCES),
+            ("decoding.score", d.score, DECODING_SCORES),
+            ("ctm_jump", self.ctm_jump, CTM_JUMPS),
+            ("scheduler_name", self.scheduler_name, SCHEDULERS),
+        ):
+            check_choice(f"policy.{flag}", value, choices)
+        positive_int, non_negative = "an integer >= 1", "a number >= 0"
+        for flag, value, ok, allowed in (
+            ("n_obs_steps", self.n_obs_steps, self.n_obs_steps >= 1, positive_int),
+            ("horizon", self.horizon, self.horizon >= 1, positive_int),
+            ("drop_n_last_frames", self.drop_n_last_frames, self.drop_n_last_frames >= 0, "an integer >= 0"),
+            ("down_dims", list(self.down_dims), len(self.down_dims) > 0 and min(self.down_dims) >= 1,
+             "a non-empty list of integers >= 1"),
+            ("kernel_size", self.kernel_size, self.kernel_size >= 1 and self.kernel_size % 2 == 1,
+             "an odd integer >= 1"),
+            ("n_groups", self.n_groups, self.n_groups >= 1 and all(n % self.n_groups == 0 for n in self.down_dims),
+             f"an integer >= 1 that divides every down_dims entry {list(self.down_dims)}"),
+            ("diffusion_step_embed_dim", self.diffusion_step_embed_dim, self.diffusion_step_embed_dim >= 1,
+             positive_int),
+            ("sigma_min", self.sigma_min, 0 < self.sigma_min < self.sigma_max,
+             f"a number in (0, sigma_max={self.sigma_max})"),
+            ("sigma_data", self.sigma_data, self.sigma_data > 0, "a number > 0"),
+            ("rho", self.rho, self.rho > 0, "a number > 0"),
+            ("num_bins", self.num_bins, self.num_bins >= 2, "an integer >= 2"),
+            ("p_std", self.p_std, self.p_std > 0, "a number > 0"),
+            ("huber_c", self.huber_c, self.huber_c is None or self.huber_c > 0, "null (automatic) or a number > 0"),
+            ("noise_samples_per_item", self.noise_samples_per_item, self.noise_samples_per_item >= 1, positive_int),
+            ("ctm_weight", self.ctm_weight, self.ctm_weight >= 0, non_negative),
+            ("dsm_weight", self.dsm_weight, self.dsm_weight >= 0, non_negative),
+            ("ctm_teacher_steps", self.ctm_teacher_steps, self.ctm_teacher_steps >= 1, positive_int),
+            ("ema_decay", self.ema_decay, 0 <= self.ema_decay < 1, "a number in [0, 1)"),
+            ("inference_steps", self.inference_steps, self.inference_steps >= 1, positive_int),
+            ("teacher_inference_steps", self.teacher_inference_steps, self.teacher_inference_steps >= 1,
+             positive_int),
+            ("contrastive.critic_weight", c.critic_weight, c.critic_weight >= 0, non_negative),
+            ("contrastive.critic_hidden_dims", list(c.critic_hidden_dims),
+             all(n >= 1 for n in c.critic_hidden_dims), "a list of integers >= 1"),
+            ("contrastive.label_dropout", c.label_dropout, 0 <= c.label_dropout < 1, "a number in [0, 1)"),
+            ("contrastive.min_sample_weight", c.min_sample_weight, 0 <= c.min_sample_weight <= 1,
+             "a number in [0, 1]"),
+            ("contrastive.generator_negatives", c.generator_negatives, c.generator_negatives >= 1, positive_int),
+            ("contrastive.generator_weight", c.generator_weight, c.generator_weight >= 0, non_negative),
+            ("contrastive.beta", c.beta, c.beta > 0, "a number > 0"),
+            ("contrastive.reward_bound", c.reward_bound, c.reward_bound > 0, "a number > 0"),
+            ("contrastive.critic_sampled_negatives", c.critic_sampled_negatives, c.critic_sampled_negatives >= 0,
+             "an integer >= 0"),
+            ("decoding.num_candidates", d.num_candidates, d.num_candidates >= 1, positive_int),
+            ("decoding.alpha", d.alpha, 0 < d.alpha <= 1, "a number in (0, 1]"),
+            ("decoding.generator_sigma", d.generator_sigma, d.generator_sigma > 0, "a number > 0"),
+            ("optimizer_lr", self.optimizer_lr, self.optimizer_lr > 0, "a number > 0"),
+            ("optimizer_betas", list(self.optimizer_betas), all(0 <= b < 1 for b in self.optimizer_betas),
+             "two numbers in [0, 1)"),
+            ("optimizer_eps", self.optimizer_eps, self.optimizer_eps > 0, "a number > 0"),
+            ("optimizer_weight_decay", self.optimizer_weight_decay, self.optimizer_weight_decay >= 0, non_negative),
+            ("optimizer_grad_clip_norm", self.optimizer_grad_clip_norm, self.optimizer_grad_clip_norm > 0,
+             "a number > 0"),
+            ("scheduler_warmup_steps", self.scheduler_warmup_steps, self.scheduler_warmup_steps >= 0,
+             "an integer >= 0"),
+        ):  # fmt: skip
+            check(f"policy.{flag}", value, ok, allowed)
+
+    def _check_combinations(self) -> None:
+        """Flags that constrain each other; the message names the flag to change and what it may be."""
+        downsampling = 2 ** (len(self.down_dims) - 1)
+        check("policy.n_action_steps", self.n_action_steps, 1 <= self.n_action_steps <= self.horizon - self.n_obs_steps + 1,
+              f"an integer in [1, horizon - n_obs_steps + 1 = {self.horizon - self.n_obs_steps + 1}]")  # fmt: skip
+        check("policy.horizon", self.horizon, self.horizon % downsampling == 0,
+              f"a multiple of {downsampling}, the U-Net's downsampling with {len(self.down_dims)} down_dims")  # fmt: skip
+        c, d = self.contrastive, self.decoding
+        check("policy.contrastive.reference", c.reference,
+              not (self.uses_generator_contrast and c.reference == "amateur" and not self.uses_quality_condition),
+              "initial|ema without a quality-conditioned generator (amateur needs --policy.contrastive.mode="
+              "binary|continuous and --policy.contrastive.label_conditioning=true)")  # fmt: skip
+        if d.num_candidates > 1:
+            check("policy.decoding.num_candidates", d.num_candidates, c.mode != "off",
+                  "1 with --policy.contrastive.mode=off (contrastive decoding needs what "
+                  f"--policy.contrastive.mode={'|'.join(CONTRASTIVE_MODES[1:])} trains)")  # fmt: skip
+            check("policy.decoding.score", d.score, d.score == "generator" or self.uses_critic,
+                  "generator, or critic|both with --policy.contrastive.contrast=critic|both (no critic is trained)")  # fmt: skip
+            check("policy.decoding.score", d.score,
+                  d.score == "critic" or (self.uses_generator_contrast and c.reference != "ema"),
+                  "critic, or generator|both with --policy.contrastive.contrast=generator|both and "
+                  "--policy.contrastive.reference=initial|amateur (the EMA is the inference network itself)")  # fmt: skip
 
     @property
     def uses_labels(self) -> bool:
