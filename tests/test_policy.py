@@ -132,13 +132,16 @@ def test_unknown_stage_and_mode_are_errors():
         make_config(ctm_teacher_steps=0)
 
 
-@pytest.mark.parametrize("missing", ["observation.state", "observation.environment_state", "action"])
+@pytest.mark.parametrize(
+    "missing", [("action",), ("observation.state", "observation.environment_state")], ids=["action", "observations"]
+)
 def test_missing_features_are_named(missing):
     inputs, outputs = features()
-    inputs.pop(missing, None)
-    outputs.pop(missing, None)
+    for key in missing:
+        inputs.pop(key, None)
+        outputs.pop(key, None)
     config = ContrastiveConsistencyConfig(input_features=inputs, output_features=outputs, device="cpu")
-    with pytest.raises(ValueError, match=missing):
+    with pytest.raises(ValueError, match=r"`action` and at least one of `observation.state`.*camera"):
         ContrastiveConsistencyPolicy(config)
 
 

@@ -87,10 +87,12 @@ class DecodingConfig:
 @PreTrainedConfig.register_subclass("contrastive_consistency")
 @dataclass
 class ContrastiveConsistencyConfig(PreTrainedConfig):
-    """Consistency Policy with a contrastive objective and contrastive decoding (state-based).
+    """Consistency Policy with a contrastive objective and contrastive decoding.
 
-    Inputs: `observation.state` (agent x, y) and `observation.environment_state` (block keypoints),
-    `n_obs_steps` frames each. Output: `horizon` actions of which `n_action_steps` are executed.
+    Inputs, `n_obs_steps` frames each, any of: `observation.state` (agent x, y), `observation.environment_state`
+    (block keypoints), cameras (`observation.image`, `observation.images.*`, through LeRobot's
+    DiffusionRgbEncoder, see policy/observation_encoder.py). Output: `horizon` actions of which
+    `n_action_steps` are executed.
     Defaults are sized for 2 CPU cores; `configs/*gpu*.json` holds paper-scale sizes.
     """
 
@@ -122,6 +124,18 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
     diffusion_step_embed_dim: int = 64
     use_film_scale_modulation: bool = True
     gradient_checkpointing: bool = False
+
+    # Vision (cameras only), LeRobot DiffusionConfig's fields and meaning: torchvision backbone, crop (random in
+    # training when crop_is_random, centre in eval), GroupNorm instead of BatchNorm, spatial-softmax keypoints
+    # (feature size 2 x keypoints per camera). Pretrained weights (e.g. "ResNet18_Weights.IMAGENET1K_V1") are
+    # downloaded by torchvision, so they are off by default (offline machines).
+    vision_backbone: str = "resnet18"
+    crop_shape: tuple[int, int] | None = (84, 84)
+    crop_is_random: bool = True
+    pretrained_backbone_weights: str | None = None
+    use_group_norm: bool = True
+    spatial_softmax_num_keypoints: int = 32
+    use_separate_rgb_encoder_per_camera: bool = False
 
     # Karras / EDM noise schedule (sigma_min 0.02 as in the Consistency Policy code; EDM uses 0.002).
     sigma_min: float = 0.02
@@ -205,6 +219,11 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
             raise ValueError(f"Need 0 < sigma_min < sigma_max, got {self.sigma_min}, {self.sigma_max}.")
         if self.n_action_steps > self.horizon - self.n_obs_steps + 1:
             raise ValueError("`n_action_steps` must be <= horizon - n_obs_steps + 1.")
+        if self.pretrained_backbone_weights and self.use_group_norm:
+            raise ValueError(
+                "`pretrained_backbone_weights` needs `use_group_norm=false` (GroupNorm would replace the pretrained "
+                "BatchNorm layers), as in LeRobot's diffusion policy."
+            )
         if self.horizon % (2 ** (len(self.down_dims) - 1)) != 0:
             raise ValueError(
                 f"`horizon` ({self.horizon}) must be a multiple of the U-Net's downsampling factor "
@@ -238,23 +257,32 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         return DiffuserSchedulerConfig(name=self.scheduler_name, num_warmup_steps=self.scheduler_warmup_steps)
 
     def validate_features(self) -> None:
-        """Checks, before any training step, that the dataset provides what the policy reads."""
-        missing = [k for k in (OBS_STATE, OBS_ENV_STATE) if k not in self.input_features]
-        if ACTION not in self.output_features:
-            missing.append(ACTION)
-        if missing:
+        """Checks, before any training step, that the dataset/env provides what the policy reads."""
+        inputs = self.input_features
+        images = {key: ft for key, ft in inputs.items() if ft.type is FeatureType.VISUAL}
+        observed = [key for key in (OBS_STATE, OBS_ENV_STATE) if key in inputs] + sorted(images)
+        if not observed or ACTION not in self.output_features:
             raise ValueError(
-                f"contrastive_consistency needs the features {missing}, which the dataset/env does not provide "
-                f"(inputs: {sorted(self.input_features)}, outputs: {sorted(self.output_features)}). "
+                f"contrastive_consistency needs `{ACTION}` and at least one of `{OBS_STATE}`, `{OBS_ENV_STATE}` "
+                f"or a camera (`observation.image`, `observation.images.*`); the dataset/env provides inputs "
+                f"{sorted(inputs)}, outputs {sorted(self.output_features)}. "
                 "Import Push-T demonstrations with `lerobot-contrastive-import`."
             )
-        for key in (OBS_STATE, OBS_ENV_STATE, ACTION):
-            feature = self.input_features.get(key) or self.output_features.get(key)
+        for key in [k for k in (OBS_STATE, OBS_ENV_STATE) if k in inputs] + [ACTION]:
+            feature = inputs.get(key) or self.output_features.get(key)
             if len(feature.shape) != 1:
                 raise ValueError(f"`{key}` must be a flat vector, got shape {tuple(feature.shape)}.")
-        ignored = [k for k, ft in self.input_features.items() if ft.type is FeatureType.VISUAL]
-        for key in ignored:  # state-based policy: images are not read
-            del self.input_features[key]
+        shapes = {tuple(ft.shape) for ft in images.values()}
+        if len(shapes) > 1:
+            raise ValueError(f"All cameras must have the same (C, H, W) shape, got {sorted(shapes)}.")
+        for key, feature in images.items():
+            if len(feature.shape) != 3:
+                raise ValueError(f"Camera `{key}` must be (C, H, W), got shape {tuple(feature.shape)}.")
+            if self.crop_shape is not None and any(c > d for c, d in zip(self.crop_shape, feature.shape[1:])):
+                raise ValueError(
+                    f"`crop_shape={tuple(self.crop_shape)}` does not fit in camera `{key}` of (C, H, W) "
+                    f"{tuple(feature.shape)}: use a crop no larger than the image, or `crop_shape=null`."
+                )
 
     @property
     def observation_delta_indices(self) -> list:

@@ -8,6 +8,17 @@ Both stages keep an exponential moving average (`ema`) of the generator; inferen
 Policy and Consistency Policy do.
 In every stage the critic f(s, a) is trained with the contrastive loss of `contrastive.mode`, and the
 generator is conditioned on demonstration quality when `contrastive.label_conditioning` is on.
+
+Observations (state vectors and/or cameras) are encoded ONCE per batch by `observation_encoder`
+(policy/observation_encoder.py) and the flat features are shared by the generator, its EMA target, the
+teacher and the critic in training (one crop per sample), and by the N decoding candidates at inference.
+Who owns the vision weights:
+  teacher  `observation_encoder` is trained with the generator (and the critic) by the total loss; its EMA,
+           `ema_observation_encoder`, is updated with the generator's EMA and encodes at inference, so the EMA
+           generator sees features of the encoder averaged over the same steps as itself.
+  distill  the encoder is the teacher's EMA encoder, frozen: the student, its EMA target and the teacher all
+           condition on the features the teacher was trained on, so one encoding serves all three and the
+           teacher's targets stay exact. The student does not fine-tune the vision weights.
 """
 
 import contextvars
@@ -20,7 +31,7 @@ import torch
 from lerobot.configs import PreTrainedConfig
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
+from lerobot.utils.constants import ACTION
 from safetensors.torch import load_file
 from torch import Tensor
 
@@ -29,6 +40,7 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import Con
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
 from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss, infonce_loss, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
+from lerobot_contrastive.policy.observation_encoder import ObservationEncoder
 
 # The frozen teacher of a distill run is read from `teacher_path` when the policy is built for training;
 # when a distill checkpoint is loaded (eval, resume) its teacher weights come from the checkpoint itself,
@@ -40,7 +52,8 @@ ANNOTATE_HINT = "annotate the dataset first with `lerobot-contrastive-annotate`"
 # Teacher config fields that must equal the student's for the weights to transfer.
 _ARCHITECTURE_FIELDS = (
     "n_obs_steps", "horizon", "down_dims", "kernel_size", "n_groups", "diffusion_step_embed_dim",
-    "use_film_scale_modulation", "sigma_min", "sigma_max", "sigma_data",
+    "use_film_scale_modulation", "sigma_min", "sigma_max", "sigma_data", "vision_backbone", "crop_shape",
+    "use_group_norm", "spatial_softmax_num_keypoints", "use_separate_rgb_encoder_per_camera",
 )  # fmt: skip
 
 
@@ -58,7 +71,10 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             config.sigma_min, config.sigma_max, config.sigma_data, config.rho, config.num_bins
         )
         self.action_dim = config.action_feature.shape[0]
-        obs_dim = config.n_obs_steps * (config.robot_state_feature.shape[0] + config.env_state_feature.shape[0])
+        # Pretrained backbone weights only for a fresh teacher: a checkpoint or a teacher overwrites them.
+        pretrained = config.stage == "teacher" and not _LOADING_CHECKPOINT.get()
+        self.observation_encoder = ObservationEncoder(config, pretrained=pretrained)
+        obs_dim = self.observation_encoder.output_dim
         self.huber_c = config.huber_c or 0.00054 * (config.horizon * self.action_dim) ** 0.5
         self.generator = ConditionalDenoiser(config, obs_dim, self.schedule)
         self.critic = (
@@ -67,6 +83,10 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             else None
         )
         self.ema = self._frozen_copy(self.generator)
+        if config.stage == "teacher":
+            self.ema_observation_encoder = self._frozen_copy(self.observation_encoder)
+        else:
+            self.observation_encoder.freeze()
         self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
         if config.stage == "distill":
             self.teacher = self._frozen_copy(self.generator)
@@ -111,16 +131,20 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             for name in _ARCHITECTURE_FIELDS
             if getattr(teacher_cfg, name) != getattr(self.config, name)
         ]
-        for key in (OBS_STATE, OBS_ENV_STATE, ACTION):
-            ours = {**self.config.input_features, **self.config.output_features}[key].shape
-            theirs = {**teacher_cfg.input_features, **teacher_cfg.output_features}.get(key)
-            if theirs is None or tuple(theirs.shape) != tuple(ours):
-                mismatches.append(f"feature {key}: teacher {None if theirs is None else theirs.shape} vs {ours}")
+        ours = {**self.config.input_features, **self.config.output_features}
+        theirs = {**teacher_cfg.input_features, **teacher_cfg.output_features}
+        for key in sorted(ours.keys() | theirs.keys()):
+            mine, other = (None if f.get(key) is None else tuple(f[key].shape) for f in (ours, theirs))
+            if mine != other:
+                mismatches.append(f"feature {key}: teacher {other} vs student {mine}")
         if mismatches:
             raise ValueError(f"Teacher at {teacher_path} does not match this policy: " + "; ".join(mismatches))
         generator_state = {k.removeprefix("ema."): v for k, v in state.items() if k.startswith("ema.")}
         for module in (self.teacher, self.generator, self.ema):
             module.load_state_dict(generator_state)
+        prefix = "ema_observation_encoder."
+        encoder_state = {k.removeprefix(prefix): v for k, v in state.items() if k.startswith(prefix)}
+        self.observation_encoder.load_state_dict(encoder_state)
         critic_state = {k.removeprefix("critic."): v for k, v in state.items() if k.startswith("critic.")}
         if self.critic is not None and critic_state:
             self.critic.load_state_dict(critic_state)
@@ -131,16 +155,19 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
     def reset(self):
         """Clears the observation and action queues; call on env.reset()."""
-        self._queues = {
-            OBS_STATE: deque(maxlen=self.config.n_obs_steps),
-            OBS_ENV_STATE: deque(maxlen=self.config.n_obs_steps),
-            ACTION: deque(maxlen=self.config.n_action_steps),
-        }
+        self._queues = {key: deque(maxlen=self.config.n_obs_steps) for key in self.observation_encoder.keys}
+        self._queues[ACTION] = deque(maxlen=self.config.n_action_steps)
 
     # ----------------------------------------------------------------------------------------- inputs
-    def _observation(self, batch: dict[str, Tensor]) -> Tensor:
-        """(B, n_obs, state) and (B, n_obs, env) -> flat (B, obs_dim) conditioning."""
-        return torch.cat([batch[OBS_STATE], batch[OBS_ENV_STATE]], dim=-1).flatten(1)
+    def _observation(self, batch: dict[str, Tensor], inference: bool = False) -> Tensor:
+        """(B, n_obs, ...) observations -> flat (B, obs_dim) conditioning, computed once per batch.
+
+        Training encodes with the online encoder; inference with a teacher-stage policy with its EMA.
+        """
+        encoder = self.observation_encoder
+        if inference and self.config.stage == "teacher":
+            encoder = self.ema_observation_encoder
+        return encoder(batch)
 
     def _quality(self, batch: dict[str, Tensor]) -> Tensor:
         """Per-sample quality in [0, 1], (B,): the binary label or the continuous score."""
@@ -223,15 +250,22 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def update(self) -> None:
-        """EMA of the generator (lerobot-train calls this after each optimizer step).
+        """EMA of the generator and, in the teacher stage, of the observation encoder (lerobot-train calls this
+        after each optimizer step).
 
         The decay warms up as min(ema_decay, (1 + n) / (10 + n)) over the n updates so far, so that a short
         CPU run is not dominated by the random initialisation.
         """
         n = self.ema_updates.item()
         decay = min(self.config.ema_decay, (1 + n) / (10 + n))
-        for averaged, online in zip(self.ema.parameters(), self.generator.parameters(), strict=True):
-            averaged.lerp_(online, 1 - decay)
+        pairs = [(self.ema, self.generator)]
+        if self.config.stage == "teacher":
+            pairs.append((self.ema_observation_encoder, self.observation_encoder))
+        for ema, online in pairs:
+            for averaged, current in zip(ema.parameters(), online.parameters(), strict=True):
+                averaged.lerp_(current, 1 - decay)
+            for averaged, current in zip(ema.buffers(), online.buffers(), strict=True):
+                averaged.copy_(current)  # BatchNorm statistics (use_group_norm=false) are copied, not averaged
         self.ema_updates += 1
 
     # ------------------------------------------------------------------------------------- inference
@@ -307,7 +341,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         Chunks are clipped to [-1, 1], the range of min-max normalised actions (as Diffusion Policy's
         `clip_sample`).
         """
-        obs = self._observation(batch)
+        obs = self._observation(batch, inference=True)
         n = self.config.decoding.num_candidates
         candidates = self._sample_chunks(obs, n).clamp(-1, 1)
         if n == 1:
@@ -321,9 +355,9 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """The n_action_steps actions to execute, (B, n_action_steps, A), from (B, n_obs, ...) observations."""
-        queues_populated = len(self._queues[OBS_STATE]) > 0
-        if queues_populated:
-            batch = {key: torch.stack(list(self._queues[key]), dim=1) for key in (OBS_STATE, OBS_ENV_STATE)}
+        keys = self.observation_encoder.keys
+        if len(self._queues[keys[0]]) > 0:
+            batch = {key: torch.stack(list(self._queues[key]), dim=1) for key in keys}
         start = self.config.n_obs_steps - 1
         return self.generate_chunk(batch)[:, start : start + self.config.n_action_steps]
 
