@@ -24,9 +24,10 @@ def features() -> tuple[dict, dict]:
     return inputs, {"action": PolicyFeature(FeatureType.ACTION, (ACTION_DIM,))}
 
 
-def make_config(mode: str = "off", num_candidates: int = 1, score: str = "critic", **kwargs):
-    """A small CPU config (tiny U-Net) so each test runs in well under a second."""
-    inputs, outputs = features()
+def make_config(mode: str = "off", num_candidates: int = 1, score: str = "critic", inputs=None, **kwargs):
+    """A small CPU config (tiny U-Net) so each test runs in well under a second; `inputs` replaces features()."""
+    default_inputs, outputs = features()
+    inputs = default_inputs if inputs is None else inputs
     contrastive = ContrastiveConfig(mode=mode, critic_hidden_dims=(32,), **kwargs.pop("contrastive", {}))
     kwargs = {
         "down_dims": (16, 32),
