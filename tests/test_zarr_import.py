@@ -1,5 +1,6 @@
 """Zarr -> LeRobotDataset import, read-back, error cases and push_to_hub (with the upload call replaced)."""
 
+import json
 import shutil
 
 import numpy as np
@@ -79,12 +80,57 @@ def test_import_real_episodes(pusht_zarr, tmp_path):
     np.testing.assert_array_equal(back[1].states, ref[1].states)
 
 
-def test_import_real_episodes_with_images(pusht_zarr, tmp_path):
-    ds = import_zarr(pusht_zarr, "local/pusht_img", tmp_path / "ds", episodes=[0], images=True)
+# meta/info.json of the hub's lerobot/pusht (v3.0): frame features besides LeRobot's own index columns.
+HUB_PUSHT_FEATURES = {
+    "observation.image": ([96, 96, 3], ["height", "width", "channel"]),
+    "observation.state": ([2], {"motors": ["motor_0", "motor_1"]}),
+    "action": ([2], {"motors": ["motor_0", "motor_1"]}),
+    "next.reward": ([1], None),
+    "next.done": ([1], None),
+    "next.success": ([1], None),
+}
+INDEX_COLUMNS = {"timestamp", "frame_index", "episode_index", "index", "task_index"}
+
+
+def _info_features(root) -> dict:
+    return json.loads((root / "meta" / "info.json").read_text())["features"]
+
+
+@pytest.mark.parametrize("schema", ["image", "video"])
+def test_image_schemas_are_the_hubs_pusht_image_and_pusht(schema, tmp_path):
+    episodes = simulate_episodes(2, 6, seed=0, images=True)
+    ds = write_pusht_dataset(episodes, "local/img", tmp_path / "ds", schema=schema)
+    features = _info_features(tmp_path / "ds")
+    assert set(features) == set(HUB_PUSHT_FEATURES) | INDEX_COLUMNS
+    for name, (shape, names) in HUB_PUSHT_FEATURES.items():
+        assert (features[name]["shape"], features[name]["names"]) == (shape, names), name
+    assert features["observation.image"]["dtype"] == schema
+    if schema == "image":  # decoding video needs FFmpeg or pyav at load time: checked in the real-data test
+        np.testing.assert_allclose(ds[7]["observation.image"].permute(1, 2, 0).numpy() * 255,
+                                   episodes[1].images[1], atol=1)  # fmt: skip
+    with pytest.raises(ValueError, match="carry none"):
+        write_pusht_dataset(simulate_episodes(1, 3, seed=0), "local/img", tmp_path / "other", schema=schema)
+
+
+def test_import_cli_video_needs_images(tmp_path, monkeypatch):
+    from lerobot_contrastive.cli.import_zarr import main
+
+    argv = ["lerobot-contrastive-import", "--zarr_path=x.zarr", "--repo_id=local/x", f"--root={tmp_path}/x", "--video=true"]
+    monkeypatch.setattr("sys.argv", argv)
+    with pytest.raises(ValueError, match="--video=true .* needs --images=true"):
+        main()
+
+
+@pytest.mark.parametrize("schema", ["image", "video"])
+def test_import_real_episodes_with_images(pusht_zarr, tmp_path, schema):
+    import_zarr(pusht_zarr, "local/pusht_img", tmp_path / "ds", episodes=[0], schema=schema)
+    ds = LeRobotDataset("local/pusht_img", root=tmp_path / "ds", video_backend="pyav")
     raw = zarr.open_group(str(pusht_zarr), mode="r", zarr_format=2)["data/img"][0]
     img = ds[0]["observation.image"]  # (3, 96, 96) float in [0, 1]
     assert tuple(img.shape) == (3, 96, 96)
-    np.testing.assert_allclose(img.permute(1, 2, 0).numpy() * 255, raw, atol=1)
+    error = np.abs(img.permute(1, 2, 0).numpy() * 255 - raw)
+    assert error.max() <= 1 if schema == "image" else error.mean() < 2  # PNG is exact; AV1 is lossy
+    assert "observation.environment_state" not in ds.meta.features and "simulator.state" not in ds.meta.features
 
 
 def test_read_zarr_errors(pusht_zarr, tmp_path):

@@ -3,6 +3,8 @@
 Example:
     lerobot-contrastive-import --zarr_path=../shared/data/pusht/pusht_cchi_v7_replay.zarr \\
         --repo_id=local/pusht_keypoints --root=outputs/pusht_keypoints --episodes='[0,1,2]'
+    lerobot-contrastive-import --zarr_path=... --repo_id=local/pusht_image --root=outputs/pusht_image --images=true
+    lerobot-contrastive-import --zarr_path=... --repo_id=local/pusht --root=outputs/pusht --images=true --video=true
 """
 
 import logging
@@ -25,8 +27,11 @@ class ImportZarrConfig:
     root: Path | None = None
     # Zarr episode indices to import, e.g. '[0,1,2]'; all when omitted.
     episodes: list[int] | None = None
-    # Also store the 96x96 RGB frames as `observation.image`.
+    # Store the 96x96 RGB frames as `observation.image` in the hub's `lerobot/pusht_image` schema (observation.image,
+    # observation.state, action, next.*; no block pose: no environment_state, no simulator.state).
     images: bool = False
+    # With --images=true: store the frames as AV1 video, the hub's `lerobot/pusht` schema.
+    video: bool = False
     # Upload with LeRobotDataset.push_to_hub once written.
     push_to_hub: bool = False
 
@@ -43,7 +48,10 @@ def main(cfg: ImportZarrConfig) -> None:
     logging.basicConfig(level=logging.INFO)
     root = cfg.root or default_root(cfg.repo_id)
     start = time.perf_counter()
-    ds = import_zarr(cfg.zarr_path, cfg.repo_id, root, cfg.episodes, cfg.images, cfg.push_to_hub)
+    if cfg.video and not cfg.images:
+        raise ValueError("--video=true stores the camera frames: it needs --images=true")
+    schema = ("video" if cfg.video else "image") if cfg.images else "keypoints"
+    ds = import_zarr(cfg.zarr_path, cfg.repo_id, root, cfg.episodes, schema, cfg.push_to_hub)
     logging.info(
         "wrote %d episodes / %d frames to %s in %.1f s",
         ds.num_episodes,

@@ -1,11 +1,15 @@
-"""Diffusion Policy Push-T zarr -> LeRobotDataset v3.0 (features as the hub's `lerobot/pusht_keypoints`).
+"""Diffusion Policy Push-T zarr -> LeRobotDataset v3.0 in the feature schemas of the hub's Push-T datasets.
 
 Feature layout follows LeRobot's own Push-T port script (examples/port_datasets/pusht_zarr.py):
-`observation.state` = agent (x, y) px, `observation.environment_state` = gym-pusht's 8 block
-keypoints flattened (16,) px, `action` = agent target (x, y) px, `next.reward` / `next.success`
-from the goal coverage of the NEXT frame (the last frame uses its own), plus `next.done`
-(True on the last frame) and the exact 5-D simulator state under `simulator.state` (not an
-`observation.*` key, so LeRobot policies never take it as an input).
+`observation.state` = agent (x, y) px, `action` = agent target (x, y) px, `next.reward` / `next.success`
+from the goal coverage of the NEXT frame (the last frame uses its own), `next.done` (True on the last frame).
+Schemas:
+  keypoints  `lerobot/pusht_keypoints`: plus `observation.environment_state` = gym-pusht's 8 block keypoints
+             (16,) px, and the exact 5-D simulator state under `simulator.state` (not an `observation.*` key,
+             so LeRobot policies never take it as an input);
+  image      `lerobot/pusht_image`: plus `observation.image`, the 96x96 RGB frame stored as PNG; no block
+             pose at all, as on the hub;
+  video      `lerobot/pusht`: the same with `observation.image` stored as an AV1 video.
 """
 
 from __future__ import annotations
@@ -49,7 +53,28 @@ PUSHT_FEATURES = {
     "next.success": {"dtype": "bool", "shape": (1,), "names": None},
     SIM_STATE_KEY: {"dtype": "float32", "shape": (5,), "names": STATE_NAMES},
 }
-IMAGE_FEATURE = {"dtype": "image", "shape": (96, 96, 3), "names": ["height", "width", "channels"]}
+SCHEMAS = ("keypoints", "image", "video")
+# The hub's lerobot/pusht and lerobot/pusht_image (meta/info.json, codebase v3.0): only these frame features.
+_MOTORS = {"motors": ["motor_0", "motor_1"]}
+HUB_IMAGE_FEATURES = {
+    IMAGE_KEY: {"dtype": "image", "shape": (96, 96, 3), "names": ["height", "width", "channel"]},
+    "observation.state": {"dtype": "float32", "shape": (2,), "names": _MOTORS},
+    "action": {"dtype": "float32", "shape": (2,), "names": _MOTORS},
+    "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+    "next.done": {"dtype": "bool", "shape": (1,), "names": None},
+    "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+}
+HUB_IMAGE_ROBOT_TYPE = "unknown"
+
+
+def schema_features(schema: str) -> dict:
+    """The frame features of `schema` (one of SCHEMAS)."""
+    if schema not in SCHEMAS:
+        raise ValueError(f"schema must be one of {SCHEMAS}, got {schema!r}")
+    if schema == "keypoints":
+        return dict(PUSHT_FEATURES)
+    image = dict(HUB_IMAGE_FEATURES[IMAGE_KEY], dtype=schema)
+    return {**HUB_IMAGE_FEATURES, IMAGE_KEY: image}
 
 
 @dataclass
@@ -100,7 +125,7 @@ def write_pusht_dataset(
     episodes: Sequence[Episode],
     repo_id: str,
     root,
-    images: bool = False,
+    schema: str = "keypoints",
     push_to_hub: bool = False,
     extra_frame_features: dict[str, list[np.ndarray]] | None = None,
     meta_json: dict[str, object] | None = None,
@@ -111,7 +136,8 @@ def write_pusht_dataset(
     (e.g. {"quality.corrupted": [np.full(T, flag) ...]}); stored as extra per-frame columns.
     meta_json: file name -> JSON-serialisable object, written into the dataset's `meta/` folder.
     The dataset is built in a temporary sibling folder and renamed into place only when complete.
-    `images=True` stores `observation.image` as PNG image frames (episodes must carry images).
+    schema: "keypoints", or "image" / "video" (`observation.image` as PNG frames / AV1 video, with the
+    hub's lerobot/pusht_image / lerobot/pusht features; episodes must carry images).
     """
     root = Path(root)
     if root.exists():
@@ -120,20 +146,20 @@ def write_pusht_dataset(
     for name, values in extra.items():
         if len(values) != len(episodes):
             raise ValueError(f"extra feature '{name}' has {len(values)} episodes, expected {len(episodes)}")
-    if images and any(ep.images is None for ep in episodes):
-        raise ValueError("images=True but some episodes carry no images")
-    features = dict(PUSHT_FEATURES)
-    if images:
-        features[IMAGE_KEY] = IMAGE_FEATURE
+    features = schema_features(schema)
+    if IMAGE_KEY in features and any(ep.images is None for ep in episodes):
+        raise ValueError(f"schema={schema} stores images but some episodes carry none")
     features.update({name: _extra_feature_spec(name, values) for name, values in extra.items()})
 
     root.parent.mkdir(parents=True, exist_ok=True)
     tmp = root.parent / f".{root.name}.tmp-{uuid.uuid4().hex[:8]}"
     # LeRobot 0.6.1 runs `embed_images` (a per-row `datasets.map`, ~3 ms/frame) on every saved episode,
     # even without image features, where it is a no-op; skipping it then makes the 206-episode import
-    # ~4x faster. With images it is needed and left alone.
+    # ~4x faster. With PNG images it is needed and left alone.
     skip_embed = (
-        mock.patch.object(dataset_writer, "embed_images", lambda d: d) if not images else contextlib.nullcontext()
+        mock.patch.object(dataset_writer, "embed_images", lambda d: d)
+        if schema != "image"
+        else contextlib.nullcontext()
     )
     try:
         ds = LeRobotDataset.create(
@@ -141,9 +167,9 @@ def write_pusht_dataset(
             fps=FPS,
             features=features,
             root=tmp,
-            robot_type=ROBOT_TYPE,
-            use_videos=False,
-            image_writer_threads=2 if images else 0,
+            robot_type=ROBOT_TYPE if schema == "keypoints" else HUB_IMAGE_ROBOT_TYPE,
+            use_videos=schema == "video",
+            image_writer_threads=0 if schema == "keypoints" else 2,
         )
         with skip_embed:
             for ep_index, ep in enumerate(tqdm(episodes, desc="writing episodes", unit="ep")):
@@ -172,14 +198,15 @@ def _add_episode(ds: LeRobotDataset, ep: Episode, extra: dict[str, np.ndarray], 
     for t in range(n):
         frame = {
             "observation.state": states[t, :2],
-            "observation.environment_state": keypoints[t],
             "action": np.asarray(ep.actions[t], dtype=np.float32),
             "next.reward": reward[t : t + 1],
             "next.done": np.array([t == n - 1]),
             "next.success": success[t : t + 1],
-            SIM_STATE_KEY: states[t],
             "task": PUSHT_TASK,
         }
+        if "observation.environment_state" in features:
+            frame["observation.environment_state"] = keypoints[t]
+            frame[SIM_STATE_KEY] = states[t]
         if IMAGE_KEY in features:
             frame[IMAGE_KEY] = ep.images[t]
         for name, values in extra.items():
@@ -192,12 +219,12 @@ def import_zarr(
     repo_id: str,
     root,
     episodes: Sequence[int] | None = None,
-    images: bool = False,
+    schema: str = "keypoints",
     push_to_hub: bool = False,
 ) -> LeRobotDataset:
     """Read the zarr and write it as a LeRobotDataset at `root` (see `write_pusht_dataset`)."""
-    eps = read_zarr_episodes(zarr_path, episodes=episodes, images=images)
-    return write_pusht_dataset(eps, repo_id, root, images=images, push_to_hub=push_to_hub)
+    eps = read_zarr_episodes(zarr_path, episodes=episodes, images=schema != "keypoints")
+    return write_pusht_dataset(eps, repo_id, root, schema=schema, push_to_hub=push_to_hub)
 
 
 def read_dataset_episodes(root, repo_id: str) -> list[Episode]:
