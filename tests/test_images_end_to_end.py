@@ -1,0 +1,71 @@
+"""An image dataset in the hub's lerobot/pusht_image schema: annotate, lerobot-train both stages, lerobot-eval.
+
+Tiny data made in gym-pusht (4 episodes x 24 frames of 96x96 pixels, crop 84), no ../shared data needed.
+"""
+
+import json
+
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from safetensors import safe_open
+
+from lerobot_contrastive.annotation.annotate import annotate_dataset
+from lerobot_contrastive.annotation.pusht import SUCCESS_COVERAGE
+from lerobot_contrastive.data.simulated import simulate_episodes
+from lerobot_contrastive.data.zarr_import import write_pusht_dataset
+from tests.test_lerobot_integration import SMALL, run
+
+IMAGE_FLAGS = ["--policy.spatial_softmax_num_keypoints=8", "--batch_size=4", "--policy.contrastive.mode=binary",
+               "--policy.push_to_hub=false"]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def image_dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("images")
+    episodes = simulate_episodes(4, 24, seed=0, images=True)
+    write_pusht_dataset(episodes, "local/sim_image", root / "raw", schema="image")
+    with pytest.warns(UserWarning, match="alignment is unavailable"):
+        result = annotate_dataset("local/sim_image", root / "raw", "local/sim_image_annotated", root / "annotated")
+    return root, episodes, result
+
+
+def test_annotating_an_image_dataset_scores_coverage_from_the_reward(image_dataset):
+    root, episodes, result = image_dataset
+    table = result.episodes.sort_values("episode_index")
+    assert "source: next.reward" in result.summary
+    # The last frame's next.reward is its own coverage / 0.95 (clipped at 1), so coverage below the success
+    # threshold is recovered exactly; the alignment term is lost (NaN, counted as perfect).
+    from lerobot_contrastive.annotation.pusht import goal_coverage
+
+    exact = np.array([goal_coverage(ep.states[-1:, 2:])[0] for ep in episodes])
+    np.testing.assert_allclose(table["coverage"], np.minimum(exact, SUCCESS_COVERAGE), atol=1e-6)
+    assert table["alignment_deg"].isna().all()
+    annotated = LeRobotDataset("local/sim_image_annotated", root=root / "annotated")
+    item = annotated[30]
+    assert tuple(item["observation.image"].shape) == (3, 96, 96) and "quality.label" in item
+
+
+@pytest.mark.slow
+def test_image_dataset_trains_both_stages_and_evaluates_on_pixels(image_dataset, tmp_path):
+    root = image_dataset[0]
+    dataset = ["--dataset.repo_id=local/sim_image_annotated", f"--dataset.root={root / 'annotated'}"]
+    common = ["--policy.type=contrastive_consistency", *dataset, *SMALL, *IMAGE_FLAGS, "--steps=2", "--save_freq=2"]
+    log = run("lerobot-train", *common, f"--output_dir={tmp_path / 'teacher'}")
+    assert "dsm_loss" in log
+    teacher = tmp_path / "teacher/checkpoints/last/pretrained_model"
+    log = run("lerobot-train", *common, f"--output_dir={tmp_path / 'distill'}", "--policy.stage=distill",
+              f"--policy.teacher_path={teacher}")  # fmt: skip
+    assert "ctm_loss" in log
+    student = tmp_path / "distill/checkpoints/last/pretrained_model"
+    with safe_open(str(student / "model.safetensors"), "pt") as f:
+        modules = {key.split(".")[0] for key in f.keys()}  # noqa: SIM118 - safe_open has no __iter__
+    assert "observation_encoder" in modules and "ema_observation_encoder" not in modules  # one, frozen encoder
+    config = json.loads((student / "config.json").read_text())
+    assert config["input_features"]["observation.image"]["shape"] == [3, 96, 96]
+    # lerobot-eval's default Push-T observations (obs_type=pixels_agent_pos).
+    run("lerobot-eval", f"--policy.path={student}", "--env.type=pusht", "--env.episode_length=30",
+        "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false", "--policy.device=cpu",
+        "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path / 'eval'}")  # fmt: skip
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1 and 0.0 <= info["overall"]["avg_max_reward"] <= 1.0
