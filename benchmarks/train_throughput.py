@@ -13,8 +13,6 @@ from pathlib import Path
 
 import torch
 from accelerate import Accelerator
-from lerobot.scripts.lerobot_train import update_policy
-from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
 
 from lerobot_contrastive.benchmarking import (
     UNET_SIZES,
@@ -24,6 +22,7 @@ from lerobot_contrastive.benchmarking import (
     interleaved_seconds,
     markdown_table,
     quantiles,
+    training_step,
     write_results,
 )
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig
@@ -51,15 +50,6 @@ def variants(size: str) -> dict:
     table["cc teacher, k=4, binary critic"] = (critic, 4, unet_passes(critic))
     table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)")
     return table
-
-
-def training_step(policy, batch: dict, accelerator: Accelerator):
-    """One lerobot-train `update_policy` call on `batch` with the policy's own optimizer preset."""
-    preset = policy.config.get_optimizer_preset()
-    optimizer = preset.build(policy.get_optim_params())
-    meters = {name: AverageMeter(name) for name in ("loss", "grad_norm", "lr", "update_s")}
-    tracker = MetricsTracker(len(batch["action"]), 1, 1, meters, accelerator=accelerator)
-    return lambda: update_policy(tracker, policy, batch, optimizer, preset.grad_clip_norm, accelerator)
 
 
 def measure(size: str, batch_size: int, rounds: int, block: int, warmup: int) -> dict:
