@@ -60,8 +60,9 @@ def latency_variants(size: str) -> dict:
     binary = ContrastiveConfig(mode="binary")
     return {
         "cc 1 step, N=1": contrastive_policy(size, images=True, stage="distill"),
-        "cc 1 step, N=4": contrastive_policy(size, images=True, stage="distill", contrastive=binary,
-                                             decoding=DecodingConfig(num_candidates=4)),  # fmt: skip
+        "cc 1 step, N=4": contrastive_policy(
+            size, images=True, stage="distill", contrastive=binary, decoding=DecodingConfig(num_candidates=4)
+        ),  # fmt: skip
         "cc teacher, Heun 10": contrastive_policy(size, images=True),
         "diffusion DDIM 10": diffusion_policy(size, "DDIM", 10, images=True),
         "diffusion DDPM 100": diffusion_policy(size, "DDPM", 100, images=True),

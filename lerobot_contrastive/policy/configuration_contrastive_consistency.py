@@ -278,7 +278,7 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         for key, feature in images.items():
             if len(feature.shape) != 3:
                 raise ValueError(f"Camera `{key}` must be (C, H, W), got shape {tuple(feature.shape)}.")
-            if self.crop_shape is not None and any(c > d for c, d in zip(self.crop_shape, feature.shape[1:])):
+            if self.crop_shape is not None and any(c > d for c, d in zip(self.crop_shape, feature.shape[1:], strict=True)):
                 raise ValueError(
                     f"`crop_shape={tuple(self.crop_shape)}` does not fit in camera `{key}` of (C, H, W) "
                     f"{tuple(feature.shape)}: use a crop no larger than the image, or `crop_shape=null`."
