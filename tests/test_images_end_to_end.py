@@ -11,7 +11,8 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from safetensors import safe_open
 
 from lerobot_contrastive.annotation.annotate import annotate_dataset
-from lerobot_contrastive.annotation.pusht import SUCCESS_COVERAGE
+from lerobot_contrastive.annotation.pose_from_image import fit_block_pose
+from lerobot_contrastive.annotation.pusht import SUCCESS_COVERAGE, alignment_error_deg, goal_coverage
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import write_pusht_dataset
 from tests.test_lerobot_integration import SMALL, run
@@ -36,14 +37,30 @@ def test_annotating_an_image_dataset_scores_coverage_from_the_reward(image_datas
     assert "source: next.reward" in result.summary
     # The last frame's next.reward is its own coverage / 0.95 (clipped at 1), so coverage below the success
     # threshold is recovered exactly; the alignment term is lost (NaN, counted as perfect).
-    from lerobot_contrastive.annotation.pusht import goal_coverage
-
-    exact = np.array([goal_coverage(ep.states[-1:, 2:])[0] for ep in episodes])
+    exact = goal_coverage(np.stack([ep.states[-1, 2:] for ep in episodes]))
     np.testing.assert_allclose(table["coverage"], np.minimum(exact, SUCCESS_COVERAGE), atol=1e-6)
     assert table["alignment_deg"].isna().all()
     annotated = LeRobotDataset("local/sim_image_annotated", root=root / "annotated")
     item = annotated[30]
     assert tuple(item["observation.image"].shape) == (3, 96, 96) and "quality.label" in item
+
+
+def test_block_pose_recovered_from_the_frames_scores_like_the_exact_pose(image_dataset, tmp_path):
+    root, episodes, _ = image_dataset
+    result = annotate_dataset("local/sim_image", root / "raw", "local/sim_image_posed", tmp_path / "posed",
+                              pose_from_images=True)  # fmt: skip
+    assert "source: block pose fitted to the frames" in result.summary
+    table = result.episodes.sort_values("episode_index")
+    last = np.stack([ep.states[-1, 2:] for ep in episodes])
+    exact_alignment = alignment_error_deg(last[:, 2])
+    exact_coverage = goal_coverage(last)
+    np.testing.assert_allclose(table["alignment_deg"], exact_alignment, atol=0.5)  # degrees
+    np.testing.assert_allclose(table["coverage"], exact_coverage, atol=0.01)
+
+
+def test_pose_fit_names_a_frame_without_the_block():
+    with pytest.raises(ValueError, match="no block-coloured pixels"):
+        fit_block_pose(np.full((96, 96, 3), 255, np.uint8), [100.0, 100.0])
 
 
 @pytest.mark.slow

@@ -34,6 +34,7 @@ from lerobot_contrastive.annotation.consensus import (
     consensus,
     embed_trajectories,
 )
+from lerobot_contrastive.annotation.pose_from_image import states_from_images
 from lerobot_contrastive.annotation.pusht import block_pose_from_keypoints
 from lerobot_contrastive.annotation.scoring import (
     DEFAULT_K,
@@ -166,12 +167,15 @@ def annotate_dataset(
     n_neighbors: int = DEFAULT_NEIGHBORS,
     length: int = DEFAULT_LENGTH,
     push_to_hub: bool = False,
+    pose_from_images: bool = False,
 ) -> AnnotationResult:
     """Annotate the dataset at ``root`` into a new dataset at ``new_root`` (must not exist).
 
     Written into a temporary sibling of ``new_root`` and renamed when complete, so an interrupted or
     failed run leaves nothing behind. Paths default to ``$HF_LEROBOT_HOME/<repo id>`` as in
     ``lerobot-edit-dataset``; ``new_repo_id`` defaults to ``<repo_id>_annotated``.
+    ``pose_from_images``: a dataset without block pose (the hub's image schemas) is scored from the block pose
+    fitted to its frames (``pose_from_image.states_from_images``) instead of from ``next.reward`` alone.
     """
     new_repo_id = new_repo_id or f"{repo_id}_annotated"
     root = (Path(root) if root else HF_LEROBOT_HOME / repo_id).resolve()
@@ -188,7 +192,13 @@ def annotate_dataset(
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     if any(name.startswith("quality.") and name != "quality.corrupted" for name in meta.features):
         raise ValueError(f"{root} is already annotated (has quality.* features)")
-    frames = read_columns(root, ["index", "episode_index", AGENT, SIM_STATE, KEYPOINTS, REWARD])
+    frames = read_columns(root, ["index", "episode_index", AGENT, SIM_STATE, KEYPOINTS, REWARD, "action"])
+    source = score_source(frames)
+    if pose_from_images and SIM_STATE not in frames and KEYPOINTS not in frames:
+        frames[SIM_STATE] = states_from_images(
+            LeRobotDataset(repo_id, root=root), frames["episode_index"], frames[AGENT], frames["action"]
+        )
+        source = "block pose fitted to the frames"
     steps.update()
 
     steps.set_postfix_str("score")
@@ -199,7 +209,7 @@ def annotate_dataset(
         "quality.score": table["score_norm"].to_numpy(np.float32)[row],
         "quality.strength": table["strength"].to_numpy(np.float32)[row],
     }
-    summary = _summary(table, thr, mode, source=score_source(frames))
+    summary = _summary(table, thr, mode, source=source)
     steps.update()
 
     tmp = new_root.parent / f".{new_root.name}.partial-{uuid.uuid4().hex[:8]}"

@@ -39,6 +39,9 @@ class AnnotateConfig:
     # Trajectory consensus: nearest neighbours and resampled time points per trajectory.
     n_neighbors: int = DEFAULT_NEIGHBORS
     length: int = DEFAULT_LENGTH
+    # Datasets without block pose (the hub's lerobot/pusht, lerobot/pusht_image): fit it to the frames
+    # (gym-pusht's renderer; ~2-3 s per episode on CPU) instead of scoring coverage from next.reward alone.
+    pose_from_images: bool = False
 
     def __post_init__(self) -> None:
         for name, value, allowed in (
@@ -66,6 +69,7 @@ def annotate(cfg: AnnotateConfig) -> None:
         n_neighbors=cfg.n_neighbors,
         length=cfg.length,
         push_to_hub=cfg.push_to_hub,
+        pose_from_images=cfg.pose_from_images,
     )
     print(result.summary)
     print(f"annotated dataset: {result.root} ({result.repo_id}); reports in {result.root / 'meta/quality'}")
