@@ -171,12 +171,14 @@ def main() -> None:
     parser.add_argument("--block", type=int, default=2)
     parser.add_argument("--warmup", type=int, default=1)
     parser.add_argument("--loader-samples", type=int, default=200)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (the committed run: 1)")
     parser.add_argument("--quick", action="store_true", help="smoke run: batch 2, 1 round, no warm-up")
     parser.add_argument("--out", type=Path, default=OUT)
     parser.add_argument("--note", default="", help="remark on the run conditions, written into the markdown")
     args = parser.parse_args()
     if args.quick:
         args.batch_size, args.rounds, args.block, args.warmup, args.loader_samples = 2, 1, 1, 0, 5
+    torch.set_num_threads(args.threads)
     result = measure(args)
     for part in ("train", "latency"):
         print(part, {name: f"{q['median']:.3f} s" for name, q in result[part].items()})

@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 LATENCY_ROWS = {
     "cc 1 step", "cc 3 steps", "cc teacher Heun 10", "cc 1 step N=2 critic", "cc 1 step N=4 critic",
@@ -71,3 +73,14 @@ def test_distillation_micro(tmp_path, pusht_zarr):
     assert (saved["ctm_jump"], saved["ctm_teacher_steps"]) == ("uniform", 3)
     assert (results / "distillation.png").read_bytes().startswith(b"\x89PNG")
     assert "| student_uniform_3 | 1 |" in (results / "distillation.md").read_text()
+
+
+@pytest.mark.slow
+def test_image_policy_quick(tmp_path):
+    result = _run("image_policy.py", tmp_path)
+    assert {"cc teacher, k=1", "cc distill, k=1", "diffusion (DDPM)"} <= set(result["train"])
+    assert {"cc 1 step, N=1", "cc 1 step, N=4", "diffusion DDIM 10"} <= set(result["latency"])
+    assert 1e9 < result["flops"]["vision_fwd_bwd_per_sample"] < 1e10  # ResNet18 on 2 frames of 84x84
+    assert result["loader"]["samples_per_s"] > 0 and result["torch_threads"] == 1
+    text = (tmp_path / "image_policy.md").read_text()
+    assert "| cc 1 step, N=4 |" in text and "Inputs of the GPU estimate" in text
