@@ -5,8 +5,9 @@ gym-pusht renders (mean absolute pixel difference 0.03 at the recorded state, 0.
 2 degrees), so the pose (x, y, angle) whose render best matches a frame, the agent at its recorded position,
 is the block pose. Scipy's Nelder-Mead refines a coarse angle search. A whole episode follows by replaying
 its recorded actions in gym-pusht from the pose fitted to its first frame (replays from the exact state
-reproduce the recorded trajectories), and its last frame's pose, the one that is scored, is refitted from the
-last image starting at the replayed pose.
+reproduce the recorded trajectories, from a fitted one they can drift where the agent pushes), and its last
+frame's pose, the one that is scored, is refitted to the last image (from the replayed pose and from a fresh
+search).
 """
 
 import numpy as np
@@ -38,7 +39,11 @@ def _block_centroid(image: np.ndarray) -> np.ndarray:
 
 
 def fit_block_pose(image, agent_xy, env: PushTEnv | None = None, init=None) -> np.ndarray:
-    """(x, y, angle) of the block in a (H, W, 3) uint8 frame, agent at `agent_xy`; `init` skips the coarse search."""
+    """(x, y, angle) of the block in a (H, W, 3) uint8 frame, the agent at `agent_xy`.
+
+    Nelder-Mead from the best pose of a coarse angle search (the block placed on the frame's block-coloured
+    centroid) and, when given, from `init` (e.g. a replayed pose); the pose whose render is closest wins.
+    """
     env = make_env() if env is None else env
     frame = np.asarray(image, dtype=np.float64)
     agent_xy = np.asarray(agent_xy, dtype=np.float64)
@@ -46,19 +51,19 @@ def fit_block_pose(image, agent_xy, env: PushTEnv | None = None, init=None) -> n
     def error(pose) -> float:
         return float(np.abs(render(env, agent_xy, pose) - frame).mean())
 
-    if init is None:
-        target = _block_centroid(frame)
-        candidates = []
-        for angle in np.linspace(0, 2 * np.pi, COARSE_ANGLES, endpoint=False):
-            # Place the block so that its rendered centroid lands on the frame's.
-            offset = _block_centroid(render(env, agent_xy, np.array([256.0, 256.0, angle]))) - 256.0
-            candidates.append(np.array([*(target - offset), angle]))
-        init = min(candidates, key=error)
-    init = np.asarray(init, dtype=np.float64)
-    simplex = np.vstack([init, init + np.diag(SIMPLEX)])
-    result = minimize(error, init, method="Nelder-Mead",
-                      options={"initial_simplex": simplex, "xatol": 0.05, "fatol": 1e-4, "maxfev": 400})  # fmt: skip
-    pose = result.x
+    target = _block_centroid(frame)
+    coarse = []
+    for angle in np.linspace(0, 2 * np.pi, COARSE_ANGLES, endpoint=False):
+        # Place the block so that its rendered centroid lands on the frame's.
+        offset = _block_centroid(render(env, agent_xy, np.array([256.0, 256.0, angle]))) - 256.0
+        coarse.append(np.array([*(target - offset), angle]))
+    starts = [min(coarse, key=error)] + ([np.asarray(init, dtype=np.float64)] if init is not None else [])
+    fits = [
+        minimize(error, start, method="Nelder-Mead", options={"initial_simplex": np.vstack([start, start + np.diag(SIMPLEX)]),
+                 "xatol": 0.05, "fatol": 1e-4, "maxfev": 400})
+        for start in starts
+    ]  # fmt: skip
+    pose = min(fits, key=lambda fit: fit.fun).x
     pose[2] = np.mod(pose[2], 2 * np.pi)
     return pose
 
