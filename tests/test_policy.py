@@ -146,13 +146,16 @@ def test_a_distill_checkpoint_is_not_a_teacher(tmp_path):
         ContrastiveConsistencyPolicy(make_config(stage="distill", teacher_path=str(tmp_path)))
 
 
-@pytest.mark.parametrize("missing", ["observation.state", "observation.environment_state", "action"])
+@pytest.mark.parametrize(
+    "missing", [("action",), ("observation.state", "observation.environment_state")], ids=["action", "observations"]
+)
 def test_missing_features_are_named(missing):
     inputs, outputs = features()
-    inputs.pop(missing, None)
-    outputs.pop(missing, None)
+    for key in missing:
+        inputs.pop(key, None)
+        outputs.pop(key, None)
     config = ContrastiveConsistencyConfig(input_features=inputs, output_features=outputs, device="cpu")
-    with pytest.raises(ValueError, match=missing):
+    with pytest.raises(ValueError, match=r"`action` and at least one of `observation.state`.*camera"):
         ContrastiveConsistencyPolicy(config)
 
 

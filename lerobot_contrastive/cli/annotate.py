@@ -49,6 +49,9 @@ class AnnotateConfig:
     length: int = DEFAULT_LENGTH
     tail: float = DEFAULT_TAIL
     exclude_same_start: bool = True
+    # Datasets without block pose (the hub's lerobot/pusht, lerobot/pusht_image): fit it to the frames
+    # (gym-pusht's renderer; ~2-3 s per episode on CPU) instead of scoring coverage from next.reward alone.
+    pose_from_images: bool = False
 
     def __post_init__(self) -> None:
         check_choice("mode", self.mode, MODES)
@@ -78,6 +81,7 @@ def annotate(cfg: AnnotateConfig) -> None:
         statistic=cfg.statistic,
         tail=cfg.tail,
         exclude_same_start=cfg.exclude_same_start,
+        pose_from_images=cfg.pose_from_images,
     )
     print(result.summary)
     print(f"annotated dataset: {result.root} ({result.repo_id}); reports in {result.root / 'meta/quality'}")

@@ -2,9 +2,9 @@
 
 A local checkpoint (`lerobot-train`'s `checkpoints/<step>/pretrained_model`) holds everything `--resume` needs:
 the online generator, its EMA, the critic and, in distillation, the frozen teacher. A pushed model (LeRobot's
-`push_model_to_hub`, `policy.push_to_hub`) is an *inference export*: the EMA generator, the critic (if any) and
-the reference of the generator's contrast when decoding needs it, which is all that sampling and contrastive
-decoding read. Loading an export copies the EMA into the online generator
+`push_model_to_hub`, `policy.push_to_hub`) is an *inference export*: what sampling and contrastive decoding read
+(the EMA generator and observation encoder, the critic if any, the contrast's reference when decoding needs it);
+the policy names the training-only prefixes (`ContrastiveConsistencyPolicy.training_only_prefixes`). Loading an export copies the EMA into the online generator
 (so it can be fine-tuned) and leaves the distillation teacher to be read from `teacher_path` when training
 starts (`ContrastiveConsistencyPolicy.train`).
 """
@@ -20,9 +20,6 @@ from huggingface_hub.utils import validate_repo_id
 from safetensors import safe_open
 from torch import Tensor
 
-# State-dict prefixes that only training reads: the online generator (inference samples with the EMA) and the
-# frozen distillation teacher.
-TRAINING_ONLY_PREFIXES = ("generator.", "teacher.")
 MODEL_FILES = ["config.json", "model.safetensors"]
 
 _EXPORTING = contextvars.ContextVar("inference_export", default=False)
@@ -42,11 +39,9 @@ def exporting() -> bool:
     return _EXPORTING.get()
 
 
-def inference_state(state: dict[str, Tensor], keep_teacher: bool = False) -> dict[str, Tensor]:
-    """`state` without the training-only tensors (the EMA generator, critic, reference and buffers remain); the
-    teacher stays when contrastive decoding reads it (`keep_teacher`, a student whose reference is its teacher)."""
-    dropped = tuple(p for p in TRAINING_ONLY_PREFIXES if not (keep_teacher and p == "teacher."))
-    return {k: v.contiguous() for k, v in state.items() if not k.startswith(dropped)}
+def inference_state(state: dict[str, Tensor], training_only: tuple[str, ...]) -> dict[str, Tensor]:
+    """`state` without the tensors whose keys start with one of the `training_only` prefixes."""
+    return {k: v.contiguous() for k, v in state.items() if not k.startswith(training_only)}
 
 
 def is_inference_export(model_file: str | Path) -> bool:
@@ -55,9 +50,11 @@ def is_inference_export(model_file: str | Path) -> bool:
         return not any(key.startswith("generator.") for key in f.keys())
 
 
-def check_export_keys(missing: list[str], unexpected: list[str], model_file: str | Path) -> None:
+def check_export_keys(
+    missing: list[str], unexpected: list[str], training_only: tuple[str, ...], model_file: str | Path
+) -> None:
     """Loading an export may only miss the training-only tensors."""
-    other = [k for k in missing if not k.startswith(TRAINING_ONLY_PREFIXES)]
+    other = [k for k in missing if not k.startswith(training_only)]
     if other or unexpected:
         raise ValueError(
             f"{model_file} does not match this policy's architecture: missing {other[:5]}, unexpected "
