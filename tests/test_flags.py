@@ -69,6 +69,7 @@ POLICY_CASES = [
     ("contrastive.generator_weight=-1", ">= 0"),
     ("contrastive.beta=0", "> 0"),
     ("contrastive.reward_bound=0", "> 0"),
+    ("contrastive.max_sigma=0.001", ">= sigma_min=0.02"),
     ("contrastive.critic_sampled_negatives=-1", ">= 0"),
     ("optimizer_lr=0", "> 0"),
     ("optimizer_betas=[1,0.9]", "[0, 1)"),

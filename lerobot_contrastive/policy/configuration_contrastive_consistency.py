@@ -68,6 +68,10 @@ class ContrastiveConfig:
     # |f| <= reward_bound: once a bad chunk's error is ~reward_bound / beta above the reference's, its push
     # saturates (tanh), so pushing bad chunks away cannot wreck the denoising loss.
     reward_bound: float = 2.0
+    # Noise levels of the generator's contrast: the DSM loss's log-normal sigmas, clamped to at most this. Near the
+    # data the denoising error measures a chunk's local likelihood; at high noise the contrast would instead pull the
+    # denoiser away from the conditional mean it must predict there.
+    max_sigma: float = 0.5
     # Candidates of each observation for the generator's loss: its own chunk and this many chunks of other samples
     # of the batch (each costs one generator pass with gradients and one reference pass, per loaded sample).
     generator_negatives: int = 1
@@ -282,6 +286,7 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
             ("contrastive.generator_weight", c.generator_weight, c.generator_weight >= 0, non_negative),
             ("contrastive.beta", c.beta, c.beta > 0, "a number > 0"),
             ("contrastive.reward_bound", c.reward_bound, c.reward_bound > 0, "a number > 0"),
+            ("contrastive.max_sigma", c.max_sigma, c.max_sigma >= self.sigma_min, f"a number >= sigma_min={self.sigma_min}"),
             ("contrastive.critic_sampled_negatives", c.critic_sampled_negatives, c.critic_sampled_negatives >= 0,
              "an integer >= 0"),
             ("spatial_softmax_num_keypoints", self.spatial_softmax_num_keypoints,

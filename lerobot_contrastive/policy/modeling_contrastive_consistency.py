@@ -369,6 +369,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         m = min(1 + self.config.contrastive.generator_negatives, b)
         index = (torch.arange(b, device=x0.device)[:, None] + torch.arange(m, device=x0.device)) % b
         sigma = self.schedule.sample_training_sigmas(b, self.config.p_mean, self.config.p_std, x0.device)
+        sigma = sigma.clamp(max=self.config.contrastive.max_sigma)
         reward = self._implicit_reward(self.generator, obs, x0[index], sigma)
         accuracy = (reward.argmax(dim=1) == 0).float()
         positive = torch.zeros(b, dtype=torch.long, device=x0.device)
