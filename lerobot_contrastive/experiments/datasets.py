@@ -1,18 +1,21 @@
-"""The comparison's datasets, made with the project's and LeRobot's console scripts (each step resumable).
+"""The comparison's datasets, made with the project's and LeRobot's console scripts (each made once, resumable).
 
-clean            the source demos (`lerobot-contrastive-import` of the zarr, or simulated episodes);
-subset           a seeded third of them (`lerobot-edit-dataset delete_episodes` of the others);
-copies           that third corrupted with OU action noise and re-simulated (`lerobot-contrastive-corrupt --p=1`);
-clean_flagged    the clean demos with `quality.corrupted` = false (`lerobot-contrastive-corrupt --p=0`);
-mixed            clean_flagged + copies (`lerobot-edit-dataset merge`): setting (b), corrupted copies APPENDED
-                 after the originals, so both the clean original and its corrupted copy are in the data;
-*_annotated      consensus labels (`lerobot-contrastive-annotate`), read by the contrastive modes and good-only.
+clean                the source demos (`lerobot-contrastive-import` of the zarr, or simulated episodes);
+subset               a seeded third of them (`lerobot-edit-dataset delete_episodes` of the others);
+copies               that third corrupted with OU action noise and re-simulated (`lerobot-contrastive-corrupt --p=1`);
+clean_flagged        the clean demos with `quality.corrupted` = false (`lerobot-contrastive-corrupt --p=0`);
+mixed                clean_flagged + copies (`lerobot-edit-dataset merge`): setting (b), corrupted copies APPENDED
+                     after the originals, so both the clean original and its corrupted copy are in the data;
+bias_copies/_mixed   the same with held-bias noise (`--kind=bias`): a second corruption recipe;
+*_annotated          consensus labels (`lerobot-contrastive-annotate` with the recipe's flags), read by the
+                     contrastive modes and good-only; `mixed_annotated_old` pins the old label defaults.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +23,9 @@ from pathlib import Path
 import numpy as np
 
 CORRUPT_FRACTION = 1 / 3
+# The labels of the committed (issue 5) results: `lerobot-contrastive-annotate`'s defaults before the robust
+# thresholds. Lead: add the flag that selects the paper's threshold statistic (mean / std) here once annotate has it.
+OLD_LABEL_FLAGS = ("--mode=score", "--rule=lower_outliers", "--k=1.6")
 
 
 @dataclass(frozen=True)
@@ -43,78 +49,145 @@ def corrupted_subset(n_episodes: int, seed: int) -> list[int]:
     return sorted(int(i) for i in rng.choice(n_episodes, size, replace=False))
 
 
-def _make(ref: DatasetRef, run: Callable[[list[str], str], None], cmd: list[str], atomic: bool) -> DatasetRef:
-    """Runs `cmd` unless `ref` exists. Non-atomic writers (lerobot-edit-dataset) write to a temporary root."""
-    if ref.root.exists():
-        return ref
-    target = ref.root.with_name(ref.root.name + ".partial") if not atomic else ref.root
-    shutil.rmtree(target, ignore_errors=True)
-    run([arg.replace("{ROOT}", str(target)) for arg in cmd], f"data_{ref.root.name}")
-    if not atomic:
-        target.rename(ref.root)
-    return ref
+def _io(src: DatasetRef, out: DatasetRef, root: Path) -> list[str]:
+    return [f"--repo_id={src.repo_id}", f"--root={src.root}", f"--new_repo_id={out.repo_id}", f"--new_root={root}"]
 
 
-def prepare_datasets(
-    data_dir: Path,
-    run: Callable[[list[str], str], None],
-    zarr_path: Path | None = None,
-    simulate: tuple[int, int] | None = None,
-    seed: int = 0,
-) -> dict[str, DatasetRef]:
-    """Makes (or finds) every dataset of the grid under `data_dir`; `run(cmd, log_name)` executes a command line.
+@dataclass(frozen=True)
+class KeepSubset:
+    """The episodes of `source` listed by `corrupted_subset` (the others deleted)."""
+
+    source: str
+
+    def inputs(self) -> tuple[str, ...]:
+        return (self.source,)
+
+    def command(self, refs: dict[str, DatasetRef], out: DatasetRef, root: Path, seed: int) -> list[str]:
+        src = refs[self.source]
+        n = src.num_episodes()
+        keep = set(corrupted_subset(n, seed))
+        others = [i for i in range(n) if i not in keep]
+        return ["lerobot-edit-dataset", *_io(src, out, root), "--operation.type=delete_episodes",
+                f"--operation.episode_indices={others}"]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Corrupt:
+    """`source` with a fraction `p` of its episodes corrupted by `kind` noise and re-simulated."""
+
+    source: str
+    p: float
+    kind: str = "ou"
+
+    def inputs(self) -> tuple[str, ...]:
+        return (self.source,)
+
+    def command(self, refs: dict[str, DatasetRef], out: DatasetRef, root: Path, seed: int) -> list[str]:
+        return ["lerobot-contrastive-corrupt", *_io(refs[self.source], out, root), f"--p={self.p}",
+                f"--kind={self.kind}", f"--seed={seed}"]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Merge:
+    """The episodes of `sources`, in order."""
+
+    sources: tuple[str, ...]
+
+    def inputs(self) -> tuple[str, ...]:
+        return self.sources
+
+    def command(self, refs: dict[str, DatasetRef], out: DatasetRef, root: Path, seed: int) -> list[str]:
+        srcs = [refs[name] for name in self.sources]
+        return ["lerobot-edit-dataset", f"--new_repo_id={out.repo_id}", f"--new_root={root}", "--operation.type=merge",
+                f"--operation.repo_ids=[{','.join(s.repo_id for s in srcs)}]",
+                f"--operation.roots=[{','.join(str(s.root) for s in srcs)}]"]  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Annotate:
+    """Consensus labels of `source`; `flags`: lerobot-contrastive-annotate flags (empty: its defaults)."""
+
+    source: str
+    flags: tuple[str, ...] = ()
+
+    def inputs(self) -> tuple[str, ...]:
+        return (self.source,)
+
+    def command(self, refs: dict[str, DatasetRef], out: DatasetRef, root: Path, seed: int) -> list[str]:
+        return ["lerobot-contrastive-annotate", *_io(refs[self.source], out, root), *self.flags]
+
+
+RECIPES = {
+    "subset": KeepSubset("clean"),
+    "copies": Corrupt("subset", 1.0, "ou"),
+    "clean_flagged": Corrupt("clean", 0.0),
+    "mixed": Merge(("clean_flagged", "copies")),
+    "clean_annotated": Annotate("clean"),
+    "mixed_annotated": Annotate("mixed"),
+    "mixed_annotated_old": Annotate("mixed", OLD_LABEL_FLAGS),
+    "bias_copies": Corrupt("subset", 1.0, "bias"),
+    "bias_mixed": Merge(("clean_flagged", "bias_copies")),
+    "bias_annotated": Annotate("bias_mixed"),
+}
+# Mixed datasets and the corrupted copies appended to them (for the ground truth of the labels).
+MIXED_COPIES = {"mixed": "copies", "bias_mixed": "bias_copies"}
+
+
+class Datasets:
+    """Makes (or finds) the grid's datasets under `data_dir`, each on first use; safe to call from threads.
 
     Source: `zarr_path` (the 206 real demos) or `simulate` = (n_episodes, steps) scripted gym-pusht episodes.
+    `run(cmd, log_name)` executes a command line. Every dataset is written to `<root>.partial` and renamed when
+    complete, so an existing root is a finished dataset.
     """
-    refs = {
-        name: DatasetRef(f"local/cmp_{name}", data_dir / name)
-        for name in ("clean", "subset", "copies", "clean_flagged", "mixed", "clean_annotated", "mixed_annotated")
-    }
-    clean = refs["clean"]
-    if not clean.root.exists():
-        if zarr_path is not None:
-            run(["lerobot-contrastive-import", f"--zarr_path={zarr_path}", f"--repo_id={clean.repo_id}",
-                 f"--root={clean.root}"], "data_clean")  # fmt: skip
-        elif simulate is not None:
+
+    def __init__(self, data_dir: Path, run: Callable[[list[str], str], object], zarr_path: Path | None = None,
+                 simulate: tuple[int, int] | None = None, seed: int = 0):  # fmt: skip
+        self.data_dir, self.run, self.zarr_path, self.simulate, self.seed = data_dir, run, zarr_path, simulate, seed
+        self.refs = {name: DatasetRef(f"local/cmp_{name}", data_dir / name) for name in ("clean", *RECIPES)}
+        self._locks = {name: threading.Lock() for name in self.refs}
+
+    def get(self, name: str) -> DatasetRef:
+        """The finished dataset `name` (made now, with its inputs, if missing)."""
+        if name not in self.refs:
+            raise KeyError(f"unknown dataset {name!r}; known: {sorted(self.refs)}")
+        recipe = RECIPES.get(name)
+        for dep in recipe.inputs() if recipe else ():
+            self.get(dep)
+        ref = self.refs[name]
+        with self._locks[name]:
+            if not ref.root.exists():
+                partial = ref.root.with_name(ref.root.name + ".partial")
+                shutil.rmtree(partial, ignore_errors=True)
+                partial.parent.mkdir(parents=True, exist_ok=True)
+                if recipe is not None:
+                    self.run(recipe.command(self.refs, ref, partial, self.seed), f"data_{name}")
+                else:
+                    self._make_source(ref, partial)
+                partial.rename(ref.root)
+        return ref
+
+    def _make_source(self, ref: DatasetRef, root: Path) -> None:
+        if self.zarr_path is not None:
+            self.run(["lerobot-contrastive-import", f"--zarr_path={self.zarr_path}", f"--repo_id={ref.repo_id}",
+                      f"--root={root}"], "data_clean")  # fmt: skip
+        elif self.simulate is not None:
             from lerobot_contrastive.data.simulated import simulate_episodes
             from lerobot_contrastive.data.zarr_import import write_pusht_dataset
 
-            write_pusht_dataset(simulate_episodes(*simulate, seed=seed), clean.repo_id, clean.root)
+            write_pusht_dataset(simulate_episodes(*self.simulate, seed=self.seed), ref.repo_id, root)
         else:
-            raise ValueError("give a source: zarr_path or simulate")
-    n = clean.num_episodes()
-    keep = set(corrupted_subset(n, seed))
-    others = [i for i in range(n) if i not in keep]
+            raise ValueError(f"no {ref.root}: give a source, zarr_path or simulate")
 
-    def edit(ref: DatasetRef, *op: str) -> list[str]:
-        return ["lerobot-edit-dataset", f"--new_repo_id={ref.repo_id}", "--new_root={ROOT}", *op]
-
-    def corrupt(src: DatasetRef, ref: DatasetRef, p: float) -> list[str]:
-        return ["lerobot-contrastive-corrupt", f"--repo_id={src.repo_id}", f"--root={src.root}",
-                f"--new_repo_id={ref.repo_id}", "--new_root={ROOT}", f"--p={p}", f"--seed={seed}"]  # fmt: skip
-
-    def annotate(src: DatasetRef, ref: DatasetRef) -> list[str]:
-        return ["lerobot-contrastive-annotate", f"--repo_id={src.repo_id}", f"--root={src.root}",
-                f"--new_repo_id={ref.repo_id}", "--new_root={ROOT}"]  # fmt: skip
-
-    sub, copies, flagged, mixed = refs["subset"], refs["copies"], refs["clean_flagged"], refs["mixed"]
-    _make(sub, run, edit(sub, f"--repo_id={clean.repo_id}", f"--root={clean.root}",
-                         "--operation.type=delete_episodes", f"--operation.episode_indices={others}"), False)  # fmt: skip
-    _make(copies, run, corrupt(sub, copies, 1.0), True)
-    _make(flagged, run, corrupt(clean, flagged, 0.0), True)
-    merge = ["--operation.type=merge", f"--operation.repo_ids=[{flagged.repo_id},{copies.repo_id}]",
-             f"--operation.roots=[{flagged.root},{copies.root}]"]  # fmt: skip
-    _make(mixed, run, edit(mixed, *merge), False)
-    _make(refs["clean_annotated"], run, annotate(clean, refs["clean_annotated"]), True)
-    _make(refs["mixed_annotated"], run, annotate(mixed, refs["mixed_annotated"]), True)
-    return refs
+    def made(self) -> dict[str, DatasetRef]:
+        """The datasets that exist now."""
+        return {name: ref for name, ref in self.refs.items() if ref.root.exists()}
 
 
-def label_agreement(refs: dict[str, DatasetRef]) -> dict:
-    """How the consensus labels of setting (b) match the ground truth (the appended copies are the corrupted ones)."""
-    n_clean = refs["clean"].num_episodes()
-    n_total = refs["mixed_annotated"].num_episodes()
-    bad = set(range(n_total)) - set(refs["mixed_annotated"].good_episodes)
+def label_agreement(annotated: DatasetRef, n_clean: int) -> dict:
+    """How the consensus labels of a mixed dataset match the ground truth (episodes >= n_clean are the copies)."""
+    n_total = annotated.num_episodes()
+    bad = set(range(n_total)) - set(annotated.good_episodes)
     corrupted = set(range(n_clean, n_total))
     hits = len(bad & corrupted)
     return {"episodes": n_total, "corrupted": len(corrupted), "labelled_bad": len(bad),

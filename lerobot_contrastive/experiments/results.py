@@ -13,9 +13,13 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from lerobot_contrastive.experiments.variants import Profile
+from lerobot_contrastive.experiments.variants import DECODING_N, PEER, Profile, run_name
 
-_LOSS_TERMS = ("loss", "dsm_loss", "ctm_loss", "critic_loss", "critic_accuracy")
+# Logged terms kept from lerobot-train's `step:` lines: every loss and accuracy (the policy logs its own terms).
+_LOSS_TERM = re.compile(r"loss|accuracy")
+# Push-T results of the paper (Diffusion / Consistency Policy code base: mean over episodes of the max coverage,
+# i.e. LeRobot's avg_max_reward x 100).
+PAPER_PUSHT = {"vanilla": 88.32, "contrastive": 92.46, "good-only": 85.74}
 
 
 def mean_ci95(values) -> tuple[float, list[float]]:
@@ -46,35 +50,13 @@ def episode_metrics(eval_info_path: str | Path, start_seed: int) -> dict:
     n = len(task["metrics"]["max_rewards"])
     return {"avg_max_reward": reward, "avg_max_reward_ci95": reward_ci, "pc_success": success,
             "pc_success_ci95": success_ci, "n_episodes": n, "seeds": [start_seed, start_seed + n - 1],
-            "videos": task["metrics"]["video_paths"], "max_rewards": task["metrics"]["max_rewards"]}  # fmt: skip
+            "videos": task["metrics"]["video_paths"], "max_rewards": task["metrics"]["max_rewards"],
+            "successes": [bool(x) for x in task["metrics"]["successes"]]}  # fmt: skip
 
 
 def paired_difference(a: list[float], b: list[float]) -> tuple[float, list[float]]:
     """Mean of a - b over the same episodes (same env seeds) and its paired Student-t 95 % interval."""
     return mean_ci95(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
-
-
-def claims(rows: list[dict]) -> list[dict]:
-    """The comparisons issue 5 asks about, as paired differences of max_reward over the same episodes."""
-    by = {(r["variant"], r["decoding_n"]): r for r in rows}
-    out = []
-
-    def add(claim: str, a, b) -> None:
-        if a in by and b in by:
-            diff, ci = paired_difference(by[a]["max_rewards"], by[b]["max_rewards"])
-            out.append({"claim": claim, "a": f"{a[0]} N={a[1]}", "b": f"{b[0]} N={b[1]}", "diff": diff, "ci95": ci})
-
-    contrastive = sorted({r["variant"] for r in rows if r["setting"] == "b" and r["mode"] != "off"})
-    n_max = max(n for _, n in by)
-    for v in contrastive:
-        add("(b) contrastive beats vanilla", (v, n_max), ("b_vanilla", 1))
-        add("(b) contrastive training alone (N=1) vs vanilla", (v, 1), ("b_vanilla", 1))
-        add("(b) decoding adds over no decoding", (v, n_max), (v, 1))
-    add("(b) good-only vs vanilla", ("b_good_only", 1), ("b_vanilla", 1))
-    for v in sorted({r["variant"] for r in rows if r["setting"] == "a" and r["mode"] != "off"}):
-        add("(a) contrastive not worse than vanilla", (v, n_max), ("a_vanilla", 1))
-        add("(a) decoding adds over no decoding", (v, n_max), (v, 1))
-    return out
 
 
 def final_losses(train_log: str) -> dict[str, float]:
@@ -83,25 +65,37 @@ def final_losses(train_log: str) -> dict[str, float]:
     if not lines:
         return {}
     found = dict(re.findall(r"\b(\w+):(-?[\d.]+(?:e[-+]?\d+)?)\b", lines[-1]))
-    return {k: float(found[k]) for k in _LOSS_TERMS if k in found}
+    return {k: float(v) for k, v in found.items() if _LOSS_TERM.search(k)}
 
 
-def chunk_latency_ms(checkpoint: str, num_candidates: int, repeats: int = 20) -> float:
-    """Median wall time (ms) of one action chunk at batch 1 on CPU, one thread, N candidates (generator + decoding)."""
+def chunk_latency_ms(checkpoint: str, num_candidates: int | None, repeats: int = 20) -> float:
+    """Median wall time (ms) of one action chunk at batch 1 on CPU, one thread.
+
+    contrastive_consistency: N candidates (generator + decoding); LeRobot diffusion (`num_candidates` None): its
+    full reverse diffusion (the checkpoint's sampler and steps).
+    """
     import torch
-
-    from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
+    from lerobot.configs.policies import PreTrainedConfig
 
     torch.set_num_threads(1)
-    policy = ContrastiveConsistencyPolicy.from_pretrained(checkpoint)
-    policy.config.decoding.num_candidates = num_candidates
+    if PreTrainedConfig.from_pretrained(checkpoint).type == "diffusion":
+        from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+
+        policy = DiffusionPolicy.from_pretrained(checkpoint)
+        generate = torch.no_grad()(policy.diffusion.generate_actions)  # as its predict_action_chunk
+    else:
+        from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
+
+        policy = ContrastiveConsistencyPolicy.from_pretrained(checkpoint)
+        policy.config.decoding.num_candidates = num_candidates
+        generate = policy.generate_chunk
     policy.eval()
     cfg = policy.config
     batch = {key: torch.rand(1, cfg.n_obs_steps, *ft.shape) for key, ft in cfg.input_features.items()}
     times = []
     for i in range(repeats + 3):
         start = time.perf_counter()
-        policy.generate_chunk(batch)
+        generate(batch)
         if i >= 3:
             times.append(time.perf_counter() - start)
     return 1000 * float(np.median(times))
@@ -140,8 +134,10 @@ def random_floor(n_episodes: int, start_seed: int, cache: Path) -> dict:
 
 
 def best_contrastive_mode(rows: list[dict]) -> str:
-    """The contrastive mode of setting (b) with the highest avg_max_reward at its largest N (binary if none ran)."""
-    contrastive = [r for r in rows if r["setting"] == "b" and r["mode"] != "off"]
+    """The contrastive mode of the main grid's setting (b) with the highest avg_max_reward at its largest N
+    (binary if none ran)."""
+    contrastive = [r for r in rows if r["group"] == "main" and r["setting"] == "b" and r["mode"] != "off"
+                   and r["policy_stage"] == "student"]  # fmt: skip
     if not contrastive:
         return "binary"
     top = max(contrastive, key=lambda r: (r["decoding_n"], r["avg_max_reward"]))
@@ -158,103 +154,201 @@ def interval(value: float, ci: list[float], digits: int = 3, signed: bool = Fals
     return f"{value:{spec}} [{ci[0]:{spec}}, {ci[1]:{spec}}]"
 
 
-def reward_error_bars(rows: list[dict]) -> list[list[float]]:
-    """Matplotlib error bars (below, above the mean) of each row's avg_max_reward 95 % interval."""
-    return [[r["avg_max_reward"] - r["avg_max_reward_ci95"][0] for r in rows],
-            [r["avg_max_reward_ci95"][1] - r["avg_max_reward"] for r in rows]]  # fmt: skip
+def reward_error_bars(rows: list[dict], key: str = "avg_max_reward") -> list[list[float]]:
+    """Matplotlib error bars (below, above the mean) of each row's `key` 95 % interval (`key`_ci95)."""
+    return [[r[key] - r[f"{key}_ci95"][0] for r in rows], [r[f"{key}_ci95"][1] - r[key] for r in rows]]
 
 
 def _ratio(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.2f}"
 
 
+
+
+def claim_specs(rows: list[dict]) -> list[tuple[str, str, str]]:
+    """(claim, run a, run b) of every comparison the issue asks about; read as "a beats b"."""
+    n, peer = DECODING_N, run_name(PEER.name, None)
+    best_a = next((r["variant"] for r in rows if r["setting"] == "a" and r["mode"] != "off"), None)
+    specs = [
+        ("(b) binary, training alone (N=1) vs vanilla", "b_binary_N1", "b_vanilla_N1"),
+        ("(b) binary, default decoding vs vanilla", f"b_binary_N{n}", "b_vanilla_N1"),
+        ("(b) continuous, training alone (N=1) vs vanilla", "b_continuous_N1", "b_vanilla_N1"),
+        ("(b) continuous, default decoding vs vanilla", f"b_continuous_N{n}", "b_vanilla_N1"),
+        ("(b) good-only vs vanilla", "b_good_only_N1", "b_vanilla_N1"),
+        ("(b) binary (default N) vs good-only", f"b_binary_N{n}", "b_good_only_N1"),
+        ("(b) binary (default N) vs LeRobot diffusion, same wall clock", f"b_binary_N{n}", peer),
+        ("(b) vanilla one-step student vs LeRobot diffusion, same wall clock", "b_vanilla_N1", peer),
+        ("(b) binary: decoding, default N vs N=1", f"b_binary_N{n}", "b_binary_N1"),
+        ("(b) continuous: decoding, default N vs N=1", f"b_continuous_N{n}", "b_continuous_N1"),
+        ("ablation: generator's contrast vs separate MLP critic (binary, default N)", f"b_binary_N{n}",
+         f"b_binary_critic_N{n}"),
+        ("ablation: generator's contrast vs separate MLP critic (binary, N=1)", "b_binary_N1", "b_binary_critic_N1"),
+        ("ablation: current labels vs old label defaults (binary, default N)", f"b_binary_N{n}",
+         f"b_binary_old_labels_N{n}"),
+        ("held-bias copies: binary N=1 vs vanilla", "b_bias_binary_N1", "b_bias_vanilla_N1"),
+        ("held-bias copies: binary default N vs vanilla", f"b_bias_binary_N{n}", "b_bias_vanilla_N1"),
+    ]  # fmt: skip
+    if best_a:
+        specs += [(f"(a) {best_a}, N=1 vs vanilla", f"{best_a}_N1", "a_vanilla_N1"),
+                  (f"(a) {best_a}, default decoding vs vanilla", f"{best_a}_N{n}", "a_vanilla_N1"),
+                  (f"(a) {best_a}: decoding, default N vs N=1", f"{best_a}_N{n}", f"{best_a}_N1")]  # fmt: skip
+    specs += [(f"{r['variant']}: one-step student (N=1) vs its teacher", run_name(r["variant"], 1), r["run"])
+              for r in rows if r["policy_stage"] == "teacher"]  # fmt: skip
+    return specs
+
+
+def claims(rows: list[dict]) -> list[dict]:
+    """Paired differences over the same episodes (same env seeds) of every claim whose two runs exist:
+    max_reward (a - b) and success (percentage points), with 95 % intervals; ratio = a / b avg_max_reward."""
+    by = {r["run"]: r for r in rows}
+    out = []
+    for claim, a, b in claim_specs(rows):
+        if a in by and b in by:
+            diff, ci = paired_difference(by[a]["max_rewards"], by[b]["max_rewards"])
+            sdiff, sci = paired_difference(100 * np.asarray(by[a]["successes"], float),
+                                           100 * np.asarray(by[b]["successes"], float))  # fmt: skip
+            ratio = by[a]["avg_max_reward"] / by[b]["avg_max_reward"] if by[b]["avg_max_reward"] else None
+            out.append({"claim": claim, "a": a, "b": b, "diff": diff, "ci95": ci, "success_diff": sdiff,
+                        "success_ci95": sci, "ratio": ratio})  # fmt: skip
+    return out
+
+
+def _verdict(ci: list[float]) -> str:
+    return "yes" if ci[0] > 0 else ("no: a is worse" if ci[1] < 0 else "no: within the interval")
+
+
+_GROUPS = (("main", "b", "Setting (b): 206 demos + corrupted copies of a third of them (OU noise)"),
+           ("peer", "b", "Peer: LeRobot `diffusion` on setting (b), b_vanilla's wall clock"),
+           ("main", "a", "Setting (a): 206 clean demos"),
+           ("ablation", "b", "Ablations (setting (b), b_binary's budget, one change each)"))  # fmt: skip
+
+
+def _row_line(r: dict) -> str:
+    losses = "; ".join(f"{stage}: " + ", ".join(f"{k} {v:.3g}" for k, v in terms.items() if k != "loss")
+                       for stage, terms in r["final_losses"].items())  # fmt: skip
+    n = "-" if r["decoding_n"] is None else r["decoding_n"]
+    latency = "-" if r.get("latency_ms_per_chunk") is None else f"{r['latency_ms_per_chunk']:.1f} ms"
+    return (f"| {r['variant']}: {r['label']} | {r['policy_stage']} | {n} | "
+            f"{interval(r['avg_max_reward'], r['avg_max_reward_ci95'], 3)} | "
+            f"{interval(r['pc_success'], r['pc_success_ci95'], 1)} | {losses} | {r['train_wall_s'] / 60:.1f} min | "
+            f"{latency} | {r['episodes_trained']} |")  # fmt: skip
+
+
+def _paper_lines(rows: list[dict]) -> list[str]:
+    by = {r["run"]: r for r in rows}
+    best = max((r for r in rows if r["group"] == "main" and r["setting"] == "b" and r["mode"] != "off"
+                and r["policy_stage"] == "student"), key=lambda r: r["avg_max_reward"], default=None)  # fmt: skip
+    ours = {"vanilla": by.get("b_vanilla_N1"), "contrastive": best, "good-only": by.get("b_good_only_N1")}
+    lines = ["", "## Beside the paper (setting (b), avg_max_reward x 100; the paper's Push-T \"success\")", "",
+             "| method | paper | ours (one-step student) |", "|---|---|---|"]  # fmt: skip
+    for method, paper in PAPER_PUSHT.items():
+        r = ours[method]
+        mine = "not run yet" if r is None else f"{100 * r['avg_max_reward']:.2f} ({r['run']})"
+        lines.append(f"| {method} | {paper:.2f} | {mine} |")
+    return lines
+
+
 def markdown(summary: dict) -> str:
-    """Both settings' tables, the random floor and the budget, as markdown."""
+    """Every group's table, the random floor, the paper's numbers, the paired differences, as markdown."""
     p = summary["profile_settings"]
-    floor = summary["random_floor"]
+    floor, rows = summary["random_floor"], summary["rows"]
+    progress = summary.get("progress", {})
+    title = f"# Push-T comparison, `{summary['profile']}` profile"
+    if summary.get("partial"):
+        title += f" (PARTIAL: {progress.get('done', len(rows))} of {progress.get('total', '?')} evaluations)"
+    flags = " ".join(f"{k}={v}" for k, v in p["policy"].items())
+    distill = " ".join(f"{k}={v}" for k, v in p["distill_policy"].items())
     lines = [
-        f"# Push-T comparison, `{summary['profile']}` profile",
-        "",
-        f"Budget: {p['teacher_steps']} teacher steps" + (f" + {p['distill_steps']} distill steps" if p["distill_steps"]
-        else " (teacher evaluated directly, Heun sampling)") + f", batch {p['batch_size']}, policy flags "
-        f"`{' '.join(f'{k}={v}' for k, v in p['policy'].items())}`; training seed {summary['train_seed']} for every "
-        f"variant. Evaluation: stock lerobot-eval, gym-pusht `environment_state_agent_pos`, "
-        f"{summary['eval_episodes']} episodes with env seeds {summary['eval_seeds'][0]}..{summary['eval_seeds'][1]} "
-        "for every row. Intervals: 95 % over episodes (Student t for avg_max_reward, Wilson for pc_success).",
-        "",
+        title, "",
+        f"Every variant: an EDM teacher of {p['teacher_steps']} steps, then a one-step consistency student of "
+        f"{p['distill_steps']} CTM steps (stock lerobot-train, `--policy.stage=teacher` then `distill`), batch "
+        f"{p['batch_size']}, policy flags `{flags}`" + (f", distillation `{distill}`" if distill else "")
+        + f"; training seed {summary['train_seed']} for every variant. The one-step student is evaluated (N = 1, and "
+        f"the default N = {DECODING_N} of contrastive decoding for the contrastive modes). Evaluation: stock "
+        f"lerobot-eval, gym-pusht `environment_state_agent_pos`, {summary['eval_episodes']} episodes with env seeds "
+        f"{summary['eval_seeds'][0]}..{summary['eval_seeds'][1]} for every row. Intervals: 95 % over episodes "
+        "(Student t for avg_max_reward, Wilson for pc_success; paired t for differences). Latency: one chunk at "
+        "batch 1, CPU, one thread, measured next to the other training process of the pair.", "",
         f"Random-policy floor (same seeds): avg_max_reward {interval(floor['avg_max_reward'], floor['avg_max_reward_ci95'], 3)}"
         f", pc_success {floor['pc_success']:.1f} %.",
     ]  # fmt: skip
-    labels = summary.get("labels_vs_ground_truth")
-    if labels:
-        lines += ["", f"Consensus labels of setting (b) vs the ground truth: {labels['labelled_bad']} of "
+    for name, labels in summary.get("labels_vs_ground_truth", {}).items():
+        lines += ["", f"Consensus labels of `{name}` vs the ground truth: {labels['labelled_bad']} of "
                   f"{labels['episodes']} demos labelled bad, {labels['corrupted']} corrupted copies; precision of "
                   f"'bad' {_ratio(labels['bad_precision'])}, recall {_ratio(labels['bad_recall'])}."]  # fmt: skip
     if "best_mode_source" in summary:
         lines += ["", f"Contrastive mode of setting (a): {summary['best_contrastive_mode']} "
                   f"({summary['best_mode_source']})."]  # fmt: skip
-    titles = {"b": "Setting (b): 206 demos + corrupted copies of a third of them",
-              "a": "Setting (a): 206 clean demos"}  # fmt: skip
-    for setting in ("b", "a"):
-        rows = [r for r in summary["rows"] if r["setting"] == setting]
-        if not rows:
-            continue
-        lines += ["", f"## {titles[setting]}", "",
-                  "| variant | N | avg_max_reward [95 % CI] | pc_success % [95 % CI] | final losses | train wall | "
-                  "latency / chunk (batch 1, CPU) | episodes trained |",
-                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
-        for r in rows:
-            losses = "; ".join(
-                f"{stage}: " + ", ".join(f"{k} {v:.3g}" for k, v in terms.items() if k != "loss")
-                for stage, terms in r["final_losses"].items()
-            )
-            lines.append(
-                f"| {r['label']} | {r['decoding_n']} | {interval(r['avg_max_reward'], r['avg_max_reward_ci95'], 3)} | "
-                f"{interval(r['pc_success'], r['pc_success_ci95'], 1)} | {losses} | {r['train_wall_s'] / 60:.1f} min | "
-                f"{r['latency_ms_per_chunk']:.1f} ms | {r['episodes_trained']} |"
-            )
-    found = claims(summary["rows"])
+    peer = summary.get("peer")
+    if peer:
+        lines += ["", f"Peer budget: b_vanilla trained for {peer['budget_s'] / 60:.1f} min (teacher + student); "
+                  f"a {peer['calibration_steps']}-step calibration run of the peer trained at "
+                  f"{peer['steps_per_s']:.2f} steps/s with {peer['overhead_s']:.0f} s of start-up, so it trains "
+                  f"{peer['steps']} steps" + (f" and took {peer['wall_s'] / 60:.1f} min" if "wall_s" in peer else "")
+                  + f". Sampling: {peer['sampler']}."]  # fmt: skip
+    lines += _paper_lines(rows)
+    header = ["| variant | stage | N | avg_max_reward [95 % CI] | pc_success % [95 % CI] | final losses | train wall | "
+              "latency / chunk | episodes trained |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for group, setting, title_ in _GROUPS:
+        selected = [r for r in rows if r["group"] == group and r["setting"] == setting and r["policy_stage"] != "teacher"]
+        if selected:
+            lines += ["", f"## {title_}", "", *header, *map(_row_line, selected)]
+    teachers = [r for r in rows if r["policy_stage"] == "teacher"]
+    if teachers:
+        lines += ["", "## Teachers (`--eval_teacher`: the EDM teacher, Heun sampling, N = 1)", "", *header,
+                  *map(_row_line, teachers)]  # fmt: skip
+    found = claims(rows)
     if found:
-        lines += ["", "## Paired differences of max_reward (same episodes), 95 % interval", "",
-                  "| claim | a | b | a - b [95 % CI] | holds beyond the interval |", "|---|---|---|---|---|"]  # fmt: skip
+        lines += ["", "## Paired differences (same episodes), 95 % interval", "",
+                  "| claim | a | b | max_reward a - b [95 % CI] | a / b | success a - b, points [95 % CI] | "
+                  "holds beyond the interval |", "|---|---|---|---|---|---|---|"]  # fmt: skip
         for c in found:
-            beyond = c["ci95"][0] > 0 if "not worse" not in c["claim"] else c["ci95"][1] > 0
-            verdict = "yes" if beyond else ("no: a is worse" if c["ci95"][1] < 0 else "no: within the interval")
-            lines.append(f"| {c['claim']} | {c['a']} | {c['b']} | {interval(c['diff'], c['ci95'], 3)} | {verdict} |")
+            lines.append(f"| {c['claim']} | {c['a']} | {c['b']} | {interval(c['diff'], c['ci95'], 3, True)} | "
+                         f"{_ratio(c['ratio'])} | {interval(c['success_diff'], c['success_ci95'], 1, True)} | "
+                         f"{_verdict(c['ci95'])} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
+_COLORS = {("main", "b"): "tab:blue", ("peer", "b"): "tab:orange", ("main", "a"): "tab:green",
+           ("ablation", "b"): "tab:purple"}  # fmt: skip
+
+
 def bar_chart(summary: dict, path: Path) -> None:
-    """avg_max_reward per row with 95 % intervals, both settings, the random floor as a dashed line."""
+    """avg_max_reward and pc_success per row with 95 % intervals, the random floor as a dashed line."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = sorted(summary["rows"], key=lambda r: r["setting"] != "b")
-    names = [f"{r['variant']}\nN={r['decoding_n']}" for r in rows]
-    means = [r["avg_max_reward"] for r in rows]
-    fig, ax = plt.subplots(figsize=(max(6, 1.3 * len(rows)), 4.5))
-    colors = ["tab:blue" if r["setting"] == "b" else "tab:green" for r in rows]
-    ax.bar(range(len(rows)), means, yerr=reward_error_bars(rows), capsize=4, color=colors)
-    ax.axhline(summary["random_floor"]["avg_max_reward"], ls="--", color="gray", label="random policy")
-    ax.set_xticks(range(len(rows)), names, fontsize=8)
-    ax.set_ylabel("avg_max_reward (95 % CI)")
-    ax.set_ylim(0, 1)
-    ax.set_title(
-        f"Push-T, {summary['profile']} profile, {summary['eval_episodes']} episodes per bar "
-        "(blue: setting b, demos + corrupted copies; green: setting a, clean demos)",
-        fontsize=9,
-    )
-    ax.legend()
+    order = {key: i for i, key in enumerate(_COLORS)}
+    rows = sorted(summary["rows"], key=lambda r: (order[(r["group"], r["setting"])], r["policy_stage"] == "teacher"))
+    names = [r["run"].replace("_N", "\nN=").replace("_teacher", "\nteacher") for r in rows]
+    colors = ["tab:gray" if r["policy_stage"] == "teacher" else _COLORS[(r["group"], r["setting"])] for r in rows]
+    fig, axes = plt.subplots(2, 1, figsize=(max(7, 0.9 * len(rows)), 7), sharex=True)
+    for ax, key, ylabel, top in ((axes[0], "avg_max_reward", "avg_max_reward (95 % CI)", 1.0),
+                                 (axes[1], "pc_success", "pc_success % (95 % CI)", 100.0)):  # fmt: skip
+        ax.bar(range(len(rows)), [r[key] for r in rows], yerr=reward_error_bars(rows, key), capsize=3, color=colors)
+        ax.axhline(summary["random_floor"][key], ls="--", color="gray", label="random policy")
+        ax.set_ylabel(ylabel)
+        ax.set_ylim(0, top)
+    axes[1].set_xticks(range(len(rows)), names, fontsize=7)
+    axes[0].legend(fontsize=8)
+    partial = " (PARTIAL)" if summary.get("partial") else ""
+    axes[0].set_title(f"Push-T, {summary['profile']} profile{partial}, {summary['eval_episodes']} episodes per bar, "
+                      "one-step students (blue: setting b; orange: LeRobot diffusion; green: setting a; purple: "
+                      "ablations; gray: teachers)", fontsize=8)  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def write_report(summary: dict, out_dir: Path, stem: str = "comparison") -> None:
-    """`<stem>.json`, `<stem>.md` and `<stem>.png` in `out_dir`."""
+    """`<stem>.json`, `<stem>.md` and `<stem>.png` in `out_dir` (each written whole, then renamed)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / f"{stem}.json").write_text(json.dumps(summary, indent=2))
-    (out_dir / f"{stem}.md").write_text(markdown(summary))
-    bar_chart(summary, out_dir / f"{stem}.png")
+    for suffix, write in ((".json", lambda p: p.write_text(json.dumps(summary, indent=2))),
+                          (".md", lambda p: p.write_text(markdown(summary))),
+                          (".png", lambda p: bar_chart(summary, p))):  # fmt: skip
+        target = out_dir / f"{stem}{suffix}"
+        tmp = target.with_name(f".{target.stem}.tmp{suffix}")
+        write(tmp)
+        tmp.replace(target)

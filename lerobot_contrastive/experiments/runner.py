@@ -1,8 +1,10 @@
-"""Runs the comparison grid: console-script subprocesses with progress lines, resumable by marker files.
+"""Runs the comparison grid: console-script subprocesses, two at a time, resumable by marker files.
 
 Layout under the output folder: `data/` (datasets), `logs/` (one log per command), `runs/<variant>/<stage>/`
-(lerobot-train output dirs), `runs/<variant>/train.json` (marker: the variant is trained), `evals/<variant>_N<n>/`
-(lerobot-eval output dirs; `eval_info.json` is the marker), `results.json` (everything measured so far).
+(lerobot-train output dirs; `runs/<variant>/<stage>.json` marks a finished stage, `runs/<variant>/train.json` a
+trained variant), `evals/<run>/` (lerobot-eval output dirs; `eval_info.json` is the marker), `results.json` and
+`comparison.{json,md,png}` (everything measured so far, rewritten after every evaluation, `"partial": true`
+until every evaluation of the grid exists).
 """
 
 from __future__ import annotations
@@ -14,31 +16,41 @@ import shlex
 import shutil
 import subprocess
 import sys
+import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 
 from lerobot_contrastive.experiments import results
 from lerobot_contrastive.experiments.datasets import (
+    MIXED_COPIES,
     DatasetRef,
+    Datasets,
     corrupted_subset,
     label_agreement,
-    prepare_datasets,
 )
+from lerobot_contrastive.experiments.scheduler import Job, run_jobs
 from lerobot_contrastive.experiments.variants import (
+    ABLATIONS,
     EVAL_SEED,
+    PEER,
+    PEER_BUDGET_OF,
     SETTING_B,
     TRAIN_SEED,
     Profile,
     Variant,
+    all_variants,
     eval_command,
+    peer_command,
+    peer_steps,
+    run_name,
     setting_a,
     train_command,
 )
 
 _TQDM = re.compile(r"(\d+)/(\d+) \[")
-_LOG_LINE = re.compile(r"\bstep:\S+ .*")
 PROGRESS_EVERY_S = 30.0
+STAGES = ("teacher", "distill")
 
 
 def _bin(name: str) -> str:
@@ -51,42 +63,52 @@ def shell_line(cmd: list[str]) -> str:
     return " ".join(shlex.quote(arg) for arg in cmd)
 
 
-@dataclass
-class Clock:
-    """Measured seconds per optimizer step (per stage) and per evaluation, for the grid's eta."""
-
-    step_s: dict[str, float] = field(default_factory=dict)
-    eval_s: float | None = None
-    # Fallbacks before anything is measured: distill steps cost ~4x a teacher step.
-    default_step_s: float = 0.5
-
-    def remaining(self, teacher_steps: int, distill_steps: int, evals: int) -> float:
-        teacher = self.step_s.get("teacher", self.default_step_s)
-        distill = self.step_s.get("distill", 4 * teacher)
-        return teacher_steps * teacher + distill_steps * distill + evals * (self.eval_s or 120.0)
-
-
 def _fmt(seconds: float) -> str:
     return f"{int(seconds // 60)}m{int(seconds % 60):02d}s"
 
 
+def steps_per_second(trace: list[tuple[float, int]], steps: int, wall_s: float) -> float:
+    """Training rate from (time, steps done) progress updates: between the first and the last update (start-up
+    excluded); the whole run's steps / wall when fewer than two distinct updates arrived."""
+    points = [(t, done) for t, done in trace if done > 0]
+    if len(points) >= 2 and points[-1][1] > points[0][1] and points[-1][0] > points[0][0]:
+        return (points[-1][1] - points[0][1]) / (points[-1][0] - points[0][0])
+    return steps / wall_s
+
+
 class GridRunner:
-    """Trains and evaluates every variant of a profile; finished work is found on disk and skipped."""
+    """Trains and evaluates every variant of a profile, `workers` chains at a time; finished work is skipped.
+
+    `eval_seed`: first env seed of every evaluation (other than EVAL_SEED: evaluations and reports get a
+    `_seed<k>` suffix, so a re-check on other seeds sits beside the main results). `report_dirs`: where
+    comparison.{json,md,png} are also written. `eval_teacher`: also evaluate each variant's teacher (N = 1).
+    """
 
     def __init__(self, profile: Profile, output_dir: Path, zarr_path: Path | None = None,
-                 simulate: tuple[int, int] | None = None, data_seed: int = 0):  # fmt: skip
+                 simulate: tuple[int, int] | None = None, data_seed: int = 0, eval_seed: int = EVAL_SEED,
+                 report_dirs: tuple[Path, ...] = (), workers: int = 2, eval_teacher: bool = False):  # fmt: skip
         self.profile = profile
         self.out = Path(output_dir).resolve()
-        self.zarr_path, self.simulate, self.data_seed = zarr_path, simulate, data_seed
-        self.clock = Clock()
-        self.pending: dict[str, int] = {}
-        # One OpenMP thread per process: on a loaded 2-core machine two spinning threads made a training step
-        # ~30x slower (8 s instead of 0.25 s); the data-loader worker uses the other core.
+        self.data = Datasets(self.out / "data", self.run, zarr_path, simulate, data_seed)
+        self.data_seed, self.eval_seed, self.workers = data_seed, eval_seed, workers
+        self.suffix = "" if eval_seed == EVAL_SEED else f"_seed{eval_seed}"
+        self.report_dirs, self.eval_teacher = tuple(report_dirs), eval_teacher
+        self.best_mode: str | None = None
+        self.best_mode_source = "best of setting (b) at the largest N"
+        self._report_lock = threading.Lock()
+        self._procs: set[subprocess.Popen] = set()
+        # One OpenMP thread per process: two processes side by side use the 2 cores (issue 9: 1.75 steps/s each
+        # against 2.2 for one process with two threads); spinning threads of an oversubscribed process made a
+        # training step ~30x slower on the loaded machine.
         self.env = {"OMP_NUM_THREADS": "1", **os.environ, "HF_HUB_OFFLINE": "1"}
 
     # --------------------------------------------------------------------------------- subprocesses
-    def run(self, cmd: list[str], log_name: str | None = None, label: str = "") -> float:
-        """Runs a console script, logging its output; prints progress lines. Returns its wall time (s)."""
+    def run(self, cmd: list[str], log_name: str | None = None, label: str = "",
+            trace: list[tuple[float, int]] | None = None) -> float:  # fmt: skip
+        """Runs a console script, logging its output; prints progress lines. Returns its wall time (s).
+
+        `trace`: receives (seconds since start, steps done) of each tqdm progress update.
+        """
         cmd = [_bin(cmd[0]), *cmd[1:]]
         logs = self.out / "logs"
         logs.mkdir(parents=True, exist_ok=True)
@@ -95,15 +117,21 @@ class GridRunner:
         start = last = time.perf_counter()
         with open(log_path, "w") as log:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self.env, bufsize=0)
-            buffer = b""
-            while chunk := proc.stdout.read(4096):
-                log.write(chunk.decode(errors="replace"))
-                buffer = (buffer + chunk)[-8192:]
-                now = time.perf_counter()
-                if label and now - last >= PROGRESS_EVERY_S:
-                    last = now
-                    self._progress(label, buffer.decode(errors="replace"), now - start)
-            rc = proc.wait()
+            self._procs.add(proc)
+            try:
+                buffer = b""
+                while chunk := proc.stdout.read(4096):
+                    log.write(chunk.decode(errors="replace"))
+                    buffer = (buffer + chunk)[-8192:]
+                    now = time.perf_counter()
+                    if trace is not None and (found := _TQDM.findall(chunk.decode(errors="replace"))):
+                        trace.append((now - start, int(found[-1][0])))
+                    if label and now - last >= PROGRESS_EVERY_S:
+                        last = now
+                        self._progress(label, buffer.decode(errors="replace"), now - start)
+                rc = proc.wait()
+            finally:
+                self._procs.discard(proc)
         if rc != 0:
             tail = log_path.read_text()[-3000:]
             raise RuntimeError(f"command failed (exit {rc}), log {log_path}:\n{tail}")
@@ -116,16 +144,19 @@ class GridRunner:
             return
         done, total = map(int, found[-1])
         rate = elapsed / max(done, 1)
-        eta = (total - done) * rate
-        grid = self.clock.remaining(**self.pending) - done * rate if self.pending else 0.0
-        print(f"[{label}] {done}/{total}, {rate:.2f} s/it, eta {_fmt(eta)} (grid eta ~{_fmt(max(grid, eta))})",
-              flush=True)  # fmt: skip
+        print(f"[{label}] {done}/{total}, {rate:.2f} s/it, eta {_fmt((total - done) * rate)}", flush=True)
+
+    def stop(self) -> None:
+        """Terminates the running subprocesses (on an interrupt of the grid)."""
+        for proc in list(self._procs):
+            proc.terminate()
 
     # -------------------------------------------------------------------------------- shared steps
-    def _train_stage(self, cmd: list[str], stage_dir: Path, log_name: str, label: str) -> dict:
+    def _train_stage(self, cmd: list[str], stage_dir: Path, log_name: str, label: str,
+                     trace: list | None = None) -> dict:  # fmt: skip
         """Runs one lerobot-train command into `stage_dir` (cleared first): wall time, final losses, command."""
         shutil.rmtree(stage_dir, ignore_errors=True)  # an interrupted stage restarts from scratch
-        wall = self.run(cmd, log_name, label=label)
+        wall = self.run(cmd, log_name, label=label, trace=trace)
         log = (self.out / "logs" / f"{log_name}.log").read_text()
         return {"wall_s": wall, "final_losses": results.final_losses(log), "command": shell_line(cmd)}
 
@@ -133,16 +164,19 @@ class GridRunner:
         """Runs a lerobot-eval command into `eval_dir` unless its eval_info.json exists.
 
         Returns the eval_info.json path, the run's wall time (None if it was evaluated without a timing file)
-        and whether it ran now.
+        and whether it ran now. An evaluation recorded with another command is an error (stale output folder).
         """
         info_path, timing = eval_dir / "eval_info.json", eval_dir / "wall_s.json"
         ran = not info_path.exists()
         if ran:
             shutil.rmtree(eval_dir, ignore_errors=True)
             seconds = self.run(cmd, log_name, label=label)
-            timing.write_text(json.dumps({"wall_s": seconds}))
-        wall = json.loads(timing.read_text())["wall_s"] if timing.exists() else None
-        return info_path, wall, ran
+            timing.write_text(json.dumps({"wall_s": seconds, "command": shell_line(cmd)}))
+        recorded = json.loads(timing.read_text()) if timing.exists() else {}
+        if recorded.get("command", shell_line(cmd)) != shell_line(cmd):
+            raise RuntimeError(f"{eval_dir} was evaluated with another command:\n  {recorded['command']}\nnot\n  "
+                               f"{shell_line(cmd)}\nuse another --output_dir or delete it")  # fmt: skip
+        return info_path, recorded.get("wall_s"), ran
 
     # ------------------------------------------------------------------------ single runs (benchmarks)
     def train_once(self, name: str, variant: Variant, profile: Profile, dataset: DatasetRef, stage: str,
@@ -158,107 +192,264 @@ class GridRunner:
             marker.write_text(json.dumps(info, indent=2))
         return json.loads(marker.read_text())
 
-    def evaluate_once(self, name: str, checkpoint: str, num_candidates: int, extra: list[str] = ()) -> dict:
+    def evaluate_once(self, name: str, checkpoint: str, num_candidates: int | None, extra: list[str] = ()) -> dict:
         """One lerobot-eval into evals/<name> on the grid's env seeds, unless done: per-episode metrics."""
         eval_dir = self.out / "evals" / name
-        cmd = eval_command(checkpoint, self.profile, num_candidates, str(eval_dir)) + list(extra)
+        cmd = eval_command(checkpoint, self.profile, num_candidates, str(eval_dir), self.eval_seed) + list(extra)
         info_path, wall, _ = self._eval_once(cmd, eval_dir, f"{name}_eval", f"{name} eval")
-        metrics = results.episode_metrics(info_path, EVAL_SEED)
+        metrics = results.episode_metrics(info_path, self.eval_seed)
         return {**metrics, "eval_wall_s": wall, "eval_command": shell_line(cmd)}
 
     # ------------------------------------------------------------------------------------- training
-    def train(self, variant: Variant, data: dict[str, DatasetRef]) -> dict:
-        """Trains a variant (teacher, then distill if the profile has distill steps) unless already trained."""
-        run_dir = self.out / "runs" / variant.name
-        marker = run_dir / "train.json"
-        if marker.exists():
-            for stage in ("teacher", "distill"):
-                self.pending[f"{stage}_steps"] = max(
-                    0, self.pending.get(f"{stage}_steps", 0) - self.profile.steps(stage)
-                )
-            return json.loads(marker.read_text())
-        ref = data[variant.dataset]
-        episodes = ref.good_episodes if variant.good_only else None
-        stages = [("teacher", None)]
-        teacher_ckpt = run_dir / "teacher" / "checkpoints" / "last" / "pretrained_model"
-        if self.profile.distill_steps > 0:
-            stages.append(("distill", str(teacher_ckpt)))
-        info = {"variant": variant.name, "dataset": str(ref.root), "episodes": episodes, "stages": {}}
-        for stage, teacher_path in stages:
-            stage_dir = run_dir / stage
-            cmd = train_command(variant, self.profile, ref.repo_id, str(ref.root), str(stage_dir), stage,
-                                episodes, teacher_path)  # fmt: skip
-            ran = self._train_stage(cmd, stage_dir, f"{variant.name}_{stage}", f"{variant.name} {stage}")
-            steps = self.profile.steps(stage)
-            self.clock.step_s[stage] = ran["wall_s"] / steps
-            self.pending[f"{stage}_steps"] = max(0, self.pending.get(f"{stage}_steps", 0) - steps)
-            info["stages"][stage] = {"steps": steps, **ran}
-        info["checkpoint"] = str(run_dir / stages[-1][0] / "checkpoints" / "last" / "pretrained_model")
-        info["train_wall_s"] = sum(s["wall_s"] for s in info["stages"].values())
-        marker.write_text(json.dumps(info, indent=2))
+    def _recipe(self, variant: Variant) -> dict:
+        """What a trained variant depends on; a marker with another recipe is a stale output folder."""
+        recipe = {"profile": results.profile_dict(self.profile), "variant": asdict(variant), "train_seed": TRAIN_SEED}
+        return json.loads(json.dumps(recipe))  # as read back from a marker (tuples as lists)
+
+    def _trained(self, variant: Variant) -> dict | None:
+        marker = self.out / "runs" / variant.name / "train.json"
+        if not marker.exists():
+            return None
+        info = json.loads(marker.read_text())
+        if info.get("recipe") != self._recipe(variant):
+            raise RuntimeError(f"{marker.parent} was trained with another recipe (profile or variant changed, or an "
+                               "older runner); use another --output_dir or delete it")  # fmt: skip
         return info
 
+    def train(self, variant: Variant) -> dict:
+        """Teacher, then one-step student distilled from it (stock lerobot-train), unless already trained.
+
+        A finished stage (runs/<variant>/<stage>.json) is kept when a later one was interrupted.
+        """
+        if variant.is_peer:
+            return self.train_peer(variant)
+        if (info := self._trained(variant)) is not None:
+            return info
+        ref = self.data.get(variant.data)
+        episodes = ref.good_episodes if variant.good_only else None
+        run_dir = self.out / "runs" / variant.name
+        info = {"variant": variant.name, "recipe": self._recipe(variant), "dataset": str(ref.root),
+                "episodes": episodes, "episodes_trained": len(episodes) if episodes else ref.num_episodes(),
+                "stages": {}}  # fmt: skip
+        teacher_path = None
+        for stage in STAGES:
+            stage_marker = run_dir / f"{stage}.json"
+            if not stage_marker.exists():
+                cmd = train_command(variant, self.profile, ref.repo_id, str(ref.root), str(run_dir / stage), stage,
+                                    episodes, teacher_path)  # fmt: skip
+                ran = self._train_stage(cmd, run_dir / stage, f"{variant.name}_{stage}", f"{variant.name} {stage}")
+                stage_marker.write_text(json.dumps({"steps": self.profile.steps(stage), **ran}, indent=2))
+            info["stages"][stage] = json.loads(stage_marker.read_text())
+            teacher_path = str(run_dir / stage / "checkpoints" / "last" / "pretrained_model")
+        info["teacher_checkpoint"] = str(run_dir / "teacher" / "checkpoints" / "last" / "pretrained_model")
+        info["checkpoint"] = teacher_path
+        info["train_wall_s"] = sum(s["wall_s"] for s in info["stages"].values())
+        (run_dir / "train.json").write_text(json.dumps(info, indent=2))
+        return info
+
+    def train_peer(self, variant: Variant = PEER) -> dict:
+        """LeRobot's `diffusion` for the wall time b_vanilla's teacher + student took (its train.json).
+
+        The budget is turned into steps by a short calibration run (`profile.peer_calibration_steps` steps,
+        runs/<peer>/calibration.json): steps = (budget - start-up) x measured steps/s (`variants.peer_steps`),
+        so the run keeps a complete cosine schedule; its actual wall time is recorded beside the budget.
+        """
+        if (info := self._trained(variant)) is not None:
+            return info
+        budget_of = self._trained(next(v for v in SETTING_B if v.name == PEER_BUDGET_OF))
+        if budget_of is None:
+            raise RuntimeError(f"{variant.name} needs {PEER_BUDGET_OF}'s training wall time: train it first")
+        ref = self.data.get(variant.data)
+        run_dir = self.out / "runs" / variant.name
+        calibration = run_dir / "calibration.json"
+        if not calibration.exists():
+            c_steps, trace = self.profile.peer_calibration_steps, []
+            cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "calibration"), c_steps)
+            ran = self._train_stage(cmd, run_dir / "calibration", f"{variant.name}_calibration",
+                                    f"{variant.name} calibration", trace)  # fmt: skip
+            rate = steps_per_second(trace, c_steps, ran["wall_s"])
+            calibration.write_text(json.dumps({"steps": c_steps, "wall_s": ran["wall_s"], "steps_per_s": rate,
+                                               "overhead_s": max(0.0, ran["wall_s"] - c_steps / rate),
+                                               "command": ran["command"]}, indent=2))  # fmt: skip
+            shutil.rmtree(run_dir / "calibration", ignore_errors=True)  # only its timing is needed
+        cal = json.loads(calibration.read_text())
+        budget = budget_of["train_wall_s"]
+        steps = peer_steps(budget, cal["wall_s"], cal["steps"], cal["steps_per_s"])
+        cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "train"), steps)
+        ran = self._train_stage(cmd, run_dir / "train", f"{variant.name}_train", f"{variant.name} train")
+        info = {"variant": variant.name, "recipe": self._recipe(variant), "dataset": str(ref.root),
+                "episodes": None, "episodes_trained": ref.num_episodes(), "stages": {"train": {"steps": steps, **ran}},
+                "checkpoint": str(run_dir / "train" / "checkpoints" / "last" / "pretrained_model"),
+                "train_wall_s": ran["wall_s"],
+                "budget": {"of": PEER_BUDGET_OF, "budget_s": budget, "calibration_steps": cal["steps"],
+                           "steps_per_s": cal["steps_per_s"], "overhead_s": cal["overhead_s"], "steps": steps,
+                           "wall_s": ran["wall_s"], "sampler": self._peer_sampler()}}  # fmt: skip
+        (run_dir / "train.json").write_text(json.dumps(info, indent=2))
+        return info
+
+    def _peer_sampler(self) -> str:
+        p = self.profile.peer_policy
+        return f"{p.get('noise_scheduler_type', 'DDPM')}, {p.get('num_inference_steps', 'all')} steps"
+
     # ----------------------------------------------------------------------------------- evaluation
-    def evaluate(self, variant: Variant, checkpoint: str, n: int) -> dict:
-        """lerobot-eval of a checkpoint with N candidates; the eval_info.json it writes is the marker."""
-        eval_dir = self.out / "evals" / f"{variant.name}_N{n}"
-        cmd = eval_command(checkpoint, self.profile, n, str(eval_dir))
-        print(f"[{variant.name} N={n}] evaluate this checkpoint with:\n  {shell_line(cmd)}", flush=True)
-        info_path, wall, ran = self._eval_once(cmd, eval_dir, f"{variant.name}_N{n}_eval",
-                                               f"{variant.name} eval N={n}")  # fmt: skip
-        if ran:
-            self.clock.eval_s = wall
-        self.pending["evals"] = max(0, self.pending.get("evals", 0) - 1)
-        return {"eval_info": str(info_path), "eval_wall_s": wall, "eval_command": shell_line(cmd)}
+    def evaluate(self, variant: Variant) -> None:
+        """lerobot-eval of the variant's student with each of its N (and of its teacher with --eval_teacher);
+        the report is rewritten after each. Latency is measured once, right after the evaluation."""
+        info = self.train(variant)
+        runs = [(n, False, info["checkpoint"]) for n in variant.decodings]
+        if self.eval_teacher and not variant.is_peer:
+            runs.append((1, True, info["teacher_checkpoint"]))
+        for n, teacher, checkpoint in runs:
+            name = run_name(variant.name, n, teacher) + self.suffix
+            eval_dir = self.out / "evals" / name
+            cmd = eval_command(checkpoint, self.profile, n, str(eval_dir), self.eval_seed)
+            self._eval_once(cmd, eval_dir, f"{name}_eval", f"{name} eval")
+            latency = eval_dir / "latency_ms.json"
+            if not latency.exists():
+                latency.write_text(json.dumps(results.chunk_latency_ms(checkpoint, None if variant.is_peer else n)))
+            row = self._row(variant, n, teacher)
+            print(f"[{name}] avg_max_reward {row['avg_max_reward']:.3f} {row['avg_max_reward_ci95']}, "
+                  f"pc_success {row['pc_success']:.1f} %", flush=True)  # fmt: skip
+            self.report()
+
+    def _row(self, variant: Variant, n: int | None, teacher: bool = False) -> dict | None:
+        """The report row of one finished evaluation (None if it has not run)."""
+        name = run_name(variant.name, n, teacher)
+        eval_dir = self.out / "evals" / (name + self.suffix)
+        info = self._trained(variant)
+        if info is None or not (eval_dir / "eval_info.json").exists():
+            return None
+        timing = json.loads((eval_dir / "wall_s.json").read_text())
+        latency = eval_dir / "latency_ms.json"
+        stages = {"teacher": info["stages"]["teacher"]} if teacher else info["stages"]
+        group = "peer" if variant.is_peer else ("ablation" if variant in ABLATIONS else "main")
+        return {"run": name, "variant": variant.name, "group": group, "setting": variant.setting,
+                "label": variant.label, "mode": variant.mode,
+                "policy_stage": "peer" if variant.is_peer else ("teacher" if teacher else "student"),
+                "decoding_n": n, **results.episode_metrics(eval_dir / "eval_info.json", self.eval_seed),
+                "train_wall_s": sum(s["wall_s"] for s in stages.values()),
+                "train_steps": {s: v["steps"] for s, v in stages.items()}, "eval_wall_s": timing["wall_s"],
+                "final_losses": {s: v["final_losses"] for s, v in stages.items()},
+                "latency_ms_per_chunk": json.loads(latency.read_text()) if latency.exists() else None,
+                "episodes_trained": info["episodes_trained"],
+                "checkpoint": info["teacher_checkpoint"] if teacher else info["checkpoint"],
+                "eval_command": timing["command"]}  # fmt: skip
+
+    # --------------------------------------------------------------------------------------- report
+    def _expected(self) -> list[tuple[Variant, int | None, bool]]:
+        """(variant, N, teacher?) of every evaluation of the complete grid; setting (a)'s contrastive mode: the
+        chosen one, else the one trained in this folder, else binary."""
+        trained = [m for m in ("binary", "continuous") if (self.out / "runs" / f"a_{m}" / "train.json").exists()]
+        best = self.best_mode or (trained or ["binary"])[0]
+        return [(v, n, teacher) for v in all_variants(best) for n, teacher in
+                [(n, False) for n in v.decodings] + ([(1, True)] if self.eval_teacher and not v.is_peer else [])]  # fmt: skip
+
+    def rows(self) -> list[dict]:
+        """Rows of every finished evaluation of the grid, in the grid's order."""
+        return [r for v, n, t in self._expected() if (r := self._row(v, n, t)) is not None]
+
+    def summary(self) -> dict:
+        p, rows = self.profile, self.rows()
+        total = len(self._expected())
+        done = sum(1 for v, n, t in self._expected() if self._row(v, n, t) is not None)
+        made = self.data.made()
+        n_clean = made["clean"].num_episodes() if "clean" in made else None
+        labels = {name: label_agreement(made[name], n_clean) for name in
+                  ("mixed_annotated", "mixed_annotated_old", "bias_annotated") if name in made and n_clean}  # fmt: skip
+        copies = {mixed: json.loads((made[c].root / "meta/corruption.json").read_text())["config"]
+                  for mixed, c in MIXED_COPIES.items() if c in made}  # fmt: skip
+        peer = self._trained(PEER) if (self.out / "runs" / PEER.name / "train.json").exists() else None
+        floor_path = self.out / f"random_floor{self.suffix}.json"
+        return {
+            "profile": p.name, "profile_settings": results.profile_dict(p), "train_seed": TRAIN_SEED,
+            "eval_seeds": [self.eval_seed, self.eval_seed + p.eval_episodes - 1], "eval_episodes": p.eval_episodes,
+            "partial": done < total, "progress": {"done": done, "total": total},
+            "data": {name: {"root": str(ref.root), "episodes": ref.num_episodes()} for name, ref in made.items()},
+            "corrupted_copies": {"of_episodes": corrupted_subset(n_clean, self.data_seed) if n_clean else None,
+                                 "noise": copies},
+            "labels_vs_ground_truth": labels, "best_contrastive_mode": self.best_mode or results.best_contrastive_mode(rows),
+            "best_mode_source": self.best_mode_source, "peer": peer["budget"] if peer else None,
+            "random_floor": json.loads(floor_path.read_text()) if floor_path.exists() else None, "rows": rows,
+        }  # fmt: skip
+
+    def report(self) -> dict:
+        """Rewrites results.json and comparison.{json,md,png} (output folder and `report_dirs`) from disk."""
+        with self._report_lock:
+            summary = self.summary()
+            if summary["random_floor"] is None:  # before the floor job finished: reported once it has
+                return summary
+            (self.out / f"results{self.suffix}.json").write_text(json.dumps(summary, indent=2))
+            for target in (self.out, *self.report_dirs):
+                results.write_report(summary, target, f"comparison{self.suffix}")
+            return summary
+
+    def _floor(self) -> None:
+        floor = results.random_floor(self.profile.eval_episodes, self.eval_seed,
+                                     self.out / f"random_floor{self.suffix}.json")  # fmt: skip
+        print(f"[random policy] avg_max_reward {floor['avg_max_reward']:.3f} over {self.profile.eval_episodes} "
+              "episodes", flush=True)  # fmt: skip
+        self.report()
 
     # ------------------------------------------------------------------------------------------ grid
-    def run_grid(self, best_mode: str | None = None, only: set[str] | None = None) -> dict:
-        """Setting (b), then setting (a) with the best contrastive mode of (b) (or `best_mode`); writes results.json.
+    def jobs(self, best_mode: str | None = None, only: set[str] | None = None) -> list[Job]:
+        """The grid's jobs in priority order: b_vanilla first (the peer needs its wall time), the peer soon
+        after it, the rest of setting (b), setting (a) (its contrastive mode once (b)'s evaluations exist),
+        then the ablations, so both worker slots stay busy.
 
-        `only`: names of the variants to run (e.g. {"b_binary"}); setting (a) then runs only when listed.
+        `only`: names of the variants to run; naming a_binary / a_continuous picks setting (a)'s mode; the peer
+        brings b_vanilla's training (not its evaluation) along.
         """
-        p = self.profile
-        setting_b = tuple(v for v in SETTING_B if only is None or v.name in only)
-        n_variants = len(setting_b) + 2
-        n_evals = sum(len(v.decodings) for v in setting_b) + 3
-        self.pending = {"teacher_steps": n_variants * p.teacher_steps, "distill_steps": n_variants * p.distill_steps,
-                        "evals": n_evals}  # fmt: skip
-        data = prepare_datasets(self.out / "data", self.run, self.zarr_path, self.simulate, self.data_seed)
-        floor = results.random_floor(p.eval_episodes, EVAL_SEED, self.out / "random_floor.json")
-        print(
-            f"[random policy] avg_max_reward {floor['avg_max_reward']:.3f} over {p.eval_episodes} episodes", flush=True
-        )
-        rows = self._run_variants(setting_b, data)
-        best = best_mode or results.best_contrastive_mode(rows)
-        rows += self._run_variants(tuple(v for v in setting_a(best) if only is None or v.name in only), data)
-        summary = {
-            "profile": p.name, "profile_settings": results.profile_dict(p), "train_seed": TRAIN_SEED,
-            "eval_seeds": [EVAL_SEED, EVAL_SEED + p.eval_episodes - 1], "eval_episodes": p.eval_episodes,
-            "data": {name: {"root": str(ref.root), "episodes": ref.num_episodes()} for name, ref in data.items()},
-            "corrupted_copies": {"of_episodes": corrupted_subset(data["clean"].num_episodes(), self.data_seed),
-                                 "appended_as": [data["clean"].num_episodes(), data["mixed"].num_episodes() - 1],
-                                 "noise": json.loads((data["copies"].root / "meta/corruption.json").read_text())["config"]},
-            "labels_vs_ground_truth": label_agreement(data), "best_contrastive_mode": best,
-            "best_mode_source": "given (--best_mode)" if best_mode else "best of setting (b) at the largest N",
-            "random_floor": floor, "rows": rows,
-        }  # fmt: skip
-        (self.out / "results.json").write_text(json.dumps(summary, indent=2))
-        return summary
+        known = {v.name for v in (*all_variants("binary"), *setting_a("continuous"))}
+        if only is not None and (unknown := set(only) - known):
+            raise ValueError(f"unknown variants {sorted(unknown)}; known: {sorted(known)}")
+        want = (lambda name: True) if only is None else only.__contains__
+        named_a = sorted(n[2:] for n in (only or ()) if n.startswith("a_") and n != "a_vanilla")
+        if best_mode or named_a:
+            self.best_mode, self.best_mode_source = best_mode or named_a[0], "given (--best_mode or --only)"
 
-    def _run_variants(self, variants: tuple[Variant, ...], data: dict[str, DatasetRef]) -> list[dict]:
-        rows = []
-        for variant in variants:
-            info = self.train(variant, data)
-            for n in variant.decodings:
-                ev = self.evaluate(variant, info["checkpoint"], n)
-                row = {"setting": variant.setting, "variant": variant.name, "label": variant.label,
-                       "mode": variant.mode, "decoding_n": n, **results.episode_metrics(ev["eval_info"], EVAL_SEED),
-                       "train_wall_s": info["train_wall_s"], "eval_wall_s": ev["eval_wall_s"],
-                       "final_losses": {s: v["final_losses"] for s, v in info["stages"].items()},
-                       "latency_ms_per_chunk": results.chunk_latency_ms(info["checkpoint"], n),
-                       "episodes_trained": len(info["episodes"]) if info["episodes"] else data[variant.dataset]
-                       .num_episodes(), "checkpoint": info["checkpoint"], "eval_command": ev["eval_command"]}  # fmt: skip
-                print(f"[{variant.name} N={n}] avg_max_reward {row['avg_max_reward']:.3f} "
-                      f"{row['avg_max_reward_ci95']}, pc_success {row['pc_success']:.1f} %", flush=True)  # fmt: skip
-                rows.append(row)
-        return rows
+        jobs = [Job("random floor", self._floor)]
+
+        def chain(v: Variant, after: tuple[str, ...] = ()) -> list[Job]:
+            return [Job(f"train {v.name}", lambda: self.train(v), after),
+                    Job(f"eval {v.name}", lambda: self.evaluate(v), (f"train {v.name}",))]  # fmt: skip
+
+        vanilla, *rest_b = SETTING_B
+        if want(vanilla.name):
+            jobs += chain(vanilla)
+        elif want(PEER.name):
+            jobs.append(Job(f"train {vanilla.name}", lambda: self.train(vanilla)))
+        if want(PEER.name):
+            jobs += chain(PEER, (f"train {vanilla.name}",))
+        for v in rest_b:
+            if want(v.name):
+                jobs += chain(v)
+        a_vanilla = setting_a("binary")[0]
+        if want(a_vanilla.name):
+            jobs += chain(a_vanilla)
+        if only is None or named_a:
+            deps = tuple(f"eval {v.name}" for v in rest_b if v.mode != "off" and want(v.name) and not self.best_mode)
+            best = Job("train a_best", lambda: self.train(self._a_best()), deps)
+            jobs += [best, Job("eval a_best", lambda: self.evaluate(self._a_best()), ("train a_best",))]
+        for v in ABLATIONS:
+            if want(v.name):
+                jobs += chain(v)
+        return jobs
+
+    def _a_best(self) -> Variant:
+        if self.best_mode is None:
+            self.best_mode = results.best_contrastive_mode(self.rows())
+        return setting_a(self.best_mode)[1]
+
+    def run_grid(self, best_mode: str | None = None, only: set[str] | None = None) -> dict:
+        """Runs the grid's jobs on `workers` threads and returns the final summary (also written to disk)."""
+        jobs = self.jobs(best_mode, only)
+        self.out.mkdir(parents=True, exist_ok=True)
+        print(f"[grid] {len(jobs)} jobs on {self.workers} workers: {', '.join(j.name for j in jobs)}", flush=True)
+        try:
+            run_jobs(jobs, self.workers)
+        except BaseException:
+            self.stop()
+            raise
+        finally:
+            self.report()
+        return self.summary()
