@@ -1,23 +1,38 @@
-"""The Push-T comparison runner: statistics, parsing, commands, and the micro profile end to end.
+"""The Push-T comparison runner: statistics, parsing, commands, the pair scheduler, the report, and the micro
+profile end to end.
 
-The end-to-end test uses scripted gym-pusht episodes (never skips) and runs the real console scripts:
-dataset tools, lerobot-train (teacher + distill), lerobot-eval with N = 1 and N = 16, then a resumed rerun.
+The scheduler / runner tests replace the console scripts by fakes that write what they would write; the
+end-to-end test uses scripted gym-pusht episodes (never skips) and runs the real console scripts: dataset
+tools, lerobot-train (teacher + distill, and LeRobot's diffusion peer), lerobot-eval with N = 1 and N = 4,
+then a resumed rerun.
 """
 
+import dataclasses
 import json
 import subprocess
 import sys
+import threading
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from lerobot_contrastive.experiments import results
-from lerobot_contrastive.experiments.datasets import corrupted_subset
+from lerobot_contrastive.experiments.datasets import OLD_LABEL_FLAGS, RECIPES, Datasets, corrupted_subset
+from lerobot_contrastive.experiments.runner import GridRunner, steps_per_second
+from lerobot_contrastive.experiments.scheduler import Job, JobsFailed, run_jobs
 from lerobot_contrastive.experiments.variants import (
+    ABLATIONS,
+    DECODING_N,
     EVAL_SEED,
+    PEER,
     PROFILES,
     SETTING_B,
+    all_variants,
     eval_command,
+    peer_command,
+    peer_steps,
     setting_a,
     train_command,
 )
@@ -68,65 +83,309 @@ def test_corrupted_subset_is_a_seeded_third():
     assert subset != corrupted_subset(206, seed=1)
 
 
-def test_commands_share_seed_budget_and_eval_seeds():
+
+def _variant(name):
+    return next(v for v in all_variants("binary") if v.name == name)
+
+
+def test_teacher_then_distill_commands():
     profile = PROFILES["cpu"]
-    cmds = [train_command(v, profile, "r", "root", "out", "teacher") for v in SETTING_B + setting_a("binary")]
-    for cmd in cmds:
-        assert f"--steps={profile.teacher_steps}" in cmd and "--seed=1000" in cmd
+    binary = _variant("b_binary")
+    teacher = train_command(binary, profile, "r", "root", "out/teacher", "teacher")
+    distill = train_command(binary, profile, "r", "root", "out/distill", "distill", teacher_path="out/t/ckpt")
+    assert "--policy.stage=teacher" in teacher and "--policy.stage=distill" in distill
+    assert "--policy.teacher_path=out/t/ckpt" in distill and not any("teacher_path" in a for a in teacher)
+    assert "--steps=1000" in teacher and "--steps=1000" in distill and "--seed=1000" in teacher
+    # The teacher learns from 4 noise levels per sample after a 100-step warm-up; the distillation from 1, 20.
+    assert "--policy.noise_samples_per_item=4" in teacher and "--policy.scheduler_warmup_steps=100" in teacher
+    assert "--policy.noise_samples_per_item=1" in distill and "--policy.scheduler_warmup_steps=20" in distill
+    assert "--policy.noise_samples_per_item=4" not in distill
+    assert "--policy.contrastive.mode=binary" in distill
+    with pytest.raises(ValueError, match="teacher_path"):
+        train_command(binary, profile, "r", "root", "out", "distill")
     # `off`, the default, is not passed.
-    assert not any("contrastive.mode=off" in arg for arg in cmds[0])
-    assert "--policy.contrastive.mode=binary" in cmds[2]
+    assert not any("contrastive.mode" in arg for arg in train_command(SETTING_B[0], profile, "r", "root", "o", "teacher"))
     good = train_command(SETTING_B[1], profile, "r", "root", "out", "teacher", episodes=[0, 2])
-    assert "--dataset.episodes=[0,2]" in good
-    ev = eval_command("ckpt", profile, 16, "out")
-    assert f"--seed={EVAL_SEED}" in ev and "--eval.use_async_envs=false" in ev
-    assert "--policy.decoding.num_candidates=16" in ev and f"--eval.n_episodes={profile.eval_episodes}" in ev
+    assert good[-1] == "--dataset.episodes=[0,2]"
 
 
-def _summary(rows):
+def test_decodings_and_eval_commands():
+    assert {v.name: v.decodings for v in (*SETTING_B, *setting_a("continuous"))} == {
+        "b_vanilla": (1,), "b_good_only": (1,), "b_binary": (1, 4), "b_continuous": (1, 4), "a_vanilla": (1,),
+        "a_continuous": (1, 4)}  # fmt: skip
+    assert DECODING_N == 4 and PEER.decodings == (None,)
+    profile = PROFILES["cpu"]
+    ev = eval_command("ckpt", profile, 4, "out")
+    assert f"--seed={EVAL_SEED}" in ev and "--eval.use_async_envs=false" in ev and "--eval.n_episodes=100" in ev
+    assert ev[-1] == "--policy.decoding.num_candidates=4"
+    assert "--seed=200000" in eval_command("ckpt", profile, 1, "out", seed=200_000)
+    assert not any("decoding" in arg for arg in eval_command("ckpt", profile, None, "out"))
+
+
+def test_ablations_change_one_thing():
+    profile = PROFILES["cpu"]
+    names = {v.name: v for v in ABLATIONS}
+    assert set(names) == {"b_binary_critic", "b_binary_old_labels", "b_bias_vanilla", "b_bias_binary"}
+    base = train_command(_variant("b_binary"), profile, "r", "root", "o", "teacher")
+    critic = train_command(names["b_binary_critic"], profile, "r", "root", "o", "teacher")
+    assert set(critic) - set(base) == {"--policy.contrastive.contrast=critic"}
+    assert names["b_binary_old_labels"].data == "mixed_annotated_old"
+    assert RECIPES["mixed_annotated_old"].flags == OLD_LABEL_FLAGS and RECIPES["mixed_annotated"].flags == ()
+    assert RECIPES["bias_copies"].kind == "bias" and RECIPES["copies"].kind == "ou"
+    assert names["b_bias_binary"].data == names["b_bias_vanilla"].data == "bias_annotated"
+    assert RECIPES["bias_annotated"].source == "bias_mixed"
+    assert RECIPES["bias_mixed"].sources == ("clean_flagged", "bias_copies")
+
+
+def test_peer_command_is_lerobot_diffusion():
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+
+    cmd = peer_command(PROFILES["cpu"], "r", "root", "out", 1234)
+    assert cmd[:2] == ["lerobot-train", "--policy.type=diffusion"] and "--steps=1234" in cmd
+    for flag in ("--policy.down_dims=[32,64,128]", "--policy.horizon=16", "--policy.n_obs_steps=2",
+                 "--policy.n_action_steps=8", "--policy.noise_scheduler_type=DDIM", "--dataset.root=root"):  # fmt: skip
+        assert flag in cmd
+    assert not any("contrastive" in arg or "stage" in arg for arg in cmd)
+    fields = {f.name for f in dataclasses.fields(DiffusionConfig)}
+    for profile in PROFILES.values():  # every peer flag is a field of LeRobot's DiffusionConfig
+        assert set(profile.peer_policy) <= fields
+
+
+def test_peer_budget_in_steps():
+    # 100 calibration steps took 60 s at 2 steps/s: 10 s of start-up, paid once by the real run as well.
+    assert peer_steps(1000.0, 60.0, 100, 2.0) == 1980
+    assert peer_steps(5.0, 60.0, 100, 2.0) == 1  # a budget below the start-up still trains one step
+    with pytest.raises(ValueError):
+        peer_steps(100.0, 60.0, 100, 0.0)
+    # The rate is measured between progress updates: the start-up before the first one does not count.
+    assert steps_per_second([(30.0, 0), (31.0, 1), (35.0, 9)], 9, 36.0) == pytest.approx(2.0)
+    assert steps_per_second([(30.0, 9)], 9, 36.0) == pytest.approx(0.25)
+
+
+def test_scheduler_runs_two_at_once_in_priority_order_and_skips_dependents_of_failures():
+    lock, active, peak, order = threading.Lock(), [0], [0], []
+
+    def job(name, fail=False):
+        def fn():
+            with lock:
+                active[0] += 1
+                peak[0] = max(peak[0], active[0])
+                order.append(name)
+            time.sleep(0.05)
+            with lock:
+                active[0] -= 1
+            if fail:
+                raise RuntimeError(f"{name} broke")
+
+        return fn
+
+    jobs = [Job("a", job("a")), Job("b", job("b")), Job("c", job("c"), ("a",)), Job("d", job("d", fail=True)),
+            Job("e", job("e"), ("d",)), Job("f", job("f"), ("e",)), Job("g", job("g"))]  # fmt: skip
+    with pytest.raises(JobsFailed) as info:
+        run_jobs(jobs, workers=2)
+    assert peak[0] == 2 and order[:2] == ["a", "b"] and order.index("c") > order.index("a")
+    assert set(order) == {"a", "b", "c", "d", "g"}
+    assert set(info.value.errors) == {"d"} and info.value.skipped == ["e", "f"]
+    with pytest.raises(ValueError, match="unknown"):
+        run_jobs([Job("x", lambda: None, ("y",))])
+
+
+class FakeScripts:
+    """Stands in for GridRunner.run: writes what each console script would write; records the calls."""
+
+    REWARDS = {"b_vanilla": 0.5, "b_binary": 0.6, "b_continuous": 0.7, "b_diffusion": 0.3}
+
+    def __init__(self, out: Path, wall_s: float = 50.0):
+        self.out, self.wall_s, self.calls, self.lock = out, wall_s, [], threading.Lock()
+        self.active = self.peak = 0
+
+    def __call__(self, cmd, log_name=None, label="", trace=None):
+        args = dict(a[2:].split("=", 1) for a in cmd[1:] if a.startswith("--") and "=" in a)
+        with self.lock:
+            self.calls.append(cmd)
+            self.active += 1
+            self.peak = max(self.peak, self.active)
+        time.sleep(0.02)
+        if cmd[0] == "lerobot-train":
+            (Path(args["output_dir"]) / "checkpoints/last/pretrained_model").mkdir(parents=True)
+            (self.out / "logs").mkdir(exist_ok=True)
+            (self.out / "logs" / f"{log_name}.log").write_text("INFO step:2 smpl:16 loss:1.000 dsm_loss:0.500\n")
+            if trace is not None:
+                trace += [(10.0, 1), (11.0, 3)]  # 2 steps/s
+        elif cmd[0] == "lerobot-eval":
+            variant = args["policy.path"].split("/runs/")[1].split("/")[0]
+            reward = self.REWARDS.get(variant, 0.4) + (0.05 if args.get("policy.decoding.num_candidates") == "4" else 0)
+            rewards = np.clip(reward + np.linspace(-0.1, 0.1, 10), 0, 1).tolist()
+            Path(args["output_dir"]).mkdir(parents=True)
+            (Path(args["output_dir"]) / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": {
+                "max_rewards": rewards, "successes": [r > 0.95 for r in rewards], "video_paths": []}}]}))  # fmt: skip
+        else:  # dataset tools: a dataset of 9 episodes (3 appended copies in the mixed ones), 2 labelled bad
+            root = Path(args.get("new_root") or args["root"])
+            (root / "meta" / "quality").mkdir(parents=True)
+            n = 12 if "merge" in args.get("operation.type", "") or "mixed" in str(root) else 9
+            (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": n}))
+            (root / "meta" / "quality" / "good_episodes.json").write_text(json.dumps(list(range(n - 2))))
+            (root / "meta" / "corruption.json").write_text(json.dumps({"config": {"kind": args.get("kind")}}))
+        with self.lock:
+            self.active -= 1
+        return self.wall_s
+
+
+def _fake_grid(tmp_path, monkeypatch, fake=None, profile=None):
+    floor = {"avg_max_reward": 0.05, "avg_max_reward_ci95": [0.04, 0.06], "pc_success": 0.0,
+             "pc_success_ci95": [0.0, 3.7]}  # fmt: skip
+
+    def fake_floor(n, seed, cache):
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        cache.write_text(json.dumps(floor))
+        return floor
+
+    monkeypatch.setattr(results, "random_floor", fake_floor)
+    monkeypatch.setattr(results, "chunk_latency_ms", lambda checkpoint, n: 1.0)
+    monkeypatch.setattr(results, "bar_chart", lambda summary, path: path.write_bytes(b"png"))
+    profile = profile or dataclasses.replace(PROFILES["micro"], eval_episodes=10)
+    runner = GridRunner(profile, tmp_path, zarr_path=Path("fake.zarr"))
+    fake = fake or FakeScripts(runner.out)
+    runner.run = fake
+    runner.data = Datasets(runner.out / "data", fake, Path("fake.zarr"))
+    return runner, fake
+
+
+def test_grid_runs_pairs_writes_partial_reports_and_resumes(tmp_path, monkeypatch):
+    runner, fake = _fake_grid(tmp_path, monkeypatch)
+    titles = []
+    report = runner.report
+
+    def spy():
+        summary = report()
+        titles.append((summary["partial"], (tmp_path / "comparison.md").read_text().splitlines()[0]))
+        return summary
+
+    runner.report = spy
+    summary = runner.run_grid()
+    assert fake.peak == 2  # two chains at a time
+    assert not summary["partial"] and summary["progress"] == {"done": 17, "total": 17}
+    # Rewritten after every evaluation, partial (and PARTIAL in the title) until the last one.
+    assert all(p and "PARTIAL" in t for p, t in titles[:-2]) and titles[-1] == (False, titles[-1][1])
+    assert "PARTIAL" not in titles[-1][1] and len(titles) >= 17
+    runs = [r["run"] for r in summary["rows"]]
+    assert runs[:6] == ["b_vanilla_N1", "b_good_only_N1", "b_binary_N1", "b_binary_N4", "b_continuous_N1",
+                       "b_continuous_N4"] and runs[6] == "b_diffusion"
+    assert "a_continuous_N4" in runs and "b_bias_binary_N4" in runs  # setting (a) got the best mode of (b)
+    # Every contrastive_consistency variant trained teacher -> distill, the distill from its own teacher.
+    trains = [c for c in fake.calls if c[0] == "lerobot-train"]
+    for name in ("b_vanilla", "b_binary_critic", "a_continuous"):
+        teacher, distill = [c for c in trains if f"--output_dir={tmp_path}/runs/{name}/teacher" in c or
+                            f"--output_dir={tmp_path}/runs/{name}/distill" in c]  # fmt: skip
+        assert f"--policy.teacher_path={tmp_path}/runs/{name}/teacher/checkpoints/last/pretrained_model" in distill
+    # The peer: b_vanilla took 2 x 50 s; calibration 3 steps in 50 s at 2 steps/s -> (100 - 48.5) x 2 = 103 steps.
+    peer = [c for c in trains if "--policy.type=diffusion" in c]
+    assert ["--steps=3" in peer[0], "--steps=103" in peer[1]] == [True, True]
+    assert summary["peer"]["steps"] == 103 and summary["peer"]["budget_s"] == 100.0
+    annotate = [c for c in fake.calls if c[0] == "lerobot-contrastive-annotate"]
+    old = next(c for c in annotate if "mixed_annotated_old.partial" in c[4])
+    assert old[5:] == list(OLD_LABEL_FLAGS)
+    assert set(summary["labels_vs_ground_truth"]) == {"mixed_annotated", "mixed_annotated_old", "bias_annotated"}
+    md = (tmp_path / "comparison.md").read_text()
+    assert "| (b) binary, default decoding vs vanilla | b_binary_N4 | b_vanilla_N1 | +0.150 [+0.150, +0.150]" in md
+    assert "| vanilla | 88.32 | 50.00 (b_vanilla_N1) |" in md
+
+    # Resume: nothing is run again, the report is the same.
+    again, idle = _fake_grid(tmp_path, monkeypatch)
+    assert again.run_grid()["rows"] == summary["rows"] and idle.calls == []
+    # Other seeds: evaluations only, beside the main ones.
+    other, fake2 = _fake_grid(tmp_path, monkeypatch)
+    other.eval_seed, other.suffix = 200_000, "_seed200000"
+    other.run_grid(only={"b_vanilla"})
+    assert [c[0] for c in fake2.calls] == ["lerobot-eval"] and "--seed=200000" in fake2.calls[0]
+    assert (tmp_path / "evals" / "b_vanilla_N1_seed200000").is_dir() and (tmp_path / "comparison_seed200000.md").exists()
+
+
+def test_grid_refuses_a_folder_trained_with_another_recipe(tmp_path, monkeypatch):
+    runner, _ = _fake_grid(tmp_path, monkeypatch)
+    runner.run_grid(only={"b_vanilla"})
+    changed, _ = _fake_grid(tmp_path, monkeypatch, profile=dataclasses.replace(PROFILES["micro"], teacher_steps=5))
+    with pytest.raises(RuntimeError, match="another recipe"):
+        changed.run_grid(only={"b_vanilla"})
+
+
+def test_only_the_peer_brings_b_vanilla_training(tmp_path, monkeypatch):
+    runner, fake = _fake_grid(tmp_path, monkeypatch)
+    assert [j.name for j in runner.jobs(only={"b_diffusion"})] == [
+        "random floor", "train b_vanilla", "train b_diffusion", "eval b_diffusion"]  # fmt: skip
+    with pytest.raises(ValueError, match="unknown variants"):
+        runner.jobs(only={"b_nonsense"})
+    summary = runner.run_grid(only={"b_diffusion"})
+    assert [r["run"] for r in summary["rows"]] == ["b_diffusion"] and summary["partial"]
+    assert not any(c[0] == "lerobot-eval" and "b_vanilla" in " ".join(c) for c in fake.calls)
+
+
+def _summary(rows, partial=False):
     floor = {"avg_max_reward": 0.05, "avg_max_reward_ci95": [0.04, 0.06], "pc_success": 0.0,
              "pc_success_ci95": [0.0, 3.7]}  # fmt: skip
     return {"profile": "cpu", "profile_settings": results.profile_dict(PROFILES["cpu"]), "train_seed": 1000,
-            "eval_seeds": [EVAL_SEED, EVAL_SEED + 99], "eval_episodes": 100, "random_floor": floor, "rows": rows}  # fmt: skip
+            "eval_seeds": [EVAL_SEED, EVAL_SEED + 9], "eval_episodes": 10, "random_floor": floor, "rows": rows,
+            "partial": partial, "progress": {"done": len(rows), "total": 17}}  # fmt: skip
 
 
-def _row(setting, mode, n, reward):
-    name = f"{setting}_{'vanilla' if mode == 'off' else mode}"
+def _row(variant, n, reward, setting="b", mode="off", group="main", stage="student", successes=0):
     rewards = np.clip(reward + np.linspace(-0.2, 0.2, 10), 0, 1).tolist()
-    return {"setting": setting, "variant": name, "label": mode, "mode": mode, "decoding_n": n,
-            "max_rewards": rewards, "avg_max_reward": reward, "avg_max_reward_ci95": [reward - 0.05, reward + 0.05], "pc_success": 10.0,
-            "pc_success_ci95": [5.0, 17.0], "final_losses": {"teacher": {"loss": 1.0, "dsm_loss": 1.0}},
-            "train_wall_s": 600.0, "latency_ms_per_chunk": 3.0, "episodes_trained": 275}  # fmt: skip
+    run = variant if n is None else (f"{variant}_teacher" if stage == "teacher" else f"{variant}_N{n}")
+    return {"run": run, "variant": variant, "group": group, "setting": setting, "label": variant, "mode": mode,
+            "policy_stage": stage, "decoding_n": n, "max_rewards": rewards, "avg_max_reward": float(np.mean(rewards)),
+            "avg_max_reward_ci95": [reward - 0.05, reward + 0.05], "successes": [i < successes for i in range(10)],
+            "pc_success": 10.0 * successes, "pc_success_ci95": [max(0, 10 * successes - 9), 10 * successes + 9],
+            "final_losses": {"teacher": {"loss": 1.0, "dsm_loss": 1.0}}, "train_wall_s": 600.0,
+            "latency_ms_per_chunk": 3.0, "episodes_trained": 275}  # fmt: skip
 
 
-def test_best_mode_and_report(tmp_path):
-    rows = [_row("b", "off", 1, 0.5), _row("b", "binary", 1, 0.6), _row("b", "binary", 16, 0.65),
-            _row("b", "continuous", 16, 0.7), _row("a", "off", 1, 0.6)]  # fmt: skip
+def test_report_paired_differences_and_partial_title(tmp_path):
+    rows = [_row("b_vanilla", 1, 0.5), _row("b_binary", 1, 0.6, mode="binary", successes=3),
+            _row("b_binary", 4, 0.65, mode="binary", successes=4), _row("b_continuous", 4, 0.7, mode="continuous"),
+            _row("b_good_only", 1, 0.45), _row("b_diffusion", None, 0.3, group="peer", stage="peer"),
+            _row("b_binary_critic", 4, 0.6, mode="binary", group="ablation"),
+            _row("b_binary", 1, 0.7, mode="binary", stage="teacher"), _row("a_vanilla", 1, 0.6, setting="a")]  # fmt: skip
     assert results.best_contrastive_mode(rows) == "continuous"
-    results.write_report(_summary(rows), tmp_path)
+    found = {c["claim"]: c for c in results.claims(rows)}
+    assert found["(b) binary, training alone (N=1) vs vanilla"]["diff"] == pytest.approx(0.1)
+    assert found["(b) binary, training alone (N=1) vs vanilla"]["success_diff"] == pytest.approx(30.0)
+    assert found["(b) binary (default N) vs good-only"]["diff"] == pytest.approx(0.2)
+    assert found["(b) binary (default N) vs LeRobot diffusion, same wall clock"]["diff"] == pytest.approx(0.35)
+    assert found["b_binary: one-step student (N=1) vs its teacher"]["ratio"] == pytest.approx(0.6 / 0.7)
+    assert "held-bias copies: binary N=1 vs vanilla" not in found  # not run: no claim
+    results.write_report(_summary(rows, partial=True), tmp_path)
     md = (tmp_path / "comparison.md").read_text()
-    assert "Setting (b)" in md and "Setting (a)" in md and "0.700 [0.650, 0.750]" in md
-    assert "| (b) contrastive beats vanilla | b_continuous N=16 | b_vanilla N=1 | 0.200 [0.200, 0.200] | yes |" in md
-    assert "| (b) decoding adds over no decoding | b_binary N=16 | b_binary N=1 | 0.050" in md
-    assert (tmp_path / "comparison.png").stat().st_size > 1000
-    assert json.loads((tmp_path / "comparison.json").read_text())["rows"][3]["mode"] == "continuous"
+    assert md.startswith("# Push-T comparison, `cpu` profile (PARTIAL: 9 of 17 evaluations)")
+    assert "| (b) good-only vs vanilla | b_good_only_N1 | b_vanilla_N1 | -0.050 [-0.050, -0.050] | 0.90 |" in md
+    assert "no: a is worse" in md and "## Ablations" in md and "## Teachers" in md and "## Peer" in md
+    assert "| contrastive | 92.46 | 70.00 (b_continuous_N4) |" in md
+    assert "pc_success" in md and "| b_diffusion: b_diffusion | peer | - |" in md
+    assert (tmp_path / "comparison.png").read_bytes().startswith(b"\x89PNG")
+    assert json.loads((tmp_path / "comparison.json").read_text())["partial"] is True
+    complete = results.markdown(_summary(rows, partial=False))
+    assert "PARTIAL" not in complete.splitlines()[0]
 
 
 @pytest.mark.slow
 def test_micro_grid_end_to_end_and_resume(tmp_path):
-    """b_binary through every console script on 6 scripted episodes; a rerun trains and evaluates nothing."""
+    """b_binary and the diffusion peer (with b_vanilla's training) through every console script on 6 scripted
+    episodes, two at a time; a rerun trains and evaluates nothing."""
     cmd = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
-           f"--output_dir={tmp_path}", "--simulate", "6", "40", "--only", "b_binary"]  # fmt: skip
+           f"--output_dir={tmp_path}", "--simulate", "6", "40", "--only", "b_binary", "b_diffusion"]  # fmt: skip
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     summary = json.loads((tmp_path / "results.json").read_text())
-    assert [(r["variant"], r["decoding_n"]) for r in summary["rows"]] == [("b_binary", 1), ("b_binary", 16)]
-    assert summary["data"]["mixed_annotated"]["episodes"] == 6 + 2  # 6 demos + corrupted copies of a third
+    assert [r["run"] for r in summary["rows"]] == ["b_binary_N1", "b_binary_N4", "b_diffusion"]
+    assert summary["partial"] and summary["data"]["mixed_annotated"]["episodes"] == 6 + 2  # + copies of a third
+    binary, peer = summary["rows"][0], summary["rows"][2]
     for row in summary["rows"]:
-        assert row["n_episodes"] == 2 and np.isfinite(row["avg_max_reward"])
-        assert set(row["final_losses"]) == {"teacher", "distill"} and "critic_loss" in row["final_losses"]["distill"]
+        assert row["n_episodes"] == 2 and np.isfinite(row["avg_max_reward"]) and row["latency_ms_per_chunk"] > 0
         assert f"lerobot-eval --policy.path={row['checkpoint']}" in first.stdout
-    assert (tmp_path / "comparison.png").exists() and (tmp_path / "comparison.md").exists()
+    assert set(binary["final_losses"]) == {"teacher", "distill"} and "critic_loss" in binary["final_losses"]["distill"]
+    assert binary["checkpoint"].endswith("runs/b_binary/distill/checkpoints/last/pretrained_model")
+    assert peer["train_steps"] == {"train": summary["peer"]["steps"]} and summary["peer"]["budget_s"] > 0
+    assert "--policy.type=diffusion" in first.stdout and "PARTIAL" in (tmp_path / "comparison.md").read_text()
+    assert (tmp_path / "comparison.png").exists()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "lerobot-train --policy" not in again.stdout and "$ " not in again.stdout

@@ -316,11 +316,10 @@ class GridRunner:
         """The report row of one finished evaluation (None if it has not run)."""
         name = run_name(variant.name, n, teacher)
         eval_dir = self.out / "evals" / (name + self.suffix)
-        info = self._trained(variant)
-        if info is None or not (eval_dir / "eval_info.json").exists():
+        info, latency = self._trained(variant), eval_dir / "latency_ms.json"
+        if info is None or not latency.exists():  # written last: the evaluation is complete
             return None
-        timing = json.loads((eval_dir / "wall_s.json").read_text())
-        latency = eval_dir / "latency_ms.json"
+        timing = json.loads((eval_dir / "wall_s.json").read_text()) if (eval_dir / "wall_s.json").exists() else {}
         stages = {"teacher": info["stages"]["teacher"]} if teacher else info["stages"]
         group = "peer" if variant.is_peer else ("ablation" if variant in ABLATIONS else "main")
         return {"run": name, "variant": variant.name, "group": group, "setting": variant.setting,
@@ -328,12 +327,13 @@ class GridRunner:
                 "policy_stage": "peer" if variant.is_peer else ("teacher" if teacher else "student"),
                 "decoding_n": n, **results.episode_metrics(eval_dir / "eval_info.json", self.eval_seed),
                 "train_wall_s": sum(s["wall_s"] for s in stages.values()),
-                "train_steps": {s: v["steps"] for s, v in stages.items()}, "eval_wall_s": timing["wall_s"],
+                "train_steps": {s: v["steps"] for s, v in stages.items()}, "eval_wall_s": timing.get("wall_s"),
                 "final_losses": {s: v["final_losses"] for s, v in stages.items()},
-                "latency_ms_per_chunk": json.loads(latency.read_text()) if latency.exists() else None,
+                "latency_ms_per_chunk": json.loads(latency.read_text()),
                 "episodes_trained": info["episodes_trained"],
                 "checkpoint": info["teacher_checkpoint"] if teacher else info["checkpoint"],
-                "eval_command": timing["command"]}  # fmt: skip
+                "eval_command": shell_line(eval_command(info["teacher_checkpoint"] if teacher else info["checkpoint"],
+                                                        self.profile, n, str(eval_dir), self.eval_seed))}  # fmt: skip
 
     # --------------------------------------------------------------------------------------- report
     def _expected(self) -> list[tuple[Variant, int | None, bool]]:
@@ -443,6 +443,8 @@ class GridRunner:
     def run_grid(self, best_mode: str | None = None, only: set[str] | None = None) -> dict:
         """Runs the grid's jobs on `workers` threads and returns the final summary (also written to disk)."""
         jobs = self.jobs(best_mode, only)
+        for variant in {v.name: v for v, _, _ in self._expected()}.values():
+            self._trained(variant)  # a stale output folder fails here, before anything runs
         self.out.mkdir(parents=True, exist_ok=True)
         print(f"[grid] {len(jobs)} jobs on {self.workers} workers: {', '.join(j.name for j in jobs)}", flush=True)
         try:
