@@ -252,8 +252,11 @@ def eval_command(
     return cmd + ([] if num_candidates is None else [f"--policy.decoding.num_candidates={num_candidates}"])
 
 
-def command_sheet(profile: Profile, data_dir: str = "outputs/pusht_comparison/data", out: str = "outputs/runs") -> str:
-    """Markdown with the exact lerobot-train / lerobot-eval commands of every variant of a profile."""
+def command_sheet(profile: Profile, out: str | None = None) -> str:
+    """Markdown with the exact lerobot-train / lerobot-eval commands of every variant of a profile, in the
+    runner's layout under `out` (default outputs/cmp_<profile>): data/, runs/<variant>/<stage>, evals/<run>."""
+    out = out or f"outputs/cmp_{profile.name}"
+    data_dir = f"{out}/data"
 
     def good(name: str) -> str:
         path = f"{data_dir}/{name}/meta/quality/good_episodes.json"
@@ -266,7 +269,7 @@ def command_sheet(profile: Profile, data_dir: str = "outputs/pusht_comparison/da
              "computed by the runner from b_vanilla's measured training wall time (`variants.peer_steps`); "
              "STEPS stands for it here.", ""]  # fmt: skip
     for variant in all_variants("binary"):
-        root, run_dir = f"{data_dir}/{variant.data}", f"{out}/{variant.name}"
+        root, run_dir = f"{data_dir}/{variant.data}", f"{out}/runs/{variant.name}"
         lines += [f"## {variant.name}: {variant.label}", "", "```bash"]
         if variant.is_peer:
             cmds = [peer_command(profile, f"local/cmp_{variant.data}", root, f"{run_dir}/train", "STEPS")]
@@ -281,7 +284,7 @@ def command_sheet(profile: Profile, data_dir: str = "outputs/pusht_comparison/da
                                                           if variant.good_only else [])  # fmt: skip
             lines.append(" \\\n    ".join(quoted))
         for n in variant.decodings:
-            cmd = eval_command(checkpoint, profile, n, f"{out}/eval_{variant.name}_N{n or 1}")
+            cmd = eval_command(checkpoint, profile, n, f"{out}/evals/{run_name(variant.name, n)}")
             lines.append(" \\\n    ".join(shlex.quote(arg) for arg in cmd))
         lines += ["```", ""]
     return "\n".join(lines)
