@@ -83,7 +83,6 @@ def test_corrupted_subset_is_a_seeded_third():
     assert subset != corrupted_subset(206, seed=1)
 
 
-
 def _variant(name):
     return next(v for v in all_variants("binary") if v.name == name)
 
@@ -104,7 +103,9 @@ def test_teacher_then_distill_commands():
     with pytest.raises(ValueError, match="teacher_path"):
         train_command(binary, profile, "r", "root", "out", "distill")
     # `off`, the default, is not passed.
-    assert not any("contrastive.mode" in arg for arg in train_command(SETTING_B[0], profile, "r", "root", "o", "teacher"))
+    assert not any(
+        "contrastive.mode" in arg for arg in train_command(SETTING_B[0], profile, "r", "root", "o", "teacher")
+    )
     good = train_command(SETTING_B[1], profile, "r", "root", "out", "teacher", episodes=[0, 2])
     assert good[-1] == "--dataset.episodes=[0,2]"
 
@@ -129,10 +130,10 @@ def test_ablations_change_one_thing():
     base = train_command(_variant("b_binary"), profile, "r", "root", "o", "teacher")
     critic = train_command(names["b_binary_critic"], profile, "r", "root", "o", "teacher")
     assert set(critic) - set(base) == {"--policy.contrastive.contrast=critic"}
-    assert names["b_binary_old_labels"].data == "mixed_annotated_old"
+    assert names["b_binary_old_labels"].dataset == "mixed_annotated_old"
     assert RECIPES["mixed_annotated_old"].flags == OLD_LABEL_FLAGS and RECIPES["mixed_annotated"].flags == ()
     assert RECIPES["bias_copies"].kind == "bias" and RECIPES["copies"].kind == "ou"
-    assert names["b_bias_binary"].data == names["b_bias_vanilla"].data == "bias_annotated"
+    assert names["b_bias_binary"].dataset == names["b_bias_vanilla"].dataset == "bias_annotated"
     assert RECIPES["bias_annotated"].source == "bias_mixed"
     assert RECIPES["bias_mixed"].sources == ("clean_flagged", "bias_copies")
 
@@ -269,8 +270,11 @@ def test_grid_runs_pairs_writes_partial_reports_and_resumes(tmp_path, monkeypatc
     assert all(p and "PARTIAL" in t for p, t in titles[:-2]) and titles[-1] == (False, titles[-1][1])
     assert "PARTIAL" not in titles[-1][1] and len(titles) >= 17
     runs = [r["run"] for r in summary["rows"]]
-    assert runs[:6] == ["b_vanilla_N1", "b_good_only_N1", "b_binary_N1", "b_binary_N4", "b_continuous_N1",
-                       "b_continuous_N4"] and runs[6] == "b_diffusion"
+    assert (
+        runs[:6]
+        == ["b_vanilla_N1", "b_good_only_N1", "b_binary_N1", "b_binary_N4", "b_continuous_N1", "b_continuous_N4"]
+        and runs[6] == "b_diffusion"
+    )
     assert "a_continuous_N4" in runs and "b_bias_binary_N4" in runs  # setting (a) got the best mode of (b)
     # Every contrastive_consistency variant trained teacher -> distill, the distill from its own teacher.
     trains = [c for c in fake.calls if c[0] == "lerobot-train"]
@@ -298,7 +302,9 @@ def test_grid_runs_pairs_writes_partial_reports_and_resumes(tmp_path, monkeypatc
     other.eval_seed, other.suffix = 200_000, "_seed200000"
     other.run_grid(only={"b_vanilla"})
     assert [c[0] for c in fake2.calls] == ["lerobot-eval"] and "--seed=200000" in fake2.calls[0]
-    assert (tmp_path / "evals" / "b_vanilla_N1_seed200000").is_dir() and (tmp_path / "comparison_seed200000.md").exists()
+    assert (tmp_path / "evals" / "b_vanilla_N1_seed200000").is_dir() and (
+        tmp_path / "comparison_seed200000.md"
+    ).exists()
 
 
 def test_grid_refuses_a_folder_trained_with_another_recipe(tmp_path, monkeypatch):

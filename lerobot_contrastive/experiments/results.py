@@ -22,6 +22,13 @@ _LOSS_TERM = re.compile(r"loss|accuracy")
 PAPER_PUSHT = {"vanilla": 88.32, "contrastive": 92.46, "good-only": 85.74}
 
 
+def write_json(path: Path, obj) -> None:
+    """Writes `obj` as JSON to `path` atomically (a reader in another thread sees the old file or the new one)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    tmp.replace(path)
+
+
 def mean_ci95(values) -> tuple[float, list[float]]:
     """Mean and Student-t 95 % interval of the mean over episodes."""
     x = np.asarray(values, dtype=float)
@@ -129,7 +136,7 @@ def random_floor(n_episodes: int, start_seed: int, cache: Path) -> dict:
              "pc_success_ci95": success_ci, "n_episodes": n_episodes,
              "seeds": [start_seed, start_seed + n_episodes - 1]}  # fmt: skip
     cache.parent.mkdir(parents=True, exist_ok=True)
-    cache.write_text(json.dumps(floor, indent=2))
+    write_json(cache, floor)
     return floor
 
 
@@ -161,8 +168,6 @@ def reward_error_bars(rows: list[dict], key: str = "avg_max_reward") -> list[lis
 
 def _ratio(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.2f}"
-
-
 
 
 def claim_specs(rows: list[dict]) -> list[tuple[str, str, str]]:
@@ -290,7 +295,9 @@ def markdown(summary: dict) -> str:
     header = ["| variant | stage | N | avg_max_reward [95 % CI] | pc_success % [95 % CI] | final losses | train wall | "
               "latency / chunk | episodes trained |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for group, setting, title_ in _GROUPS:
-        selected = [r for r in rows if r["group"] == group and r["setting"] == setting and r["policy_stage"] != "teacher"]
+        selected = [
+            r for r in rows if r["group"] == group and r["setting"] == setting and r["policy_stage"] != "teacher"
+        ]
         if selected:
             lines += ["", f"## {title_}", "", *header, *map(_row_line, selected)]
     teachers = [r for r in rows if r["policy_stage"] == "teacher"]
@@ -345,7 +352,7 @@ def bar_chart(summary: dict, path: Path) -> None:
 def write_report(summary: dict, out_dir: Path, stem: str = "comparison") -> None:
     """`<stem>.json`, `<stem>.md` and `<stem>.png` in `out_dir` (each written whole, then renamed)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    for suffix, write in ((".json", lambda p: p.write_text(json.dumps(summary, indent=2))),
+    for suffix, write in ((".json", lambda p: p.write_text(json.dumps(summary, indent=2))),  # renamed below
                           (".md", lambda p: p.write_text(markdown(summary))),
                           (".png", lambda p: bar_chart(summary, p))):  # fmt: skip
         target = out_dir / f"{stem}{suffix}"

@@ -171,7 +171,7 @@ class GridRunner:
         if ran:
             shutil.rmtree(eval_dir, ignore_errors=True)
             seconds = self.run(cmd, log_name, label=label)
-            timing.write_text(json.dumps({"wall_s": seconds, "command": shell_line(cmd)}))
+            results.write_json(timing, {"wall_s": seconds, "command": shell_line(cmd)})
         recorded = json.loads(timing.read_text()) if timing.exists() else {}
         if recorded.get("command", shell_line(cmd)) != shell_line(cmd):
             raise RuntimeError(f"{eval_dir} was evaluated with another command:\n  {recorded['command']}\nnot\n  "
@@ -189,7 +189,7 @@ class GridRunner:
                                 teacher_path=teacher_path) + list(extra)  # fmt: skip
             info = self._train_stage(cmd, run_dir, name, f"{name} train")
             info["checkpoint"] = str(run_dir / "checkpoints" / "last" / "pretrained_model")
-            marker.write_text(json.dumps(info, indent=2))
+            results.write_json(marker, info)
         return json.loads(marker.read_text())
 
     def evaluate_once(self, name: str, checkpoint: str, num_candidates: int | None, extra: list[str] = ()) -> dict:
@@ -225,7 +225,7 @@ class GridRunner:
             return self.train_peer(variant)
         if (info := self._trained(variant)) is not None:
             return info
-        ref = self.data.get(variant.data)
+        ref = self.data.get(variant.dataset)
         episodes = ref.good_episodes if variant.good_only else None
         run_dir = self.out / "runs" / variant.name
         info = {"variant": variant.name, "recipe": self._recipe(variant), "dataset": str(ref.root),
@@ -238,13 +238,13 @@ class GridRunner:
                 cmd = train_command(variant, self.profile, ref.repo_id, str(ref.root), str(run_dir / stage), stage,
                                     episodes, teacher_path)  # fmt: skip
                 ran = self._train_stage(cmd, run_dir / stage, f"{variant.name}_{stage}", f"{variant.name} {stage}")
-                stage_marker.write_text(json.dumps({"steps": self.profile.steps(stage), **ran}, indent=2))
+                results.write_json(stage_marker, {"steps": self.profile.steps(stage), **ran})
             info["stages"][stage] = json.loads(stage_marker.read_text())
             teacher_path = str(run_dir / stage / "checkpoints" / "last" / "pretrained_model")
         info["teacher_checkpoint"] = str(run_dir / "teacher" / "checkpoints" / "last" / "pretrained_model")
         info["checkpoint"] = teacher_path
         info["train_wall_s"] = sum(s["wall_s"] for s in info["stages"].values())
-        (run_dir / "train.json").write_text(json.dumps(info, indent=2))
+        results.write_json(run_dir / "train.json", info)
         return info
 
     def train_peer(self, variant: Variant = PEER) -> dict:
@@ -259,7 +259,7 @@ class GridRunner:
         budget_of = self._trained(next(v for v in SETTING_B if v.name == PEER_BUDGET_OF))
         if budget_of is None:
             raise RuntimeError(f"{variant.name} needs {PEER_BUDGET_OF}'s training wall time: train it first")
-        ref = self.data.get(variant.data)
+        ref = self.data.get(variant.dataset)
         run_dir = self.out / "runs" / variant.name
         calibration = run_dir / "calibration.json"
         if not calibration.exists():
@@ -268,9 +268,9 @@ class GridRunner:
             ran = self._train_stage(cmd, run_dir / "calibration", f"{variant.name}_calibration",
                                     f"{variant.name} calibration", trace)  # fmt: skip
             rate = steps_per_second(trace, c_steps, ran["wall_s"])
-            calibration.write_text(json.dumps({"steps": c_steps, "wall_s": ran["wall_s"], "steps_per_s": rate,
-                                               "overhead_s": max(0.0, ran["wall_s"] - c_steps / rate),
-                                               "command": ran["command"]}, indent=2))  # fmt: skip
+            results.write_json(calibration, {"steps": c_steps, "wall_s": ran["wall_s"], "steps_per_s": rate,
+                                             "overhead_s": max(0.0, ran["wall_s"] - c_steps / rate),
+                                             "command": ran["command"]})  # fmt: skip
             shutil.rmtree(run_dir / "calibration", ignore_errors=True)  # only its timing is needed
         cal = json.loads(calibration.read_text())
         budget = budget_of["train_wall_s"]
@@ -284,7 +284,7 @@ class GridRunner:
                 "budget": {"of": PEER_BUDGET_OF, "budget_s": budget, "calibration_steps": cal["steps"],
                            "steps_per_s": cal["steps_per_s"], "overhead_s": cal["overhead_s"], "steps": steps,
                            "wall_s": ran["wall_s"], "sampler": self._peer_sampler()}}  # fmt: skip
-        (run_dir / "train.json").write_text(json.dumps(info, indent=2))
+        results.write_json(run_dir / "train.json", info)
         return info
 
     def _peer_sampler(self) -> str:
@@ -306,7 +306,7 @@ class GridRunner:
             self._eval_once(cmd, eval_dir, f"{name}_eval", f"{name} eval")
             latency = eval_dir / "latency_ms.json"
             if not latency.exists():
-                latency.write_text(json.dumps(results.chunk_latency_ms(checkpoint, None if variant.is_peer else n)))
+                results.write_json(latency, results.chunk_latency_ms(checkpoint, None if variant.is_peer else n))
             row = self._row(variant, n, teacher)
             print(f"[{name}] avg_max_reward {row['avg_max_reward']:.3f} {row['avg_max_reward_ci95']}, "
                   f"pc_success {row['pc_success']:.1f} %", flush=True)  # fmt: skip
@@ -378,7 +378,7 @@ class GridRunner:
             summary = self.summary()
             if summary["random_floor"] is None:  # before the floor job finished: reported once it has
                 return summary
-            (self.out / f"results{self.suffix}.json").write_text(json.dumps(summary, indent=2))
+            results.write_json(self.out / f"results{self.suffix}.json", summary)
             for target in (self.out, *self.report_dirs):
                 results.write_report(summary, target, f"comparison{self.suffix}")
             return summary

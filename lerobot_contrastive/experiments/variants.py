@@ -109,54 +109,66 @@ def distill_profile(profile: Profile, steps: int) -> Profile:
 class Variant:
     """One trained policy; `decodings` are the N values its student is evaluated with (no retraining needed).
 
-    `data`: key of the dataset it trains on (see `datasets.RECIPES`); `flags`: extra --policy.* flags of both
+    `data`: key of the dataset it trains on when not the setting's (see `datasets.RECIPES`); `flags`: extra --policy.* flags of both
     stages; `policy_type` "diffusion" is LeRobot's peer (one stage, no decoding, `decodings` = (None,)).
     """
 
     name: str
     setting: str  # "a" (clean demos) or "b" (demos + corrupted copies)
     label: str
-    data: str
     mode: str = "off"
     good_only: bool = False
     decodings: tuple[int | None, ...] = (1,)
     flags: tuple[str, ...] = ()
     policy_type: str = "contrastive_consistency"
+    data: str | None = None
+
+    @property
+    def dataset(self) -> str:
+        """Key of the dataset it trains on: `data`, else the setting's (annotated when labels are read)."""
+        if self.data:
+            return self.data
+        if self.setting == "a":
+            return "clean_annotated" if self.mode != "off" else "clean"
+        return "mixed_annotated"
 
     @property
     def is_peer(self) -> bool:
         return self.policy_type == "diffusion"
 
 
-def _contrastive(name: str, setting: str, label: str, data: str, mode: str, flags: tuple[str, ...] = ()) -> Variant:
-    return Variant(name, setting, label, data, mode=mode, decodings=(1, DECODING_N), flags=flags)
+def _contrastive(name: str, setting: str, label: str, mode: str, data: str | None = None,
+                 flags: tuple[str, ...] = ()) -> Variant:  # fmt: skip
+    return Variant(name, setting, label, mode=mode, decodings=(1, DECODING_N), flags=flags, data=data)
 
 
 SETTING_B = (
-    Variant("b_vanilla", "b", "vanilla BC (all demos)", "mixed_annotated"),
-    Variant("b_good_only", "b", "BC on consensus-good demos", "mixed_annotated", good_only=True),
-    _contrastive("b_binary", "b", "contrastive, binary labels", "mixed_annotated", "binary"),
-    _contrastive("b_continuous", "b", "contrastive, continuous scores", "mixed_annotated", "continuous"),
+    Variant("b_vanilla", "b", "vanilla BC (all demos)"),
+    Variant("b_good_only", "b", "BC on consensus-good demos", good_only=True),
+    _contrastive("b_binary", "b", "contrastive, binary labels", "binary"),
+    _contrastive("b_continuous", "b", "contrastive, continuous scores", "continuous"),
 )
 # LeRobot's `diffusion` policy on b_vanilla's data, for the wall-clock time b_vanilla's teacher + student took.
-PEER = Variant("b_diffusion", "b", "LeRobot diffusion (b_vanilla's wall clock)", "mixed_annotated",
-               decodings=(None,), policy_type="diffusion")  # fmt: skip
+PEER = Variant(
+    "b_diffusion", "b", "LeRobot diffusion (b_vanilla's wall clock)", decodings=(None,), policy_type="diffusion"
+)
 PEER_BUDGET_OF = "b_vanilla"
 # Run after the main grid (or alone with --only): the same budget as b_binary, one thing changed each.
 ABLATIONS = (
-    _contrastive("b_binary_critic", "b", "binary, separate MLP critic", "mixed_annotated", "binary",
-                 ("--policy.contrastive.contrast=critic",)),  # fmt: skip
-    _contrastive("b_binary_old_labels", "b", "binary, old label defaults", "mixed_annotated_old", "binary"),
-    Variant("b_bias_vanilla", "b", "vanilla BC, held-bias copies", "bias_annotated"),
-    _contrastive("b_bias_binary", "b", "binary, held-bias copies", "bias_annotated", "binary"),
+    _contrastive(
+        "b_binary_critic", "b", "binary, separate MLP critic", "binary", flags=("--policy.contrastive.contrast=critic",)
+    ),  # fmt: skip
+    _contrastive("b_binary_old_labels", "b", "binary, old label defaults", "binary", data="mixed_annotated_old"),
+    Variant("b_bias_vanilla", "b", "vanilla BC, held-bias copies", data="bias_annotated"),
+    _contrastive("b_bias_binary", "b", "binary, held-bias copies", "binary", data="bias_annotated"),
 )
 
 
 def setting_a(best_mode: str) -> tuple[Variant, ...]:
     """Setting (a): vanilla and the best contrastive mode of setting (b)."""
     return (
-        Variant("a_vanilla", "a", "vanilla BC (clean demos)", "clean"),
-        _contrastive(f"a_{best_mode}", "a", f"contrastive, {best_mode}", "clean_annotated", best_mode),
+        Variant("a_vanilla", "a", "vanilla BC (clean demos)"),
+        _contrastive(f"a_{best_mode}", "a", f"contrastive, {best_mode}", best_mode),
     )
 
 
@@ -269,18 +281,18 @@ def command_sheet(profile: Profile, out: str | None = None) -> str:
              "computed by the runner from b_vanilla's measured training wall time (`variants.peer_steps`); "
              "STEPS stands for it here.", ""]  # fmt: skip
     for variant in all_variants("binary"):
-        root, run_dir = f"{data_dir}/{variant.data}", f"{out}/runs/{variant.name}"
+        root, run_dir = f"{data_dir}/{variant.dataset}", f"{out}/runs/{variant.name}"
         lines += [f"## {variant.name}: {variant.label}", "", "```bash"]
         if variant.is_peer:
-            cmds = [peer_command(profile, f"local/cmp_{variant.data}", root, f"{run_dir}/train", "STEPS")]
+            cmds = [peer_command(profile, f"local/cmp_{variant.dataset}", root, f"{run_dir}/train", "STEPS")]
             checkpoint = f"{run_dir}/train/checkpoints/last/pretrained_model"
         else:
             teacher = f"{run_dir}/teacher/checkpoints/last/pretrained_model"
-            cmds = [train_command(variant, profile, f"local/cmp_{variant.data}", root, f"{run_dir}/{stage}", stage,
+            cmds = [train_command(variant, profile, f"local/cmp_{variant.dataset}", root, f"{run_dir}/{stage}", stage,
                                   None, path) for stage, path in (("teacher", None), ("distill", teacher))]  # fmt: skip
             checkpoint = f"{run_dir}/distill/checkpoints/last/pretrained_model"
         for cmd in cmds:
-            quoted = [shlex.quote(arg) for arg in cmd] + ([f"--dataset.episodes={good(variant.data)}"]
+            quoted = [shlex.quote(arg) for arg in cmd] + ([f"--dataset.episodes={good(variant.dataset)}"]
                                                           if variant.good_only else [])  # fmt: skip
             lines.append(" \\\n    ".join(quoted))
         for n in variant.decodings:
