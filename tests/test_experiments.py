@@ -244,7 +244,7 @@ def _fake_grid(tmp_path, monkeypatch, fake=None, profile=None):
     monkeypatch.setattr(results, "random_floor", fake_floor)
     monkeypatch.setattr(results, "chunk_latency_ms", lambda checkpoint, n: 1.0)
     monkeypatch.setattr(results, "bar_chart", lambda summary, path: path.write_bytes(b"png"))
-    profile = profile or dataclasses.replace(PROFILES["micro"], eval_episodes=10)
+    profile = profile or dataclasses.replace(PROFILES["micro"], eval_episodes=10, peer_max_steps=None)
     runner = GridRunner(profile, tmp_path, zarr_path=Path("fake.zarr"))
     fake = fake or FakeScripts(runner.out)
     runner.run = fake
@@ -285,7 +285,7 @@ def test_grid_runs_pairs_writes_partial_reports_and_resumes(tmp_path, monkeypatc
     # The peer: b_vanilla took 2 x 50 s; calibration 3 steps in 50 s at 2 steps/s -> (100 - 48.5) x 2 = 103 steps.
     peer = [c for c in trains if "--policy.type=diffusion" in c]
     assert ["--steps=3" in peer[0], "--steps=103" in peer[1]] == [True, True]
-    assert summary["peer"]["steps"] == 103 and summary["peer"]["budget_s"] == 100.0
+    assert summary["peer"]["steps"] == 103 and summary["peer"]["budget_s"] == 100.0 and not summary["peer"]["capped"]
     annotate = [c for c in fake.calls if c[0] == "lerobot-contrastive-annotate"]
     old = next(c for c in annotate if "mixed_annotated_old.partial" in c[4])
     assert old[5:] == list(OLD_LABEL_FLAGS)
@@ -310,7 +310,9 @@ def test_grid_runs_pairs_writes_partial_reports_and_resumes(tmp_path, monkeypatc
 def test_grid_refuses_a_folder_trained_with_another_recipe(tmp_path, monkeypatch):
     runner, _ = _fake_grid(tmp_path, monkeypatch)
     runner.run_grid(only={"b_vanilla"})
-    changed, _ = _fake_grid(tmp_path, monkeypatch, profile=dataclasses.replace(PROFILES["micro"], teacher_steps=5))
+    changed, _ = _fake_grid(
+        tmp_path, monkeypatch, profile=dataclasses.replace(PROFILES["micro"], teacher_steps=5, peer_max_steps=None)
+    )
     with pytest.raises(RuntimeError, match="another recipe"):
         changed.run_grid(only={"b_vanilla"})
 
@@ -390,6 +392,7 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     assert set(binary["final_losses"]) == {"teacher", "distill"} and "critic_loss" in binary["final_losses"]["distill"]
     assert binary["checkpoint"].endswith("runs/b_binary/distill/checkpoints/last/pretrained_model")
     assert peer["train_steps"] == {"train": summary["peer"]["steps"]} and summary["peer"]["budget_s"] > 0
+    assert summary["peer"]["steps"] <= 4  # the micro profile's cap
     assert "--policy.type=diffusion" in first.stdout and "PARTIAL" in (tmp_path / "comparison.md").read_text()
     assert (tmp_path / "comparison.png").exists()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)

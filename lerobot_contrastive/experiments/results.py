@@ -289,7 +289,7 @@ def markdown(summary: dict) -> str:
         lines += ["", f"Peer budget: b_vanilla trained for {peer['budget_s'] / 60:.1f} min (teacher + student); "
                   f"a {peer['calibration_steps']}-step calibration run of the peer trained at "
                   f"{peer['steps_per_s']:.2f} steps/s with {peer['overhead_s']:.0f} s of start-up, so it trains "
-                  f"{peer['steps']} steps" + (f" and took {peer['wall_s'] / 60:.1f} min" if "wall_s" in peer else "")
+                  f"{peer['steps']} steps" + (" (capped by the profile's peer_max_steps)" if peer.get("capped") else "") + (f" and took {peer['wall_s'] / 60:.1f} min" if "wall_s" in peer else "")
                   + f". Sampling: {peer['sampler']}."]  # fmt: skip
     lines += _paper_lines(rows)
     header = ["| variant | stage | N | avg_max_reward [95 % CI] | pc_success % [95 % CI] | final losses | train wall | "

@@ -275,6 +275,8 @@ class GridRunner:
         cal = json.loads(calibration.read_text())
         budget = budget_of["train_wall_s"]
         steps = peer_steps(budget, cal["wall_s"], cal["steps"], cal["steps_per_s"])
+        capped = self.profile.peer_max_steps is not None and steps > self.profile.peer_max_steps
+        steps = min(steps, self.profile.peer_max_steps) if capped else steps
         cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "train"), steps)
         ran = self._train_stage(cmd, run_dir / "train", f"{variant.name}_train", f"{variant.name} train")
         info = {"variant": variant.name, "recipe": self._recipe(variant), "dataset": str(ref.root),
@@ -283,7 +285,7 @@ class GridRunner:
                 "train_wall_s": ran["wall_s"],
                 "budget": {"of": PEER_BUDGET_OF, "budget_s": budget, "calibration_steps": cal["steps"],
                            "steps_per_s": cal["steps_per_s"], "overhead_s": cal["overhead_s"], "steps": steps,
-                           "wall_s": ran["wall_s"], "sampler": self._peer_sampler()}}  # fmt: skip
+                           "wall_s": ran["wall_s"], "sampler": self._peer_sampler(), "capped": capped}}  # fmt: skip
         results.write_json(run_dir / "train.json", info)
         return info
 

@@ -45,6 +45,8 @@ class Profile:
     # --policy.* flags of the LeRobot `diffusion` peer and the steps of its throughput calibration run.
     peer_policy: dict[str, str] = field(default_factory=dict)
     peer_calibration_steps: int = 100
+    # Upper bound on the peer's steps (plumbing profiles only: the micro b_vanilla's wall time is start-up).
+    peer_max_steps: int | None = None
     log_freq: int = 100
 
     def steps(self, stage: str) -> int:
@@ -73,6 +75,7 @@ PROFILES = {
         peer_policy={**_PEER, "down_dims": "[16,32]", "diffusion_step_embed_dim": "16", "num_inference_steps": "2",
                      "scheduler_warmup_steps": "1"},
         peer_calibration_steps=3,
+        peer_max_steps=4,
     ),
     # 2-core CPU, variants in pairs with one thread each (configs/README.md): a light U-Net, 4 noise levels per
     # loaded sample for the teacher (issue 9: a 1000-step teacher reached 0.835 on the clean demos), then 1000
