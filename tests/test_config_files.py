@@ -17,7 +17,7 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 FILES = sorted(CONFIGS.glob("*.json"))
 # Between them every key of every file (mode, good-only episodes, distill + teacher_path, cuda, diffusion); each
 # parse builds lerobot-train's argparse help of every policy type (~1-3 s), and the slow test parses all files.
-REPRESENTATIVE = ["pusht_cpu_b_binary_teacher", "pusht_cpu_a_diffusion", "pusht_gpu_b_good_only_distill",
+REPRESENTATIVE = ["pusht_cpu_b_binary_teacher", "pusht_cpu_b_diffusion", "pusht_gpu_b_good_only_distill",
                   "pusht_gpu_b_continuous_teacher"]  # fmt: skip
 # The tiny dataset, one step, a small network: the files' own values decide everything else.
 TINY = ["--steps=1", "--batch_size=4", "--num_workers=0", "--policy.device=cpu", "--policy.down_dims=[16,32]",
@@ -49,7 +49,7 @@ def test_the_committed_files_are_what_the_generator_writes(tmp_path):
         "configs/ is stale: python -m lerobot_contrastive.experiments.config_files --out configs/"
     )
     names = set(generated)
-    assert {"pusht_gpu_b_binary_teacher.json", "pusht_gpu_b_binary_distill.json", "pusht_cpu_a_diffusion.json",
+    assert {"pusht_gpu_b_binary_teacher.json", "pusht_gpu_b_binary_distill.json", "pusht_cpu_b_diffusion.json",
             "pusht_cpu_b_good_only_teacher.json", "pusht_gpu_b_continuous_distill.json"} <= names  # fmt: skip
 
 

@@ -82,7 +82,7 @@ def test_image_dataset_trains_both_stages_and_evaluates_on_pixels(image_dataset,
     assert config["input_features"]["observation.image"]["shape"] == [3, 96, 96]
     # lerobot-eval's default Push-T observations (obs_type=pixels_agent_pos).
     run("lerobot-eval", f"--policy.path={student}", "--env.type=pusht", "--env.episode_length=30",
-        "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false", "--policy.device=cpu",
+        "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
         "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path / 'eval'}")  # fmt: skip
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1 and 0.0 <= info["overall"]["avg_max_reward"] <= 1.0

@@ -4,8 +4,8 @@ One JSON file per profile, variant and stage (teacher; distill where the profile
 `diffusion` policy trained with the same profile on the vanilla baseline's data (the peer baseline). A file
 holds exactly the values the variant's command line sets, in the layout of the `train_config.json` that
 lerobot-train writes; everything else takes lerobot-train's defaults. Paths are relative to the directory
-`lerobot-train` runs in: the datasets are those that `examples/run_pusht_comparison.py` makes under
-`outputs/pusht_comparison/data/`.
+`lerobot-train` runs in, in the layout of `examples/run_pusht_comparison.py --profile=<profile>`: the datasets
+it makes under `outputs/cmp_<profile>/data/`, the runs under `outputs/cmp_<profile>/runs/<variant>/<stage>`.
 
     python -m lerobot_contrastive.experiments.config_files --out configs/
 """
@@ -13,20 +13,27 @@ lerobot-train writes; everything else takes lerobot-train's defaults. Paths are 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
 import draccus
 import yaml
 from lerobot.configs.train import TrainPipelineConfig
-from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig  # noqa: F401  (registers "diffusion")
 
 import lerobot_contrastive  # noqa: F401  (registers the contrastive_consistency policy type with draccus)
-from lerobot_contrastive.experiments.variants import PROFILES, SETTING_B, Profile, Variant, setting_a, train_command
+from lerobot_contrastive.experiments.variants import (
+    PEER,
+    PEER_BUDGET_OF,
+    PROFILES,
+    SETTING_B,
+    Profile,
+    Variant,
+    peer_command,
+    setting_a,
+    train_command,
+)
 
-DATA_DIR = "outputs/pusht_comparison/data"
-RUNS_DIR = "outputs/runs"
 # good-only trains on the annotator's consensus-good episodes, known only once the dataset is annotated. The file
 # holds this text in their place, so lerobot-train stops with it ("`dataset.episodes`: could not decode ...")
 # until the list is given on the command line.
@@ -73,37 +80,25 @@ def flags_to_config(flags: list[str]) -> dict:
                  for path, literal in pairs)  # fmt: skip
 
 
-def diffusion_flags(flags: list[str]) -> list[str]:
-    """A contrastive_consistency command's flags for LeRobot's `diffusion`: its type, and of the --policy.* flags
-    those naming a DiffusionConfig field (network size, optimizer, schedule); the other flags unchanged."""
-    fields = {f.name for f in dataclasses.fields(DiffusionConfig)}
-    out = []
-    for flag in flags:
-        if flag.startswith("--policy.type="):
-            out.append("--policy.type=diffusion")
-        elif not flag.startswith("--policy.") or flag.removeprefix("--policy.").split("=")[0].split(".")[0] in fields:
-            out.append(flag)
-    return out
-
-
 def config_files(profile: Profile) -> dict[str, dict]:
-    """File name -> train config of every variant, stage and the diffusion peer of one profile."""
+    """File name -> train config of every variant and stage, and of the diffusion peer, of one profile."""
+    out = f"outputs/cmp_{profile.name}"
     files = {}
     for variant in variants():
-        name, run_dir = variant.dataset, f"{RUNS_DIR}/{profile.name}/{variant.name}"
-        repo_id, root = f"local/cmp_{name}", f"{DATA_DIR}/{name}"
-        stages = [stage for stage in ("teacher", "distill") if profile.steps(stage) > 0]
-        for stage in stages:
+        name, run_dir = variant.dataset, f"{out}/runs/{variant.name}"
+        repo_id, root = f"local/cmp_{name}", f"{out}/data/{name}"
+        for stage in ("teacher", "distill"):
             teacher = f"{run_dir}/teacher/checkpoints/last/pretrained_model" if stage == "distill" else None
             flags = train_command(variant, profile, repo_id, root, f"{run_dir}/{stage}", stage, teacher_path=teacher)
             config = flags_to_config(flags[1:])
             if variant.good_only:
                 config["dataset"]["episodes"] = GOOD_EPISODES.format(root=root)
             files[f"pusht_{profile.name}_{variant.name}_{stage}.json"] = config
-        if variant.mode == "off" and not variant.good_only:  # the vanilla baseline's data and budget
-            peer = f"{variant.setting}_diffusion"
-            flags = train_command(variant, profile, repo_id, root, f"{RUNS_DIR}/{profile.name}/{peer}", "teacher")
-            files[f"pusht_{profile.name}_{peer}.json"] = flags_to_config(diffusion_flags(flags[1:]))
+        if variant.name == PEER_BUDGET_OF:
+            # The grid sets the peer's steps from the wall-clock time of this variant's training; a file can only
+            # hold a step count, here the teacher's.
+            flags = peer_command(profile, repo_id, root, f"{out}/runs/{PEER.name}", profile.teacher_steps)
+            files[f"pusht_{profile.name}_{PEER.name}.json"] = flags_to_config(flags[1:])
     return files
 
 
