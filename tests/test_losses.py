@@ -209,13 +209,14 @@ def test_the_generators_contrast_pulls_good_chunks_up_and_pushes_bad_ones_down()
 
 @pytest.mark.slow
 def test_pushing_bad_chunks_away_does_not_wreck_the_denoising_loss():
-    """With the default (amateur) reference the push saturates; a moving EMA reference lets it drift."""
+    """With the default (amateur) reference the push saturates; a moving EMA reference lets it drift. At full
+    weight (1, ten times the default), the worst case for the denoising loss."""
     steps = 100
     plain = train_on_bad_chunks({"generator_weight": 0.0}, steps)
-    pushed = train_on_bad_chunks({}, steps)
+    pushed = train_on_bad_chunks({"generator_weight": 1.0}, steps)
     assert pushed["reward_own"] < -1.0  # the bad chunks were pushed away (bound 2) ...
     assert pushed["dsm_loss"] < 1.5 * plain["dsm_loss"]  # ... and denoising them under their own condition works
     ema = {"label_conditioning": False, "reference": "ema"}
     plain_ema = train_on_bad_chunks({**ema, "generator_weight": 0.0}, steps)
-    drifted = train_on_bad_chunks(ema, steps)
+    drifted = train_on_bad_chunks({**ema, "generator_weight": 1.0}, steps)
     assert drifted["dsm_loss"] > 2.0 * plain_ema["dsm_loss"]

@@ -61,8 +61,10 @@ class ContrastiveConfig:
     # quality-conditioned, else "initial". Measured in tests/test_losses.py and the README: a moving EMA reference
     # lets the push drift and wrecks the denoising loss; the random initial weights of a teacher saturate f.
     reference: str | None = None
-    # Weight of the generator's contrastive loss in the total loss.
-    generator_weight: float = 1.0
+    # Weight of the generator's contrastive loss in the total loss. Measured on Push-T setting (b) teachers
+    # (benchmarks/results/teacher_pilot.md): 1.0 lowered avg_max_reward from vanilla's 0.42 to 0.25-0.31, 0.1 raised
+    # it to 0.52 with the denoising loss unchanged.
+    generator_weight: float = 0.1
     # Inverse temperature of the implicit reward (per unit of mean Karras-weighted squared error).
     beta: float = 20.0
     # |f| <= reward_bound: once a bad chunk's error is ~reward_bound / beta above the reference's, its push
