@@ -89,7 +89,10 @@ def train(monkeypatch, path: Path, dataset: Path, out: Path, *extra: str) -> Pat
     return out / "checkpoints/last/pretrained_model"
 
 
-RUNS = sorted({p.stem.removesuffix("_teacher").removesuffix("_distill") for p in FILES})
+# Every run of the cpu profile, and one of the gpu profile (its files differ from the cpu ones only in values,
+# which the parse test reads back): the suite's time goes to training, not to twins.
+RUNS = sorted({p.stem.removesuffix("_teacher").removesuffix("_distill") for p in FILES if "_cpu_" in p.name})
+RUNS.append("pusht_gpu_b_binary")
 
 
 @pytest.mark.slow
