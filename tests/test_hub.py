@@ -120,9 +120,9 @@ def test_pushed_models_hold_what_inference_needs_and_checkpoints_what_resume_nee
         (tmp_path / repo_id).mkdir(parents=True)
         (tmp_path / repo_id / "model.safetensors").write_bytes(files["model.safetensors"])
         prefixes = {k.split(".")[0] for k in keys(tmp_path / repo_id / "model.safetensors")}
-        assert prefixes == {"ema", "critic", "ema_updates"}  # no online generator, no frozen teacher
+        assert prefixes == {"ema", "ema_updates"}  # no online generator, no frozen teacher (no critic by default)
         local = keys(pushed / run_dir / "checkpoints/last/pretrained_model/model.safetensors")
-        expected = {"generator", "ema", "critic", "ema_updates"} | ({"teacher"} if run_dir == "distill" else set())
+        expected = {"generator", "ema", "ema_updates"} | ({"teacher"} if run_dir == "distill" else set())
         assert {k.split(".")[0] for k in local} == expected
 
     student = ContrastiveConsistencyPolicy.from_pretrained("me/student")  # by repo id
