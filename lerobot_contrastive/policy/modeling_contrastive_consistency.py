@@ -1,4 +1,4 @@
-"""ContrastiveConsistencyPolicy: Consistency Policy + contrastive critic + contrastive decoding, on LeRobot.
+"""ContrastiveConsistencyPolicy: Consistency Policy + contrastive objective + contrastive decoding, on LeRobot.
 
 Stages (both through stock `lerobot-train`):
   teacher  an EDM denoiser g(x, t, t) trained with the DSM loss (several noise levels per loaded sample);
@@ -7,8 +7,9 @@ Stages (both through stock `lerobot-train`):
 Both stages keep an exponential moving average (`ema`) of the generator; inference uses it, as Diffusion
 Policy and Consistency Policy do.
 In every stage the contrastive loss of `contrastive.mode` trains f(s, a): by default the generator's own bounded
-implicit reward (how much better it denoises chunk a given s than a frozen reference does), so that its gradients
-pull the policy towards good and push it away from bad demonstrations; optionally a separate MLP critic. The
+implicit reward (how much better it denoises chunk a given s than its reference does: by default the same network
+under the "bad" condition), so that its gradients pull the policy towards good and push it away from bad
+demonstrations; optionally a separate MLP critic. The
 generator is conditioned on demonstration quality when `contrastive.label_conditioning` is on.
 
 Observations (state vectors and/or cameras) are encoded ONCE per batch by `observation_encoder`
