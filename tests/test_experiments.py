@@ -389,7 +389,10 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     for row in summary["rows"]:
         assert row["n_episodes"] == 2 and np.isfinite(row["avg_max_reward"]) and row["latency_ms_per_chunk"] > 0
         assert f"lerobot-eval --policy.path={row['checkpoint']}" in first.stdout
-    assert set(binary["final_losses"]) == {"teacher", "distill"} and "generator_contrast_loss" in binary["final_losses"]["distill"]
+    assert (
+        set(binary["final_losses"]) == {"teacher", "distill"}
+        and "generator_contrast_loss" in binary["final_losses"]["distill"]
+    )
     assert binary["checkpoint"].endswith("runs/b_binary/distill/checkpoints/last/pretrained_model")
     assert peer["train_steps"] == {"train": summary["peer"]["steps"]} and summary["peer"]["budget_s"] > 0
     assert summary["peer"]["steps"] <= 4  # the micro profile's cap

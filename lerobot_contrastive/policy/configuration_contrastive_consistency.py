@@ -340,6 +340,11 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         return self.contrastive.mode in ("binary", "continuous")
 
     @property
+    def quality_feature(self) -> str:
+        """The per-frame quality the labelled modes read: `quality.label` (binary) or `contrastive.score_feature`."""
+        return "quality.label" if self.contrastive.mode == "binary" else self.contrastive.score_feature
+
+    @property
     def uses_quality_condition(self) -> bool:
         """True when the generator is conditioned on demonstration quality."""
         return self.uses_labels and self.contrastive.label_conditioning

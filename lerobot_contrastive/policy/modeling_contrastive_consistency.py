@@ -63,7 +63,6 @@ from lerobot_contrastive.pusht_env import check_observation
 # see checkpointing.py) holds no teacher: evaluating it needs none, training it further reads `teacher_path`.
 _LOADING_CHECKPOINT = contextvars.ContextVar("loading_checkpoint", default=False)
 
-QUALITY_LABEL = "quality.label"
 ANNOTATE_HINT = "annotate the dataset first with `lerobot-contrastive-annotate`"
 # Teacher config fields that must equal the student's for the weights to transfer.
 _ARCHITECTURE_FIELDS = (
@@ -265,7 +264,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
     def _quality(self, batch: dict[str, Tensor]) -> Tensor:
         """Per-sample quality in [0, 1], (B,): the binary label or the continuous score."""
-        key = QUALITY_LABEL if self.config.contrastive.mode == "binary" else self.config.contrastive.score_feature
+        key = self.config.quality_feature
         if key not in batch:
             raise ValueError(
                 f"`contrastive.mode={self.config.contrastive.mode}` needs `{key}` in the batch: {ANNOTATE_HINT}."
@@ -393,20 +392,18 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         head = sig if self.config.stage == "teacher" else torch.full_like(sig, self.config.sigma_min)
         obs_m = obs.repeat_interleave(m, dim=0)
         expert = self._fixed_condition(1.0, b * m, obs.device)
-        amateur = self.config.contrastive.reference == "amateur"
-        if amateur and not torch.is_grad_enabled():  # decoding: expert and amateur in one batched pass
+        if self.config.contrastive.reference == "amateur":
+            reference, condition = network, self._fixed_condition(0.0, b * m, obs.device)
+        else:
+            reference, condition = self._reference_network(), expert
+        if reference is network and not torch.is_grad_enabled():  # decoding: expert and amateur in one pass
             both = network(x_t.repeat(2, 1, 1), sig.repeat(2), head.repeat(2), obs_m.repeat(2, 1),
-                           torch.cat([expert, self._fixed_condition(0.0, b * m, obs.device)]))  # fmt: skip
-            error, reference_error = weighted_sq_error(both, clean.repeat(2, 1, 1), sig.repeat(2), self.schedule).chunk(
-                2
-            )
+                           torch.cat([expert, condition]))  # fmt: skip
+            errors = weighted_sq_error(both, clean.repeat(2, 1, 1), sig.repeat(2), self.schedule)
+            error, reference_error = errors.chunk(2)
         else:
             error = weighted_sq_error(network(x_t, sig, head, obs_m, expert), clean, sig, self.schedule)
             with torch.no_grad():
-                reference, condition = (
-                    (network, self._fixed_condition(0.0, b * m, obs.device)) if amateur
-                    else (self._reference_network(), expert)
-                )  # fmt: skip
                 reference_out = reference(x_t, sig, head, obs_m, condition)
             reference_error = weighted_sq_error(reference_out, clean, sig, self.schedule)
         contrastive = self.config.contrastive
@@ -534,10 +531,11 @@ def _condition_mismatches(teacher: ContrastiveConsistencyConfig, student: Contra
         ]
     if not student.uses_quality_condition:
         return []
-    teacher_q = QUALITY_LABEL if teacher.contrastive.mode == "binary" else teacher.contrastive.score_feature
-    student_q = QUALITY_LABEL if student.contrastive.mode == "binary" else student.contrastive.score_feature
-    if teacher_q != student_q:
-        return [f"quality condition: teacher conditioned on {teacher_q} vs student on {student_q}"]
+    if teacher.quality_feature != student.quality_feature:
+        return [
+            f"quality condition: teacher conditioned on {teacher.quality_feature} vs student on "
+            f"{student.quality_feature}"
+        ]
     return []
 
 
