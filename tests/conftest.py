@@ -14,3 +14,15 @@ def pusht_zarr() -> Path:
     if not PUSHT_ZARR.exists():
         pytest.skip(f"real Push-T demonstrations not found at {PUSHT_ZARR} (shared data is absent)")
     return PUSHT_ZARR
+
+
+def annotated_simulation(root: Path, episodes: int, steps: int) -> Path:
+    """A tiny annotated dataset (`local/sim_annotated`) of scripted gym-pusht demos under `root`; its path."""
+    from lerobot_contrastive.annotation.annotate import annotate_dataset
+    from lerobot_contrastive.data.simulated import simulate_episodes
+    from lerobot_contrastive.data.zarr_import import write_pusht_dataset
+
+    write_pusht_dataset(simulate_episodes(episodes, steps, seed=0), "local/sim", root / "raw")
+    # k = 1: a threshold tight enough that the few scripted demos include bad-labelled ones for the contrast.
+    annotate_dataset("local/sim", root / "raw", "local/sim_annotated", root / "annotated", k=1.0)
+    return root / "annotated"

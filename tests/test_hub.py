@@ -16,6 +16,7 @@ from safetensors import safe_open
 from lerobot_contrastive.annotation.annotate import annotate_dataset
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import write_pusht_dataset
+from tests.conftest import annotated_simulation
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.fake_hub.server import FakeHub, install_client
 from tests.policy_helpers import make_batch, make_config
@@ -90,11 +91,7 @@ def test_corrupted_dataset_pushed_by_the_console_script_loads_by_repo_id(client,
 
 @pytest.fixture(scope="module")
 def annotated(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("data")
-    write_pusht_dataset(simulate_episodes(4, 40, seed=0), "local/sim", root / "raw")
-    # k = 1: a threshold tight enough that the few scripted demos include bad-labelled ones for the contrast.
-    annotate_dataset("local/sim", root / "raw", "local/sim_annotated", root / "annotated", k=1.0)
-    return root / "annotated"
+    return annotated_simulation(tmp_path_factory.mktemp("data"), 4, 40)
 
 
 @pytest.fixture(scope="module")

@@ -16,10 +16,9 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from lerobot_contrastive.annotation.annotate import annotate_dataset, data_files
+from lerobot_contrastive.annotation.annotate import data_files
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
-from lerobot_contrastive.data.simulated import simulate_episodes
-from lerobot_contrastive.data.zarr_import import write_pusht_dataset
+from tests.conftest import annotated_simulation
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.policy_helpers import make_batch, make_policy
 
@@ -40,11 +39,7 @@ def run(script: str, *args: str, env: dict | None = None) -> str:
 
 @pytest.fixture(scope="module")
 def annotated(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("data")
-    write_pusht_dataset(simulate_episodes(6, 48, seed=0), "local/sim", root / "raw")
-    # k = 1: a threshold tight enough that the few scripted demos include bad-labelled ones for the contrast.
-    annotate_dataset("local/sim", root / "raw", "local/sim_annotated", root / "annotated", k=1.0)
-    return root / "annotated"
+    return annotated_simulation(tmp_path_factory.mktemp("data"), 6, 48)
 
 
 def train_args(dataset: Path, out: Path, *extra: str) -> list[str]:
