@@ -395,8 +395,8 @@ class GridRunner:
     # ------------------------------------------------------------------------------------------ grid
     def jobs(self, best_mode: str | None = None, only: set[str] | None = None) -> list[Job]:
         """The grid's jobs in priority order: b_vanilla first (the peer needs its wall time), the peer soon
-        after it, the rest of setting (b), setting (a) (its contrastive mode once (b)'s evaluations exist),
-        then the ablations, so both worker slots stay busy.
+        after it, the rest of setting (b), its ablations (old labels first: issue 11's downstream check), then
+        setting (a) last (its contrastive mode once (b)'s evaluations exist), so both worker slots stay busy.
 
         `only`: names of the variants to run; naming a_binary / a_continuous picks setting (a)'s mode; the peer
         brings b_vanilla's training (not its evaluation) along.
@@ -425,6 +425,9 @@ class GridRunner:
         for v in rest_b:
             if want(v.name):
                 jobs += chain(v)
+        for v in ABLATIONS:
+            if want(v.name):
+                jobs += chain(v)
         a_vanilla = setting_a("binary")[0]
         if want(a_vanilla.name):
             jobs += chain(a_vanilla)
@@ -432,9 +435,6 @@ class GridRunner:
             deps = tuple(f"eval {v.name}" for v in rest_b if v.mode != "off" and want(v.name) and not self.best_mode)
             best = Job("train a_best", lambda: self.train(self._a_best()), deps)
             jobs += [best, Job("eval a_best", lambda: self.evaluate(self._a_best()), ("train a_best",))]
-        for v in ABLATIONS:
-            if want(v.name):
-                jobs += chain(v)
         return jobs
 
     def _a_best(self) -> Variant:

@@ -156,14 +156,15 @@ PEER = Variant(
     "b_diffusion", "b", "LeRobot diffusion (b_vanilla's wall clock)", decodings=(None,), policy_type="diffusion"
 )
 PEER_BUDGET_OF = "b_vanilla"
-# Run after the main grid (or alone with --only): the same budget as b_binary, one thing changed each.
+# Run after setting (b), before setting (a) (or alone with --only): the same budget as b_binary, one thing
+# changed each; old labels first (issue 11's downstream check).
 ABLATIONS = (
-    _contrastive(
-        "b_binary_critic", "b", "binary, separate MLP critic", "binary", flags=("--policy.contrastive.contrast=critic",)
-    ),  # fmt: skip
     _contrastive("b_binary_old_labels", "b", "binary, old label defaults", "binary", data="mixed_annotated_old"),
     Variant("b_bias_vanilla", "b", "vanilla BC, held-bias copies", data="bias_annotated"),
     _contrastive("b_bias_binary", "b", "binary, held-bias copies", "binary", data="bias_annotated"),
+    _contrastive(
+        "b_binary_critic", "b", "binary, separate MLP critic", "binary", flags=("--policy.contrastive.contrast=critic",)
+    ),  # fmt: skip
 )
 
 
