@@ -55,12 +55,14 @@ def test_n_candidates_cost_one_generator_call(score):
     )  # fmt: skip
     assert policy.config.decoding.score == score  # by default the score follows what is trained
     policy.eval()
-    calls = _count_generator_calls(policy)
+    calls, teacher_calls = _count_generator_calls(policy), []
+    policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
     chunk = policy.generate_chunk(make_batch(1))
     assert chunk.shape == (1, 16, 2)
-    # one batched pass draws all 16 candidates; the generator's f adds one batched pass of the expert and its
-    # reference, the amateur (the default reference of a quality-conditioned generator).
-    assert calls == ([16] if score == "critic" else [16, 32])
+    # one batched pass of the student draws all 16 candidates; the generator's f adds one batched pass of the
+    # expert and its reference, the amateur (the default reference of a quality-conditioned generator), made by
+    # the teacher, whose f the student does not retrain by default.
+    assert calls == [16] and teacher_calls == ([] if score == "critic" else [32])
     assert set(policy.last_decoding) == {"scores", "density", "plausible", "chosen"}
     assert policy.last_decoding["scores"].shape == (1, 16)
 
@@ -92,3 +94,34 @@ def test_generator_score_with_the_teacher_as_reference_calls_the_teacher_once():
     policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
     policy.generate_chunk(make_batch(1))
     assert calls == [8, 8] and teacher_calls == [8]
+
+
+def test_a_student_that_does_not_train_the_contrast_scores_with_its_teachers_f():
+    """Default binary student (amateur reference, distill_generator_weight 0): the teacher's denoiser scores the
+    candidates, so changing the teacher changes the scores and changing the student's EMA does not."""
+    policy = make_policy(stage="distill", mode="binary", num_candidates=4)
+    assert policy.config.contrastive.distill_generator_weight == 0 and policy.config.scores_with_teacher
+    policy.eval()
+    obs = policy._observation(make_batch(2), inference=True)
+    candidates = torch.rand(2, 4, 16, 2) * 2 - 1
+
+    def scores() -> torch.Tensor:
+        torch.manual_seed(3)
+        return policy._contrast_scores(obs, candidates)
+
+    before = scores()
+    with torch.no_grad():
+        for p in policy.ema.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    assert torch.equal(scores(), before)
+    with torch.no_grad():
+        for p in policy.teacher.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    assert not torch.allclose(scores(), before)
+
+
+def test_the_distill_stage_weight_follows_the_reference():
+    assert make_config(mode="binary").contrastive.distill_generator_weight == 0  # amateur: the teacher scores
+    infonce = make_config(mode="infonce", contrastive={"generator_weight": 0.3})  # initial: the student trains f
+    assert infonce.contrastive.reference == "initial" and infonce.contrastive.distill_generator_weight == 0.3
+    assert not make_config(mode="binary").scores_with_teacher  # a teacher scores with its own f

@@ -391,7 +391,8 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
         assert f"lerobot-eval --policy.path={row['checkpoint']}" in first.stdout
     assert (
         set(binary["final_losses"]) == {"teacher", "distill"}
-        and "generator_contrast_loss" in binary["final_losses"]["distill"]
+        and "generator_contrast_loss" in binary["final_losses"]["teacher"]
+        and "generator_contrast_loss" not in binary["final_losses"]["distill"]  # the teacher's f scores
     )
     assert binary["checkpoint"].endswith("runs/b_binary/distill/checkpoints/last/pretrained_model")
     assert peer["train_steps"] == {"train": summary["peer"]["steps"]} and summary["peer"]["budget_s"] > 0

@@ -67,6 +67,7 @@ POLICY_CASES = [
     ("contrastive.reference=teacher", "initial, ema, amateur"),
     ("contrastive.generator_negatives=0", ">= 1"),
     ("contrastive.generator_weight=-1", ">= 0"),
+    ("contrastive.distill_generator_weight=-1", ">= 0"),
     ("contrastive.beta=0", "> 0"),
     ("contrastive.reward_bound=0", "> 0"),
     ("contrastive.max_sigma=0.001", ">= sigma_min=0.02"),

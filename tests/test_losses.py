@@ -137,8 +137,18 @@ def test_contrastive_modes_depend_on_labels(mode, contrast, terms):
     assert {"dsm_loss"} | terms <= set(logs)
 
 
+@pytest.mark.parametrize(("distill_weight", "trained"), [(None, False), (0.1, True)])
+def test_a_student_trains_the_generators_contrast_only_with_a_distill_weight(distill_weight, trained):
+    policy = make_policy(stage="distill", mode="binary", contrastive={"distill_generator_weight": distill_weight})
+    policy.teacher.load_state_dict(policy.ema.state_dict())
+    _, logs = policy.forward(make_batch(8))
+    assert ("generator_contrast_loss" in logs) == trained and "ctm_loss" in logs
+
+
 def test_forward_reduction_none_gives_one_loss_per_sample():
-    policy = make_policy(stage="distill", mode="binary", contrastive={"contrast": "both"})
+    policy = make_policy(
+        stage="distill", mode="binary", contrastive={"contrast": "both", "distill_generator_weight": 0.1}
+    )
     per_sample, logs = policy.forward(make_batch(6), reduction="none")
     assert per_sample.shape == (6,)
     assert {"dsm_loss", "ctm_loss", "generator_contrast_loss", "critic_loss"} <= set(logs)

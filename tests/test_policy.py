@@ -218,13 +218,20 @@ def test_mode_off_from_the_command_line_is_not_a_yaml_boolean():
     assert draccus.parse(ContrastiveConfig, args=["--mode=binary"]).mode == "binary"
 
 
-@pytest.mark.parametrize(("reference", "teacher_kept"), [("amateur", False), ("initial", True)])
-def test_an_inference_export_keeps_the_teacher_only_when_decoding_reads_it(tmp_path, reference, teacher_kept):
+@pytest.mark.parametrize(
+    ("contrastive", "teacher_kept"),
+    [
+        ({"reference": "amateur"}, True),  # the student does not train the contrast: the teacher's f scores
+        ({"reference": "amateur", "distill_generator_weight": 0.1}, False),  # the student's own f scores
+        ({"reference": "initial"}, True),  # the student's f is measured against the teacher
+    ],
+)
+def test_an_inference_export_keeps_the_teacher_only_when_decoding_reads_it(tmp_path, contrastive, teacher_kept):
     from safetensors import safe_open
 
     from lerobot_contrastive.policy import checkpointing
 
-    policy = make_policy(stage="distill", mode="binary", num_candidates=4, contrastive={"reference": reference})
+    policy = make_policy(stage="distill", mode="binary", num_candidates=4, contrastive=contrastive)
     for module in (policy.ema, policy.teacher):  # distinct weights, so a missing teacher would change the picks
         for p in module.parameters():
             p.data.normal_()

@@ -65,6 +65,11 @@ class ContrastiveConfig:
     # (benchmarks/results/teacher_pilot.md): 1.0 lowered avg_max_reward from vanilla's 0.42 to 0.25-0.31, 0.1 raised
     # it to 0.52 with the denoising loss unchanged.
     generator_weight: float = 0.1
+    # Weight of the generator's contrastive loss in the DISTILL stage. None: 0 with the "amateur" reference (the
+    # student distils the contrastively trained teacher, and decoding scores candidates with the frozen teacher's
+    # f), else `generator_weight`. Measured on the main job's binary teacher (clean demos, 1000 CTM steps, N = 1,
+    # 50 episodes): training the contrast again on the one-step head gave avg_max_reward 0.188, weight 0 gave 0.505.
+    distill_generator_weight: float | None = None
     # Inverse temperature of the implicit reward (per unit of mean Karras-weighted squared error).
     beta: float = 20.0
     # |f| <= reward_bound: once a bad chunk's error is ~reward_bound / beta above the reference's, its push
@@ -231,6 +236,8 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         c, d = self.contrastive, self.decoding
         if c.reference is None:
             c.reference = "amateur" if self.uses_quality_condition else "initial"
+        if c.distill_generator_weight is None:
+            c.distill_generator_weight = 0.0 if c.reference == "amateur" else c.generator_weight
         if d.score is None:
             decodable = self.uses_generator_contrast and c.reference != "ema"
             d.score = "generator" if decodable or not self.uses_critic else "critic"
@@ -286,6 +293,8 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
              "a number in [0, 1]"),
             ("contrastive.generator_negatives", c.generator_negatives, c.generator_negatives >= 1, positive_int),
             ("contrastive.generator_weight", c.generator_weight, c.generator_weight >= 0, non_negative),
+            ("contrastive.distill_generator_weight", c.distill_generator_weight, c.distill_generator_weight >= 0,
+             non_negative),
             ("contrastive.beta", c.beta, c.beta > 0, "a number > 0"),
             ("contrastive.reward_bound", c.reward_bound, c.reward_bound > 0, "a number > 0"),
             ("contrastive.max_sigma", c.max_sigma, c.max_sigma >= self.sigma_min, f"a number >= sigma_min={self.sigma_min}"),
@@ -358,6 +367,25 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
     def uses_generator_contrast(self) -> bool:
         """True when the generator's own implicit reward is trained contrastively (its gradients shape the policy)."""
         return self.contrastive.mode != "off" and self.contrastive.contrast in ("generator", "both")
+
+    @property
+    def generator_contrast_weight(self) -> float:
+        """This stage's weight of the generator's contrastive loss (0 when it is not trained)."""
+        if not self.uses_generator_contrast:
+            return 0.0
+        c = self.contrastive
+        return c.generator_weight if self.stage == "teacher" else c.distill_generator_weight
+
+    @property
+    def scores_with_teacher(self) -> bool:
+        """True when a student's decoding scores candidates with the frozen teacher's f: the student does not train
+        the contrast itself, and the teacher's f needs no other network (the "amateur" reference)."""
+        return (
+            self.stage == "distill"
+            and self.uses_generator_contrast
+            and self.generator_contrast_weight == 0
+            and self.contrastive.reference == "amateur"
+        )
 
     @property
     def uses_frozen_reference(self) -> bool:

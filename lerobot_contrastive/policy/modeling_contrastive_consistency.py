@@ -228,10 +228,11 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         return tuple(prefixes)
 
     def _decodes_with_teacher(self) -> bool:
-        """True when contrastive decoding reads the frozen teacher (a student's `initial` reference)."""
+        """True when contrastive decoding reads the frozen teacher: a student's `initial` reference, or a student
+        whose candidates the teacher's f scores (`config.scores_with_teacher`)."""
         return (
             self.config.stage == "distill"
-            and self.config.contrastive.reference == "initial"
+            and (self.config.contrastive.reference == "initial" or self.config.scores_with_teacher)
             and self.config.decoding.score in ("generator", "both")
         )
 
@@ -323,11 +324,11 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
         per_sample = generator_loss
         logs = {}
-        if self.config.uses_generator_contrast:
+        if (weight := self.config.generator_contrast_weight) > 0:
             terms["generator_contrast_loss"], terms["generator_contrast_accuracy"], reward = (
                 self._generator_contrast_loss(obs, x0, quality)
             )
-            per_sample = per_sample + self.config.contrastive.generator_weight * terms["generator_contrast_loss"]
+            per_sample = per_sample + weight * terms["generator_contrast_loss"]
             logs = _reward_logs(reward, quality)
         if self.critic is not None:
             terms["critic_loss"], terms["critic_accuracy"] = self._critic_loss(obs, x0, quality)
@@ -370,26 +371,28 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         index = (torch.arange(b, device=x0.device)[:, None] + torch.arange(m, device=x0.device)) % b
         sigma = self.schedule.sample_training_sigmas(b, self.config.p_mean, self.config.p_std, x0.device)
         sigma = sigma.clamp(max=self.config.contrastive.max_sigma)
-        reward = self._implicit_reward(self.generator, obs, x0[index], sigma)
+        reward = self._implicit_reward(self.generator, obs, x0[index], sigma, one_step=self.config.stage == "distill")
         accuracy = (reward.argmax(dim=1) == 0).float()
         positive = torch.zeros(b, dtype=torch.long, device=x0.device)
         if self.config.contrastive.mode == "infonce":
             return infonce_loss(reward, positive), accuracy, reward
         return quality_contrastive_loss(reward, quality, positive), accuracy, reward
 
-    def _implicit_reward(self, network: torch.nn.Module, obs: Tensor, chunks: Tensor, sigma: Tensor) -> Tensor:
+    def _implicit_reward(
+        self, network: torch.nn.Module, obs: Tensor, chunks: Tensor, sigma: Tensor, one_step: bool
+    ) -> Tensor:
         """Bounded implicit reward f(s_i, a) of `network` against the reference, (B, M), for chunks (B, M, H, A).
 
         Every candidate is noised at the observation's sigma (B,) with one shared noise draw, and reconstructed
-        under the "expert" condition, with the head that samples: g(x, sigma, sigma) in the teacher stage,
-        the one-step head g(x, sigma, sigma_min) in the distill stage.
+        under the "expert" condition, with the head that samples: the EDM denoiser g(x, sigma, sigma) of a teacher,
+        or the one-step head g(x, sigma, sigma_min) of a student (`one_step`).
         """
         b, m = chunks.shape[:2]
         clean = chunks.flatten(0, 1)
         sig = sigma.repeat_interleave(m)
         noise = torch.randn(b, 1, *chunks.shape[2:], device=chunks.device).expand_as(chunks).flatten(0, 1)
         x_t = clean + sig.reshape(-1, 1, 1) * noise
-        head = sig if self.config.stage == "teacher" else torch.full_like(sig, self.config.sigma_min)
+        head = torch.full_like(sig, self.config.sigma_min) if one_step else sig
         obs_m = obs.repeat_interleave(m, dim=0)
         expert = self._fixed_condition(1.0, b * m, obs.device)
         if self.config.contrastive.reference == "amateur":
@@ -472,7 +475,10 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         if kind == "critic":
             return self.critic(obs, candidates)
         sigma = torch.full((obs.shape[0],), self.config.decoding.generator_sigma, device=obs.device)
-        generator = self._implicit_reward(self.ema, obs, candidates, sigma)
+        if self.config.scores_with_teacher:  # the student did not train the contrast: its teacher's f scores
+            generator = self._implicit_reward(self.teacher, obs, candidates, sigma, one_step=False)
+        else:
+            generator = self._implicit_reward(self.ema, obs, candidates, sigma, self.config.stage == "distill")
         if kind == "generator":
             return generator
         return decoding.standardise(self.critic(obs, candidates)) + decoding.standardise(generator)
