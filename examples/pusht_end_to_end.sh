@@ -37,7 +37,8 @@ train() {  # stage output_dir steps noise_levels_per_sample warmup_steps [extra 
 train teacher "$OUT/teacher" "$TEACHER_STEPS" 4 100
 model="$OUT/teacher/checkpoints/last/pretrained_model"
 if [ "$DISTILL_STEPS" -gt 0 ]; then
-  train distill "$OUT/distill" "$DISTILL_STEPS" 1 20 --policy.teacher_path="$model"
+  # A fast EMA: on 1000 steps the default 0.999 lags the student (0.505 vs 0.730 avg_max_reward, variants.py).
+  train distill "$OUT/distill" "$DISTILL_STEPS" 1 20 --policy.teacher_path="$model" --policy.ema_decay=0.9
   model="$OUT/distill/checkpoints/last/pretrained_model"
 fi
 

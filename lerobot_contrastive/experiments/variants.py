@@ -22,8 +22,11 @@ EVAL_SEED = 100_000
 # command sheets state it.
 DECODING_N = 4
 # Flags of the distillation stage on CPU: one noise level per sample (the student learns from the teacher's ODE,
-# not from more data) and a short warm-up; the measured recipe of benchmarks/distillation.py.
-CPU_DISTILL_POLICY = {"noise_samples_per_item": "1", "scheduler_warmup_steps": "20"}
+# not from more data), a short warm-up (the measured recipe of benchmarks/distillation.py) and a fast EMA: the EMA
+# is the CTM target and the inference network, and on a 1000-step budget a slow one lags the student. Measured on
+# the main job's binary teacher (avg_max_reward 0.650, 1000 CTM steps, N = 1, 50 episodes): ema_decay 0.999
+# (the default, continuing the teacher's update count) 0.505, 0.95 0.673, 0.9 0.730.
+CPU_DISTILL_POLICY = {"noise_samples_per_item": "1", "scheduler_warmup_steps": "20", "ema_decay": "0.9"}
 
 
 @dataclass(frozen=True)
