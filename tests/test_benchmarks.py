@@ -84,3 +84,23 @@ def test_image_policy_quick(tmp_path):
     assert result["loader"]["samples_per_s"] > 0 and result["torch_threads"] == 1
     text = (tmp_path / "image_policy.md").read_text()
     assert "| cc 1 step, N=4 |" in text and "Inputs of the GPU estimate" in text
+
+
+def test_student_recipe_report_pairs_each_student_with_the_teacher(tmp_path):
+    def eval_info(folder: Path, rewards: list[float]) -> None:
+        folder.mkdir(parents=True)
+        metrics = {"max_rewards": rewards, "successes": [r > 0.95 for r in rewards], "video_paths": []}
+        (folder / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+
+    runs = tmp_path / "runs"
+    eval_info(runs / "teacher" / "eval_N1", [0.5, 0.5, 0.5])
+    eval_info(runs / "fast" / "eval_N1", [0.6, 0.7, 0.8])
+    eval_info(runs / "fast" / "eval_N4", [0.5, 0.5, 0.5])
+    (runs / "fast" / "flags.txt").write_text("--policy.ema_decay=0.9")
+    cmd = [sys.executable, str(REPO / "benchmarks" / "student_recipe_report.py"), f"--runs={runs}", f"--out={tmp_path}"]
+    subprocess.run(cmd, check=True, cwd=REPO, timeout=120)
+    rows = json.loads((tmp_path / "student_recipe.json").read_text())["rows"]
+    assert [(r["name"], r["N"]) for r in rows] == [("fast", 1), ("fast", 4)]
+    assert rows[0]["vs_teacher"] == pytest.approx(0.2) and rows[1]["vs_teacher"] == pytest.approx(0.0)
+    assert rows[0]["ratio_to_teacher"] == pytest.approx(1.4)
+    assert "| fast | `--policy.ema_decay=0.9` | 1 | 0.700" in (tmp_path / "student_recipe.md").read_text()
