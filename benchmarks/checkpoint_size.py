@@ -1,6 +1,6 @@
 """Size of a saved model at the `gpu` profile's network size: local checkpoint vs pushed inference export.
 
-Builds a teacher-stage and a distill-stage policy (binary contrastive mode, so with a critic) with the `gpu`
+Builds a teacher-stage and a distill-stage policy (binary contrastive mode: the student keeps its teacher for decoding) with the `gpu`
 profile's U-Net (down_dims [256,512,1024], diffusion_step_embed_dim 128), saves each with `save_pretrained`
 (what lerobot-train writes to checkpoints/<step>/pretrained_model) and within `inference_export()` (what
 `push_model_to_hub` uploads), and reports the bytes of model.safetensors. AdamW's state in training_state/

@@ -103,8 +103,11 @@ def pushed(hub, annotated, tmp_path_factory) -> Path:
               "--policy.contrastive.mode=binary", "--policy.push_to_hub=true"]  # fmt: skip
     run("lerobot-train", *common, f"--output_dir={out / 'teacher'}", "--policy.repo_id=me/teacher",
         hub=hub, home=out)  # fmt: skip
+    # A student that trains its own f, so decoding does not read the teacher and the export drops it (the default
+    # student keeps it: tests/test_policy.py::test_an_inference_export_keeps_the_teacher_only_when_decoding_reads_it).
     run("lerobot-train", *common, f"--output_dir={out / 'distill'}", "--policy.repo_id=me/student",
-        "--policy.stage=distill", "--policy.teacher_path=me/teacher", hub=hub, home=out)  # fmt: skip
+        "--policy.stage=distill", "--policy.teacher_path=me/teacher",
+        "--policy.contrastive.distill_generator_weight=0.1", hub=hub, home=out)  # fmt: skip
     return out
 
 
