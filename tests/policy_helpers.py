@@ -81,5 +81,9 @@ def train_on_bad_chunks(contrastive: dict, steps: int) -> dict[str, float]:
         policy.update()
     policy.eval()
     torch.manual_seed(5)
-    logs = [policy.forward(batch)[1] for _ in range(4)]
-    return {key: sum(log[key] for log in logs) / len(logs) for key in ("dsm_loss", "reward_own")}
+    obs = policy._observation(batch)
+    with torch.no_grad():  # the reward is read directly: with generator_weight 0 the forward pass skips the contrast
+        dsm = [policy.forward(batch)[1]["dsm_loss"] for _ in range(4)]
+        own = [policy._generator_contrast_loss(obs, batch["action"], batch["quality.label"])[2][:, 0].mean().item()
+               for _ in range(4)]  # fmt: skip
+    return {"dsm_loss": sum(dsm) / len(dsm), "reward_own": sum(own) / len(own)}
