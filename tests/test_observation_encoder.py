@@ -87,13 +87,17 @@ def test_each_observation_is_encoded_once_per_training_step_and_per_chunk(stage)
     policy.eval()
     inference_encoder = policy.observation_encoder if stage == "distill" else policy.ema_observation_encoder
     at_inference = count_calls(inference_encoder.rgb_encoders[0])
-    sizes = []
+    sizes, scoring = [], []
     policy.ema.register_forward_hook(lambda module, args, out: sizes.append(args[0].shape[0]))
+    if stage == "distill":  # a default student's candidates are scored by its teacher's f
+        policy.teacher.register_forward_hook(lambda module, args, out: scoring.append(args[0].shape[0]))
     policy.predict_action_chunk(image_batch(batch_size=2))
     assert len(at_inference) == 1  # the 4 candidates and their scoring share one encoding
     # every sampling pass draws the 4 candidates of both observations at once (a teacher's Heun steps: several);
     # one more pass scores them with the generator's f (expert and amateur batched)
-    assert set(sizes[:-1]) == {2 * 4} and sizes[-1] == 2 * 2 * 4
+    if stage == "teacher":
+        sizes, scoring = sizes[:-1], sizes[-1:]
+    assert set(sizes) == {2 * 4} and scoring == [2 * 2 * 4]
 
 
 def test_random_crop_in_training_centre_crop_in_eval():
