@@ -327,6 +327,15 @@ def test_only_the_peer_brings_b_vanilla_training(tmp_path, monkeypatch):
     assert [r["run"] for r in summary["rows"]] == ["b_diffusion"] and summary["partial"]
     assert not any(c[0] == "lerobot-eval" and "b_vanilla" in " ".join(c) for c in fake.calls)
 
+    # A stale calibration (a busier session, 10x slower) left by an interrupted peer run is not reused: the peer is
+    # calibrated again right before its training, so it gets the same 103 steps as in the full grid above.
+    (tmp_path / "runs" / "b_diffusion" / "train.json").unlink()
+    (tmp_path / "runs" / "b_diffusion" / "calibration.json").write_text(
+        json.dumps({"steps": 3, "wall_s": 500.0, "steps_per_s": 0.2, "overhead_s": 485.0, "command": ""})
+    )
+    again = runner.run_grid(only={"b_diffusion"})
+    assert again["peer"]["steps"] == 103 and again["peer"]["steps_per_s"] == 2.0
+
 
 def _summary(rows, partial=False):
     floor = {"avg_max_reward": 0.05, "avg_max_reward_ci95": [0.04, 0.06], "pc_success": 0.0,

@@ -250,8 +250,8 @@ class GridRunner:
     def train_peer(self, variant: Variant = PEER) -> dict:
         """LeRobot's `diffusion` for the wall time b_vanilla's teacher + student took (its train.json).
 
-        The budget is turned into steps by a short calibration run (`profile.peer_calibration_steps` steps,
-        runs/<peer>/calibration.json): steps = (budget - start-up) x measured steps/s (`variants.peer_steps`),
+        The budget is turned into steps by a short calibration run made just before (`profile.peer_calibration_steps`
+        steps, recorded in runs/<peer>/calibration.json): steps = (budget - start-up) x measured steps/s (`variants.peer_steps`),
         so the run keeps a complete cosine schedule; its actual wall time is recorded beside the budget.
         """
         if (info := self._trained(variant)) is not None:
@@ -261,18 +261,17 @@ class GridRunner:
             raise RuntimeError(f"{variant.name} needs {PEER_BUDGET_OF}'s training wall time: train it first")
         ref = self.data.get(variant.dataset)
         run_dir = self.out / "runs" / variant.name
-        calibration = run_dir / "calibration.json"
-        if not calibration.exists():
-            c_steps, trace = self.profile.peer_calibration_steps, []
-            cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "calibration"), c_steps)
-            ran = self._train_stage(cmd, run_dir / "calibration", f"{variant.name}_calibration",
-                                    f"{variant.name} calibration", trace)  # fmt: skip
-            rate = steps_per_second(trace, c_steps, ran["wall_s"])
-            results.write_json(calibration, {"steps": c_steps, "wall_s": ran["wall_s"], "steps_per_s": rate,
-                                             "overhead_s": max(0.0, ran["wall_s"] - c_steps / rate),
-                                             "command": ran["command"]})  # fmt: skip
-            shutil.rmtree(run_dir / "calibration", ignore_errors=True)  # only its timing is needed
-        cal = json.loads(calibration.read_text())
+        # Calibrated right before the training it sizes (also on a resume), so both run under the same load: a
+        # calibration kept from a busier session under-trained the peer (25 of its 35 min in session 4).
+        c_steps, trace = self.profile.peer_calibration_steps, []
+        cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "calibration"), c_steps)
+        ran = self._train_stage(cmd, run_dir / "calibration", f"{variant.name}_calibration",
+                                f"{variant.name} calibration", trace)  # fmt: skip
+        rate = steps_per_second(trace, c_steps, ran["wall_s"])
+        cal = {"steps": c_steps, "wall_s": ran["wall_s"], "steps_per_s": rate,
+               "overhead_s": max(0.0, ran["wall_s"] - c_steps / rate), "command": ran["command"]}  # fmt: skip
+        results.write_json(run_dir / "calibration.json", cal)
+        shutil.rmtree(run_dir / "calibration", ignore_errors=True)  # only its timing is needed
         budget = budget_of["train_wall_s"]
         steps = peer_steps(budget, cal["wall_s"], cal["steps"], cal["steps_per_s"])
         capped = self.profile.peer_max_steps is not None and steps > self.profile.peer_max_steps
