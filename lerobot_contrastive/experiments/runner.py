@@ -250,9 +250,10 @@ class GridRunner:
     def train_peer(self, variant: Variant = PEER) -> dict:
         """LeRobot's `diffusion` for the wall time b_vanilla's teacher + student took (its train.json).
 
-        The budget is turned into steps by a short calibration run made just before (`profile.peer_calibration_steps`
-        steps, recorded in runs/<peer>/calibration.json): steps = (budget - start-up) x measured steps/s (`variants.peer_steps`),
-        so the run keeps a complete cosine schedule; its actual wall time is recorded beside the budget.
+        The budget is turned into steps by a short calibration run made just before it
+        (`profile.peer_calibration_steps` steps, recorded in runs/<peer>/calibration.json):
+        steps = (budget - start-up) x measured steps/s (`variants.peer_steps`), so the run keeps a complete cosine
+        schedule; its actual wall time is recorded beside the budget.
         """
         if (info := self._trained(variant)) is not None:
             return info
