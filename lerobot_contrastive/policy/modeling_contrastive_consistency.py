@@ -475,10 +475,11 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         if kind == "critic":
             return self.critic(obs, candidates)
         sigma = torch.full((obs.shape[0],), self.config.decoding.generator_sigma, device=obs.device)
-        if self.config.scores_with_teacher:  # the student did not train the contrast: its teacher's f scores
-            generator = self._implicit_reward(self.teacher, obs, candidates, sigma, one_step=False)
-        else:
-            generator = self._implicit_reward(self.ema, obs, candidates, sigma, self.config.stage == "distill")
+        # A student that did not train the contrast is scored by its teacher's f (the teacher's denoiser head).
+        network, one_step = (
+            (self.teacher, False) if self.config.scores_with_teacher else (self.ema, self.config.stage == "distill")
+        )
+        generator = self._implicit_reward(network, obs, candidates, sigma, one_step)
         if kind == "generator":
             return generator
         return decoding.standardise(self.critic(obs, candidates)) + decoding.standardise(generator)
