@@ -345,21 +345,22 @@ def _summary(rows, partial=False):
             "partial": partial, "progress": {"done": len(rows), "total": 17}}  # fmt: skip
 
 
-def _row(variant, n, reward, setting="b", mode="off", group="main", stage="student", successes=0):
+def _row(variant, n, reward, setting="b", mode="off", group="main", stage="student", successes=0, losses=None):
     rewards = np.clip(reward + np.linspace(-0.2, 0.2, 10), 0, 1).tolist()
     run = variant if n is None else (f"{variant}_teacher" if stage == "teacher" else f"{variant}_N{n}")
     return {"run": run, "variant": variant, "group": group, "setting": setting, "label": variant, "mode": mode,
             "policy_stage": stage, "decoding_n": n, "max_rewards": rewards, "avg_max_reward": float(np.mean(rewards)),
             "avg_max_reward_ci95": [reward - 0.05, reward + 0.05], "successes": [i < successes for i in range(10)],
             "pc_success": 10.0 * successes, "pc_success_ci95": [max(0, 10 * successes - 9), 10 * successes + 9],
-            "final_losses": {"teacher": {"loss": 1.0, "dsm_loss": 1.0}}, "train_wall_s": 600.0,
+            "final_losses": {"train": losses} if losses else {"teacher": {"loss": 1.0, "dsm_loss": 1.0}},
+            "train_wall_s": 600.0,
             "latency_ms_per_chunk": 3.0, "episodes_trained": 275}  # fmt: skip
 
 
 def test_report_paired_differences_and_partial_title(tmp_path):
     rows = [_row("b_vanilla", 1, 0.5), _row("b_binary", 1, 0.6, mode="binary", successes=3),
             _row("b_binary", 4, 0.65, mode="binary", successes=4), _row("b_continuous", 4, 0.7, mode="continuous"),
-            _row("b_good_only", 1, 0.45), _row("b_diffusion", None, 0.3, group="peer", stage="peer"),
+            _row("b_good_only", 1, 0.45), _row("b_diffusion", None, 0.3, group="peer", stage="peer", losses={"loss": 0.07}),
             _row("b_binary_critic", 4, 0.6, mode="binary", group="ablation"),
             _row("b_binary", 1, 0.7, mode="binary", stage="teacher"), _row("a_vanilla", 1, 0.6, setting="a")]  # fmt: skip
     assert results.best_contrastive_mode(rows) == "continuous"
@@ -377,6 +378,7 @@ def test_report_paired_differences_and_partial_title(tmp_path):
     assert "no: a is worse" in md and "## Ablations" in md and "## Teachers" in md and "## Peer" in md
     assert "| contrastive | 92.46 | 70.00 (b_continuous_N4) |" in md
     assert "pc_success" in md and "| b_diffusion: b_diffusion | peer | - |" in md
+    assert "| train: loss 0.07 |" in md and "| teacher: dsm_loss 1 |" in md  # the total only where it is alone
     assert (tmp_path / "comparison.png").read_bytes().startswith(b"\x89PNG")
     assert json.loads((tmp_path / "comparison.json").read_text())["partial"] is True
     complete = results.markdown(_summary(rows, partial=False))

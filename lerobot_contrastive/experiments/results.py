@@ -228,8 +228,14 @@ _GROUPS = (("main", "b", "Setting (b): 206 demos + corrupted copies of a third o
            ("ablation", "b", "Ablations (setting (b), b_binary's budget, one change each)"))  # fmt: skip
 
 
+def _loss_terms(terms: dict[str, float]) -> dict[str, float]:
+    """The logged terms without their total `loss`, unless the total is all there is (LeRobot's diffusion)."""
+    parts = {k: v for k, v in terms.items() if k != "loss"}
+    return parts or terms
+
+
 def _row_line(r: dict) -> str:
-    losses = "; ".join(f"{stage}: " + ", ".join(f"{k} {v:.3g}" for k, v in terms.items() if k != "loss")
+    losses = "; ".join(f"{stage}: " + ", ".join(f"{k} {v:.3g}" for k, v in _loss_terms(terms).items())
                        for stage, terms in r["final_losses"].items())  # fmt: skip
     n = "-" if r["decoding_n"] is None else r["decoding_n"]
     latency = "-" if r.get("latency_ms_per_chunk") is None else f"{r['latency_ms_per_chunk']:.1f} ms"
