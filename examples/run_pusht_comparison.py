@@ -41,8 +41,10 @@ def main() -> None:
                         help="also evaluate every teacher (N = 1), for student vs teacher")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="command chains run at a time (2 on 2 cores)")
     parser.add_argument("--results_dir", type=Path, help="also write comparison.{json,md,png} here")
+    parser.add_argument("--report_only", action="store_true",
+                        help="rewrite the tables and chart from the finished evaluations; train nothing")  # fmt: skip
     args = parser.parse_args()
-    if not args.simulate and not args.zarr_path.exists():
+    if not args.simulate and not args.report_only and not args.zarr_path.exists():
         parser.error(f"no demos at {args.zarr_path}: pass --zarr_path or --simulate")
 
     os.environ["HF_HUB_OFFLINE"] = "1"
@@ -56,7 +58,12 @@ def main() -> None:
         workers=args.workers,
         eval_teacher=args.eval_teacher,
     )
-    summary = runner.run_grid(args.best_mode, set(args.only) if args.only else None)
+    if args.report_only:
+        summary = runner.report()
+        if summary["random_floor"] is None:
+            parser.error(f"no finished grid in {args.output_dir}: nothing to report")
+    else:
+        summary = runner.run_grid(args.best_mode, set(args.only) if args.only else None)
     print(results.markdown(summary))
 
 

@@ -360,8 +360,10 @@ def _row(variant, n, reward, setting="b", mode="off", group="main", stage="stude
 def test_report_paired_differences_and_partial_title(tmp_path):
     rows = [_row("b_vanilla", 1, 0.5), _row("b_binary", 1, 0.6, mode="binary", successes=3),
             _row("b_binary", 4, 0.65, mode="binary", successes=4), _row("b_continuous", 4, 0.7, mode="continuous"),
-            _row("b_good_only", 1, 0.45), _row("b_diffusion", None, 0.3, group="peer", stage="peer", losses={"loss": 0.07}),
+            _row("b_good_only", 1, 0.45),
+            _row("b_diffusion", None, 0.3, group="peer", stage="peer", losses={"loss": 0.07}),
             _row("b_binary_critic", 4, 0.6, mode="binary", group="ablation"),
+            _row("b_binary_old_labels", 1, 0.55, mode="binary", group="ablation"),
             _row("b_binary", 1, 0.7, mode="binary", stage="teacher"), _row("a_vanilla", 1, 0.6, setting="a")]  # fmt: skip
     assert results.best_contrastive_mode(rows) == "continuous"
     found = {c["claim"]: c for c in results.claims(rows)}
@@ -371,9 +373,11 @@ def test_report_paired_differences_and_partial_title(tmp_path):
     assert found["(b) binary (default N) vs LeRobot diffusion, same wall clock"]["diff"] == pytest.approx(0.35)
     assert found["b_binary: one-step student (N=1) vs its teacher"]["ratio"] == pytest.approx(0.6 / 0.7)
     assert "held-bias copies: binary N=1 vs vanilla" not in found  # not run: no claim
+    assert found["ablation: current labels vs old label defaults (binary, N=1)"]["diff"] == pytest.approx(0.05)
+    assert "ablation: current labels vs old label defaults (binary, default N)" not in found  # its N=4 not run
     results.write_report(_summary(rows, partial=True), tmp_path)
     md = (tmp_path / "comparison.md").read_text()
-    assert md.startswith("# Push-T comparison, `cpu` profile (PARTIAL: 9 of 17 evaluations)")
+    assert md.startswith("# Push-T comparison, `cpu` profile (PARTIAL: 10 of 17 evaluations)")
     assert "| (b) good-only vs vanilla | b_good_only_N1 | b_vanilla_N1 | -0.050 [-0.050, -0.050] | 0.90 |" in md
     assert "no: a is worse" in md and "## Ablations" in md and "## Teachers" in md and "## Peer" in md
     assert "| contrastive | 92.46 | 70.00 (b_continuous_N4) |" in md
@@ -413,6 +417,15 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "lerobot-train --policy" not in again.stdout and "$ " not in again.stdout
+
+    # --report_only re-renders the tables from the finished evaluations (after a change of the report code).
+    (tmp_path / "comparison.md").unlink()
+    report = subprocess.run([*cmd, "--report_only"], capture_output=True, text=True, timeout=300)
+    assert report.returncode == 0, report.stderr[-3000:]
+    assert "$ " not in report.stdout and "b_binary_N4" in (tmp_path / "comparison.md").read_text()
+    empty = subprocess.run([*cmd[:3], f"--output_dir={tmp_path / 'none'}", "--report_only"],
+                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert empty.returncode == 2 and "nothing to report" in empty.stderr
 
     # The decoding-curve benchmark on this grid: distils its b_binary teacher and evaluates N = 1 and N = 4.
     res = tmp_path / "curve_results"

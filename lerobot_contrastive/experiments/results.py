@@ -190,6 +190,7 @@ def claim_specs(rows: list[dict]) -> list[tuple[str, str, str]]:
         ("ablation: generator's contrast vs separate MLP critic (binary, N=1)", "b_binary_N1", "b_binary_critic_N1"),
         ("ablation: current labels vs old label defaults (binary, default N)", f"b_binary_N{n}",
          f"b_binary_old_labels_N{n}"),
+        ("ablation: current labels vs old label defaults (binary, N=1)", "b_binary_N1", "b_binary_old_labels_N1"),
         ("held-bias copies: binary N=1 vs vanilla", "b_bias_binary_N1", "b_bias_vanilla_N1"),
         ("held-bias copies: binary default N vs vanilla", f"b_bias_binary_N{n}", "b_bias_vanilla_N1"),
     ]  # fmt: skip
