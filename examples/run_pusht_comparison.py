@@ -42,7 +42,8 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="command chains run at a time (2 on 2 cores)")
     parser.add_argument("--results_dir", type=Path, help="also write comparison.{json,md,png} here")
     parser.add_argument("--report_only", action="store_true",
-                        help="rewrite the tables and chart from the finished evaluations; train nothing")  # fmt: skip
+                        help="rewrite the tables and chart from the finished evaluations (teachers' included when "
+                        "evaluated); train nothing")  # fmt: skip
     args = parser.parse_args()
     if not args.simulate and not args.report_only and not args.zarr_path.exists():
         parser.error(f"no demos at {args.zarr_path}: pass --zarr_path or --simulate")
@@ -59,6 +60,8 @@ def main() -> None:
         eval_teacher=args.eval_teacher,
     )
     if args.report_only:
+        # The tables of the grid on disk: with its teachers' rows where it evaluated them, flag or not.
+        runner.eval_teacher = args.eval_teacher or runner.has_teacher_evals()
         summary = runner.report()
         if summary["random_floor"] is None:
             parser.error(f"no finished grid in {args.output_dir}: nothing to report")

@@ -394,13 +394,17 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     """b_binary and the diffusion peer (with b_vanilla's training) through every console script on 6 scripted
     episodes, two at a time; a rerun trains and evaluates nothing."""
     cmd = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
-           f"--output_dir={tmp_path}", "--simulate", "6", "40", "--only", "b_binary", "b_diffusion"]  # fmt: skip
+           f"--output_dir={tmp_path}", "--simulate", "6", "40", "--only", "b_binary", "b_diffusion",
+           "--eval_teacher"]  # fmt: skip
     first = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     summary = json.loads((tmp_path / "results.json").read_text())
-    assert [r["run"] for r in summary["rows"]] == ["b_binary_N1", "b_binary_N4", "b_diffusion"]
+    assert [r["run"] for r in summary["rows"]] == ["b_binary_N1", "b_binary_N4", "b_binary_teacher", "b_diffusion"]
     assert summary["partial"] and summary["data"]["mixed_annotated"]["episodes"] == 6 + 2  # + copies of a third
-    binary, peer = summary["rows"][0], summary["rows"][2]
+    binary, teacher, peer = summary["rows"][0], summary["rows"][2], summary["rows"][3]
+    assert teacher["policy_stage"] == "teacher" and teacher["checkpoint"].endswith(
+        "runs/b_binary/teacher/checkpoints/last/pretrained_model"
+    )
     for row in summary["rows"]:
         assert row["n_episodes"] == 2 and np.isfinite(row["avg_max_reward"]) and row["latency_ms_per_chunk"] > 0
         assert f"lerobot-eval --policy.path={row['checkpoint']}" in first.stdout
@@ -418,11 +422,15 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     assert again.returncode == 0, again.stderr[-3000:]
     assert "lerobot-train --policy" not in again.stdout and "$ " not in again.stdout
 
-    # --report_only re-renders the tables from the finished evaluations (after a change of the report code).
+    # --report_only re-renders the tables from the finished evaluations (after a change of the report code),
+    # the teachers' rows included although the flag that evaluated them is not repeated.
     (tmp_path / "comparison.md").unlink()
-    report = subprocess.run([*cmd, "--report_only"], capture_output=True, text=True, timeout=300)
+    without_flag = [c for c in cmd if c != "--eval_teacher"]
+    report = subprocess.run([*without_flag, "--report_only"], capture_output=True, text=True, timeout=300)
     assert report.returncode == 0, report.stderr[-3000:]
-    assert "$ " not in report.stdout and "b_binary_N4" in (tmp_path / "comparison.md").read_text()
+    md = (tmp_path / "comparison.md").read_text()
+    assert "$ " not in report.stdout and "b_binary_N4" in md and "## Teachers" in md
+    assert json.loads((tmp_path / "results.json").read_text())["progress"] == summary["progress"]
     empty = subprocess.run([*cmd[:3], f"--output_dir={tmp_path / 'none'}", "--report_only"],
                            capture_output=True, text=True, timeout=300)  # fmt: skip
     assert empty.returncode == 2 and "nothing to report" in empty.stderr
@@ -441,3 +449,24 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     assert "--policy.decoding.num_candidates=4" in payload["rows"][1]["eval_command"]
     assert "--policy.stage=distill" in payload["student"]["command"]
     assert (res / "decoding_curve.png").read_bytes().startswith(b"\x89PNG")
+
+    # The student-gap benchmark on this grid: b_binary's teacher with 3 Heun steps, and b_binary distilled again
+    # with one more flag; b_vanilla (trained for the peer's budget, never evaluated) is not a row and is refused.
+    gap = [sys.executable, str(REPO_ROOT / "benchmarks" / "student_gap.py"), f"--grid_dir={tmp_path}",
+           f"--output_dir={tmp_path / 'gap'}", "--profile=micro", "--heun_steps=3", f"--results_dir={res}"]  # fmt: skip
+    refused = subprocess.run([*gap, "--students", "b_vanilla", "--distill_flags=--policy.ctm_teacher_steps=1"],
+                             capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert refused.returncode == 2 and "--students b_vanilla: not an evaluated variant" in refused.stderr
+    done = subprocess.run([*gap, "--students", "b_binary", "--distill_flags=--policy.ctm_teacher_steps=1"],
+                          capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    (row,) = json.loads((res / "student_gap.json").read_text())["rows"]
+    assert row["variant"] == "b_binary" and row["teacher"]["n_episodes"] == 2
+    assert "--policy.teacher_inference_steps=3" in row["teacher"]["eval_command"]
+    assert row["student"]["max_rewards"] == summary["rows"][0]["max_rewards"]  # the grid's own N = 1 student
+    assert row["teacher_grid"]["max_rewards"] == teacher["max_rewards"]
+    new = row["new_students"]["--policy.ctm_teacher_steps=1"]
+    assert "--policy.stage=distill" in new["command"] and new["command"].endswith("--policy.ctm_teacher_steps=1")
+    assert "--policy.decoding.num_candidates=1" in new["eval_command"]
+    assert "runs/b_binary_ctm_teacher_steps=1/" in new["checkpoint"]
+    assert "| `--policy.ctm_teacher_steps=1` |" in (res / "student_gap.md").read_text()

@@ -346,6 +346,10 @@ class GridRunner:
         return [(v, n, teacher) for v in all_variants(best) for n, teacher in
                 [(n, False) for n in v.decodings] + ([(1, True)] if self.eval_teacher and not v.is_peer else [])]  # fmt: skip
 
+    def has_teacher_evals(self) -> bool:
+        """Whether a finished teacher evaluation of these seeds is on disk (the grid ran with `eval_teacher`)."""
+        return any((self.out / "evals").glob(f"*_teacher{self.suffix}/latency_ms.json"))
+
     def rows(self) -> list[dict]:
         """Rows of every finished evaluation of the grid, in the grid's order."""
         return [r for v, n, t in self._expected() if (r := self._row(v, n, t)) is not None]

@@ -1,0 +1,150 @@
+"""Where the one-step students stand against their teachers: the grid's teachers sampled with more Heun steps,
+and students distilled again with other distill flags.
+
+The grid (`examples/run_pusht_comparison.py --eval_teacher`) evaluates every teacher with the cpu profile's
+4 Heun steps (8 U-Net passes per chunk). This evaluates the same teachers with `--heun_steps` (default 10, the
+policy's default `teacher_inference_steps`) on the same env seeds. For each variant of `--students` and each
+flag set of `--distill_flags` it distils the grid's teacher again with the grid's own distill command plus those
+flags, and evaluates the student with N = 1. Every difference is paired over the same episodes. Run the grid
+first, then:
+
+    .venv/bin/python benchmarks/student_gap.py --grid_dir=outputs/cmp_cpu --output_dir=outputs/student_gap \
+        --students a_vanilla --distill_flags=--policy.ctm_teacher_steps=4 --distill_flags=--policy.ctm_teacher_steps=10
+
+Finished runs in --output_dir are reused. Writes benchmarks/results/student_gap.{json,md}.
+"""
+
+import argparse
+import json
+import os
+import re
+import shlex
+import sys
+from pathlib import Path
+
+from lerobot_contrastive.experiments.datasets import DatasetRef
+from lerobot_contrastive.experiments.results import episode_metrics, interval, paired_difference, write_json
+from lerobot_contrastive.experiments.runner import GridRunner, shell_line
+from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, all_variants, run_name
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def evaluated_variants(grid_dir: Path) -> list:
+    """The grid's teacher -> student variants (setting (a)'s either mode) whose student has been evaluated with
+    N = 1, in the grid's order."""
+    by_name = {v.name: v for mode in ("binary", "continuous") for v in all_variants(mode) if not v.is_peer}
+    return [v for v in by_name.values() if (grid_dir / "evals" / run_name(v.name, 1) / "eval_info.json").exists()]
+
+
+def grid_metrics(grid_dir: Path, run: str) -> dict | None:
+    """Per-episode metrics of one finished grid evaluation, None if it has not run."""
+    info = grid_dir / "evals" / run / "eval_info.json"
+    return episode_metrics(info, EVAL_SEED) if info.exists() else None
+
+
+def slug(flags: str) -> str:
+    """A folder name for a flag set: "--policy.ctm_teacher_steps=4" -> "ctm_teacher_steps=4"."""
+    return re.sub(r"[^A-Za-z0-9.=_-]+", "_", flags.replace("--policy.", "")).strip("_")
+
+
+def versus(a: dict, b: dict) -> dict:
+    """a - b paired over the same episodes, and a / b, of avg_max_reward."""
+    diff, ci = paired_difference(a["max_rewards"], b["max_rewards"])
+    return {"diff": diff, "ci95": ci, "ratio": a["avg_max_reward"] / b["avg_max_reward"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--grid_dir", type=Path, default=Path("outputs/cmp_cpu"))
+    parser.add_argument("--output_dir", type=Path, default=Path("outputs/student_gap"))
+    parser.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
+    parser.add_argument("--heun_steps", type=int, default=10, help="Heun steps of the teachers' evaluation")
+    parser.add_argument("--variants", nargs="*", metavar="VARIANT", help="only these grid variants (default: all)")
+    parser.add_argument("--students", nargs="*", default=[], metavar="VARIANT",
+                        help="grid variants to distil again with each --distill_flags")  # fmt: skip
+    parser.add_argument("--distill_flags", action="append", default=[], metavar="FLAGS",
+                        help="a flag set added to the grid's distill command (quoted, `=` form; repeat for more)")  # fmt: skip
+    parser.add_argument("--results_dir", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    os.environ["HF_HUB_OFFLINE"] = "1"
+    grid_dir = args.grid_dir.resolve()
+    variants = [v for v in evaluated_variants(grid_dir) if not args.variants or v.name in args.variants]
+    if not variants:
+        parser.error(f"no evaluated grid variant in {args.grid_dir}: run examples/run_pusht_comparison.py first")
+    by_name = {v.name: v for v in variants}
+    for name in args.students:
+        if name not in by_name:
+            parser.error(f"--students {name}: not an evaluated variant of {args.grid_dir} ({', '.join(by_name)})")
+        if by_name[name].good_only:
+            parser.error(f"--students {name}: good-only students need the episode list; distil a variant on all demos")
+    if bool(args.students) != bool(args.distill_flags):
+        parser.error("--students and --distill_flags go together (without flags it is the grid's own student)")
+
+    profile = PROFILES[args.profile]
+    runner = GridRunner(profile, args.output_dir)
+    heun_flag = f"--policy.teacher_inference_steps={args.heun_steps}"
+    rows = []
+    for v in variants:
+        info = json.loads((grid_dir / "runs" / v.name / "train.json").read_text())
+        student = grid_metrics(grid_dir, run_name(v.name, 1))
+        teacher = runner.evaluate_once(f"{v.name}_teacher_heun{args.heun_steps}", info["teacher_checkpoint"], 1,
+                                       [heun_flag])  # fmt: skip
+        row = {"variant": v.name, "label": v.label, "student": student, "teacher": teacher,
+               "teacher_grid": grid_metrics(grid_dir, run_name(v.name, 1, teacher=True)),
+               "student_vs_teacher": versus(student, teacher)}  # fmt: skip
+        row["grid_distill_wall_s"] = info["stages"]["distill"]["wall_s"]
+        row["new_students"] = {}
+        for flags in args.distill_flags if v.name in args.students else []:
+            data = DatasetRef(f"local/cmp_{v.dataset}", grid_dir / "data" / v.dataset)
+            name = f"{v.name}_{slug(flags)}"
+            distilled = runner.train_once(
+                name, v, profile, data, "distill", info["teacher_checkpoint"], shlex.split(flags)
+            )
+            again = runner.evaluate_once(f"{name}_N1", distilled["checkpoint"], 1)
+            row["new_students"][flags] = {**again, "train_wall_s": distilled["wall_s"], "command": distilled["command"],
+                                          "checkpoint": distilled["checkpoint"],
+                                          "vs_student": versus(again, student), "vs_teacher": versus(again, teacher)}  # fmt: skip
+        rows.append(row)
+    write(rows, args, profile)
+
+
+def write(rows: list[dict], args: argparse.Namespace, profile) -> None:
+    k = args.heun_steps
+    command = shell_line([".venv/bin/python", "benchmarks/student_gap.py", *sys.argv[1:]])
+    episodes = rows[0]["student"]["n_episodes"]
+    lines = [
+        f"# One-step students against their teachers sampled with {k} Heun steps (Push-T, `{profile.name}` grid)", "",
+        f"Command: `{command}`, on the grid's trained checkpoints. {episodes} episodes, env seeds {EVAL_SEED}.."
+        f"{EVAL_SEED + episodes - 1} (the grid's); one training seed. The grid's teacher column is its "
+        f"`--eval_teacher` row ({profile.policy.get('teacher_inference_steps', 10)} Heun steps); differences are "
+        "paired over the same episodes.", "",
+        f"| variant | one-step student, N = 1 | teacher, grid's Heun steps | teacher, {k} Heun steps | "
+        f"student - teacher ({k} Heun) [95 % CI] | student / teacher ({k} Heun) |", "|---|---|---|---|---|---|",
+    ]  # fmt: skip
+    for r in rows:
+        s, t, g, d = r["student"], r["teacher"], r["teacher_grid"], r["student_vs_teacher"]
+        grid_teacher = interval(g["avg_max_reward"], g["avg_max_reward_ci95"]) if g else "-"
+        lines.append(f"| {r['label']} | {interval(s['avg_max_reward'], s['avg_max_reward_ci95'])}, pc "
+                     f"{s['pc_success']:.0f} % | {grid_teacher} | {interval(t['avg_max_reward'], t['avg_max_reward_ci95'])}"
+                     f", pc {t['pc_success']:.0f} % | {interval(d['diff'], d['ci95'], signed=True)} | "
+                     f"{100 * d['ratio']:.0f} % |")  # fmt: skip
+    distilled = [(r, flags, n) for r in rows for flags, n in r["new_students"].items()]
+    if distilled:
+        lines += ["", "## Students distilled again: the grid's distill command plus the flags", "",
+                  "| variant | added flags | student, N = 1 | vs the grid's student [95 % CI] | vs its teacher "
+                  f"({k} Heun) [95 % CI] | of teacher | distill wall (grid's) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for r, flags, n in distilled:
+            lines.append(f"| {r['label']} | `{flags}` | {interval(n['avg_max_reward'], n['avg_max_reward_ci95'])}, pc "
+                         f"{n['pc_success']:.0f} % | {interval(n['vs_student']['diff'], n['vs_student']['ci95'], signed=True)}"
+                         f" | {interval(n['vs_teacher']['diff'], n['vs_teacher']['ci95'], signed=True)} | "
+                         f"{100 * n['vs_teacher']['ratio']:.0f} % | {n['train_wall_s'] / 60:.1f} min "
+                         f"({r['grid_distill_wall_s'] / 60:.1f}) |")  # fmt: skip
+    args.results_dir.mkdir(parents=True, exist_ok=True)
+    write_json(args.results_dir / "student_gap.json", {"command": command, "heun_steps": k, "rows": rows})
+    (args.results_dir / "student_gap.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
