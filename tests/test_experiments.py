@@ -454,10 +454,10 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     # with one more flag; b_vanilla (trained for the peer's budget, never evaluated) is not a row and is refused.
     gap = [sys.executable, str(REPO_ROOT / "benchmarks" / "student_gap.py"), f"--grid_dir={tmp_path}",
            f"--output_dir={tmp_path / 'gap'}", "--profile=micro", "--heun_steps=3", f"--results_dir={res}"]  # fmt: skip
-    refused = subprocess.run([*gap, "--students", "b_vanilla", "--distill_flags=--policy.ctm_teacher_steps=1"],
+    refused = subprocess.run([*gap, "--distill", "b_vanilla=--policy.ctm_teacher_steps=1"],
                              capture_output=True, text=True, timeout=300)  # fmt: skip
-    assert refused.returncode == 2 and "--students b_vanilla: not an evaluated variant" in refused.stderr
-    done = subprocess.run([*gap, "--students", "b_binary", "--distill_flags=--policy.ctm_teacher_steps=1"],
+    assert refused.returncode == 2 and "b_vanilla is not an evaluated variant" in refused.stderr
+    done = subprocess.run([*gap, "--distill", "b_binary=--policy.ctm_teacher_steps=1"],
                           capture_output=True, text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     (row,) = json.loads((res / "student_gap.json").read_text())["rows"]

@@ -99,6 +99,10 @@ PROFILES = {
         policy={"down_dims": "[256,512,1024]", "diffusion_step_embed_dim": "128", "noise_samples_per_item": "1",
                 "optimizer_lr": "1e-4", "scheduler_warmup_steps": "500", "ema_decay": "0.9999",
                 "teacher_inference_steps": "10"},
+        # The CTM target solves the teacher's ODE with as many Heun steps as the teacher samples with: on CPU, the
+        # default 2 kept the clean-demo student at 84 % of its 10-Heun teacher, 10 steps at 96 %
+        # (benchmarks/results/student_gap.md); the extra passes have no gradients and the GPU run is loader-bound.
+        distill_policy={"ctm_teacher_steps": "10"},
         peer_policy={**_PEER, "down_dims": "[256,512,1024]", "optimizer_lr": "1e-4", "scheduler_warmup_steps": "500"},
         peer_calibration_steps=300,
     ),
