@@ -23,7 +23,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from lerobot_contrastive.experiments.datasets import DatasetRef
+from lerobot_contrastive.experiments.datasets import grid_dataset
 from lerobot_contrastive.experiments.results import chunk_latency_ms, interval, paired_difference, reward_error_bars
 from lerobot_contrastive.experiments.runner import GridRunner, shell_line
 from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, SETTING_B, distill_profile
@@ -44,7 +44,7 @@ def main() -> None:
     os.environ["HF_HUB_OFFLINE"] = "1"
     variant = next(v for v in SETTING_B if v.name == "b_binary")
     teacher = args.grid_dir.resolve() / "runs" / variant.name / "teacher" / "checkpoints" / "last" / "pretrained_model"
-    data = DatasetRef("local/cmp_mixed_annotated", args.grid_dir.resolve() / "data" / "mixed_annotated")
+    data = grid_dataset(args.grid_dir.resolve() / "data", "mixed_annotated")
     if not (teacher / "model.safetensors").exists() or not data.root.exists():
         parser.error(f"no grid run in {args.grid_dir}: run examples/run_pusht_comparison.py first")
 

@@ -21,12 +21,14 @@ import shlex
 import sys
 from pathlib import Path
 
-from lerobot_contrastive.experiments.datasets import DatasetRef
+from lerobot_contrastive.experiments.datasets import grid_dataset
 from lerobot_contrastive.experiments.results import episode_metrics, interval, paired_difference, write_json
 from lerobot_contrastive.experiments.runner import GridRunner, shell_line
 from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, all_variants, run_name
+from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 
 RESULTS = Path(__file__).resolve().parent / "results"
+POLICY_HEUN_STEPS = ContrastiveConsistencyConfig.teacher_inference_steps  # what a teacher samples with by default
 
 
 def evaluated_variants(grid_dir: Path) -> list:
@@ -67,7 +69,9 @@ def main() -> None:
     parser.add_argument("--grid_dir", type=Path, default=Path("outputs/cmp_cpu"))
     parser.add_argument("--output_dir", type=Path, default=Path("outputs/student_gap"))
     parser.add_argument("--profile", choices=sorted(PROFILES), default="cpu")
-    parser.add_argument("--heun_steps", type=int, default=10, help="Heun steps of the teachers' evaluation")
+    parser.add_argument(
+        "--heun_steps", type=int, default=POLICY_HEUN_STEPS, help="Heun steps of the teachers' evaluation"
+    )
     parser.add_argument("--variants", nargs="*", metavar="VARIANT", help="only these grid variants (default: all)")
     parser.add_argument("--distill", action="append", default=[], metavar="VARIANT=FLAGS",
                         help="distil VARIANT's teacher again with FLAGS added to the grid's distill command "
@@ -107,8 +111,8 @@ def main() -> None:
                "student_vs_teacher": versus(student, teacher), "vanilla": vanilla_of(v, variants)}  # fmt: skip
         row["grid_distill_wall_s"] = info["stages"]["distill"]["wall_s"]
         row["new_students"] = {}
+        data = grid_dataset(grid_dir / "data", v.dataset)
         for flags in students.get(v.name, []):
-            data = DatasetRef(f"local/cmp_{v.dataset}", grid_dir / "data" / v.dataset)
             name = f"{v.name}_{slug(flags)}"
             distilled = runner.train_once(
                 name, v, profile, data, "distill", info["teacher_checkpoint"], shlex.split(flags)
@@ -129,7 +133,7 @@ def write(rows: list[dict], args: argparse.Namespace, profile) -> None:
         f"# One-step students against their teachers sampled with {k} Heun steps (Push-T, `{profile.name}` grid)", "",
         f"Command: `{command}`, on the grid's trained checkpoints. {episodes} episodes, env seeds {EVAL_SEED}.."
         f"{EVAL_SEED + episodes - 1} (the grid's); one training seed. The grid's teacher column is its "
-        f"`--eval_teacher` row ({profile.policy.get('teacher_inference_steps', 10)} Heun steps); differences are "
+        f"`--eval_teacher` row ({profile.policy.get('teacher_inference_steps', POLICY_HEUN_STEPS)} Heun steps); differences are "
         "paired over the same episodes.", "",
         f"| variant | one-step student, N = 1 | teacher, grid's Heun steps | teacher, {k} Heun steps | "
         f"student - teacher ({k} Heun) [95 % CI] | student / teacher ({k} Heun) |", "|---|---|---|---|---|---|",

@@ -43,6 +43,11 @@ class DatasetRef:
         return json.loads((self.root / "meta" / "info.json").read_text())["total_episodes"]
 
 
+def grid_dataset(data_dir: Path, name: str) -> DatasetRef:
+    """The grid's dataset `name` under `data_dir`, finished or not: repo id `local/cmp_<name>`, root `data_dir/name`."""
+    return DatasetRef(f"local/cmp_{name}", data_dir / name)
+
+
 def corrupted_subset(n_episodes: int, seed: int) -> list[int]:
     """Sorted indices of the round(n / 3) episodes that get a corrupted copy (deterministic in `seed`)."""
     rng = np.random.default_rng(seed)
@@ -145,7 +150,7 @@ class Datasets:
     def __init__(self, data_dir: Path, run: Callable[[list[str], str], object], zarr_path: Path | None = None,
                  simulate: tuple[int, int] | None = None, seed: int = 0):  # fmt: skip
         self.data_dir, self.run, self.zarr_path, self.simulate, self.seed = data_dir, run, zarr_path, simulate, seed
-        self.refs = {name: DatasetRef(f"local/cmp_{name}", data_dir / name) for name in ("clean", *RECIPES)}
+        self.refs = {name: grid_dataset(data_dir, name) for name in ("clean", *RECIPES)}
         self._locks = {name: threading.Lock() for name in self.refs}
 
     def get(self, name: str) -> DatasetRef:
