@@ -23,18 +23,16 @@ from accelerate import Accelerator
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from torch.utils.flop_counter import FlopCounterMode
 
-from lerobot_contrastive.benchmarking import (
+from lerobot_contrastive.benchmarking.policies import (
     UNET_SIZES,
     VISION,
     contrastive_policy,
     diffusion_policy,
     dummy_batch,
-    interleaved_seconds,
-    markdown_table,
-    quantiles,
     training_step,
-    write_results,
 )
+from lerobot_contrastive.benchmarking.results import markdown_table, write_results
+from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import FPS, write_pusht_dataset
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig, DecodingConfig

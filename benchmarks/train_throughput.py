@@ -14,17 +14,15 @@ from pathlib import Path
 import torch
 from accelerate import Accelerator
 
-from lerobot_contrastive.benchmarking import (
+from lerobot_contrastive.benchmarking.policies import (
     UNET_SIZES,
     contrastive_policy,
     diffusion_policy,
     dummy_batch,
-    interleaved_seconds,
-    markdown_table,
-    quantiles,
     training_step,
-    write_results,
 )
+from lerobot_contrastive.benchmarking.results import markdown_table, write_results
+from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig
 
 OUT = Path(__file__).resolve().parent / "results"

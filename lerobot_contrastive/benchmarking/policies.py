@@ -1,20 +1,10 @@
-"""Benchmark helpers: random-weight policies on dummy Push-T batches, interleaved timing, result files.
+"""Random-weight policies on dummy Push-T batches, for the benchmarks.
 
 Observations are state + keypoints (`images=False`) or, as the hub's lerobot/pusht, a 96x96 camera + state
 (`images=True`) through the same LeRobot vision encoder in both policies (`VISION`).
-Used by `benchmarks/latency.py`, `benchmarks/train_throughput.py` and `benchmarks/image_policy.py`. Weights are random (timing does
-not depend on them); the distill stage is built as if loaded from a checkpoint, so it needs no teacher.
+Used by `benchmarks/latency.py`, `benchmarks/train_throughput.py` and `benchmarks/image_policy.py`. Weights are
+random (timing does not depend on them); the distill stage is built as if loaded from a checkpoint, so it needs no teacher.
 """
-
-import json
-import os
-import platform
-import shlex
-import statistics
-import sys
-import time
-from collections.abc import Callable
-from pathlib import Path
 
 import torch
 from accelerate import Accelerator
@@ -104,73 +94,3 @@ def training_step(policy, batch: dict, accelerator: Accelerator):
     meters = {name: AverageMeter(name) for name in ("loss", "grad_norm", "lr", "update_s")}
     tracker = MetricsTracker(len(batch["action"]), 1, 1, meters, accelerator=accelerator)
     return lambda: update_policy(tracker, policy, batch, optimizer, preset.grad_clip_norm, accelerator)
-
-
-def interleaved_seconds(fns: dict[str, Callable[[], object]], rounds: int, block: int, warmup: int) -> dict:
-    """Seconds per call of each function, measured round-robin: `rounds` x (`block` calls of each in turn).
-
-    Interleaving spreads background load evenly over the variants, so their ratios stay comparable.
-    """
-    for fn in fns.values():
-        for _ in range(warmup):
-            fn()
-    times: dict[str, list[float]] = {name: [] for name in fns}
-    for _ in range(rounds):
-        for name, fn in fns.items():
-            for _ in range(block):
-                start = time.perf_counter()
-                fn()
-                times[name].append(time.perf_counter() - start)
-    return times
-
-
-def quantiles(values: list[float]) -> dict[str, float]:
-    """Median, p10 and p90 of `values`."""
-    deciles = statistics.quantiles(values, n=10, method="inclusive") if len(values) > 1 else [values[0]] * 9
-    return {"median": statistics.median(values), "p10": deciles[0], "p90": deciles[-1]}
-
-
-def machine_info() -> dict:
-    """Command, machine, torch version, threads and load average, for the result files."""
-    return {
-        "command": shlex.join([".venv/bin/python", _relative(sys.argv[0]), *sys.argv[1:]]),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, {_cpu_model()}",
-        "torch": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "load_average_at_end": os.getloadavg(),
-    }
-
-
-def _relative(path: str) -> str:
-    try:
-        return str(Path(path).resolve().relative_to(Path.cwd()))
-    except ValueError:
-        return path
-
-
-def _cpu_model() -> str:
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return platform.platform()
-    return next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "unknown CPU")
-
-
-def write_results(out_dir: Path, name: str, payload: dict, title: str, body: str, note: str = "") -> None:
-    """Writes `<name>.json` (machine info + payload) and `<name>.md` (title, machine info, `note`, then `body`)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    info = machine_info()
-    (out_dir / f"{name}.json").write_text(json.dumps({**info, "note": note, **payload}, indent=2) + "\n")
-    load = ", ".join(f"{x:.2f}" for x in info["load_average_at_end"])
-    header = (
-        f"Command: `{info['command']}`  \nMachine: {info['machine']}; torch {info['torch']}, "
-        f"{info['torch_threads']} threads; load average (1/5/15 min) at the end: {load}.\n\n"
-    )
-    (out_dir / f"{name}.md").write_text(f"# {title}\n\n{header}" + (f"{note}\n\n" if note else "") + body)
-
-
-def markdown_table(headers: list[str], rows: list[list]) -> str:
-    """A GitHub markdown table."""
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
-    return "\n".join(lines) + "\n"

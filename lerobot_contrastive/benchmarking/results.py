@@ -1,0 +1,56 @@
+"""Result files of the benchmarks: machine info, `<name>.json` + `<name>.md`, Markdown tables."""
+
+import json
+import os
+import platform
+import shlex
+import sys
+from pathlib import Path
+
+import torch
+
+
+def machine_info() -> dict:
+    """Command, machine, torch version, threads and load average, for the result files."""
+    return {
+        "command": shlex.join([".venv/bin/python", _relative(sys.argv[0]), *sys.argv[1:]]),
+        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, {_cpu_model()}",
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
+        "load_average_at_end": os.getloadavg(),
+    }
+
+
+def _relative(path: str) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd()))
+    except ValueError:
+        return path
+
+
+def _cpu_model() -> str:
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.platform()
+    return next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), "unknown CPU")
+
+
+def write_results(out_dir: Path, name: str, payload: dict, title: str, body: str, note: str = "") -> None:
+    """Writes `<name>.json` (machine info + payload) and `<name>.md` (title, machine info, `note`, then `body`)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    info = machine_info()
+    (out_dir / f"{name}.json").write_text(json.dumps({**info, "note": note, **payload}, indent=2) + "\n")
+    load = ", ".join(f"{x:.2f}" for x in info["load_average_at_end"])
+    header = (
+        f"Command: `{info['command']}`  \nMachine: {info['machine']}; torch {info['torch']}, "
+        f"{info['torch_threads']} threads; load average (1/5/15 min) at the end: {load}.\n\n"
+    )
+    (out_dir / f"{name}.md").write_text(f"# {title}\n\n{header}" + (f"{note}\n\n" if note else "") + body)
+
+
+def markdown_table(headers: list[str], rows: list[list]) -> str:
+    """A GitHub markdown table."""
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
