@@ -13,10 +13,12 @@ import subprocess
 import sys
 import threading
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import stats
 
 from lerobot_contrastive.experiments import results
 from lerobot_contrastive.experiments.datasets import OLD_LABEL_FLAGS, RECIPES, Datasets, corrupted_subset
@@ -40,18 +42,48 @@ from lerobot_contrastive.experiments.variants import (
 from .conftest import REPO_ROOT
 
 
-def test_mean_ci95_matches_t_interval():
+def _wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """Wilson's score interval written out (not scipy's binomtest)."""
+    p = successes / n
+    centre, half = p + z * z / (2 * n), z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
+
+
+# Max rewards of two policies on the same 12 episodes: correlated (a hard seed is hard for both), differences vary.
+_A = [0.91, 0.35, 0.62, 0.78, 0.12, 0.55, 0.99, 0.41, 0.70, 0.26, 0.83, 0.48]
+_B = [0.80, 0.30, 0.66, 0.60, 0.05, 0.51, 0.90, 0.22, 0.69, 0.20, 0.71, 0.47]
+
+
+def test_mean_ci95_is_scipys_t_interval():
+    x = np.array(_A)
+    mean, ci = results.mean_ci95(x)
+    expected = stats.ttest_1samp(x, 0.0).confidence_interval(0.95)
+    assert mean == pytest.approx(x.mean()) and ci == pytest.approx([expected.low, expected.high], rel=1e-12)
+    # Written out: t(0.975, 3) = 3.1824, sample std (ddof 1) = 0.40825, sem = 0.20412.
     mean, (lo, hi) = results.mean_ci95([0.0, 1.0, 0.5, 0.5])
-    assert mean == 0.5
-    # t(0.975, 3) = 3.182, sem = std(ddof=1) / 2 = 0.2041
-    assert hi - mean == pytest.approx(3.1824 * 0.20412, rel=1e-3)
-    assert lo == pytest.approx(1 - hi)
+    assert mean == 0.5 and hi - mean == pytest.approx(3.1824 * 0.20412, rel=1e-4) and lo == pytest.approx(1 - hi)
+    # One episode, or all alike: no spread to estimate, a zero-width interval at the mean (scipy says nan).
+    assert results.mean_ci95([0.3]) == (0.3, [0.3, 0.3]) and results.mean_ci95([0.2] * 5)[1] == pytest.approx([0.2] * 2)
 
 
-def test_success_ci95_wilson():
-    pct, (lo, hi) = results.success_ci95([True] * 5 + [False] * 5)
-    assert pct == 50.0
-    assert lo == pytest.approx(23.66, abs=0.01) and hi == pytest.approx(76.34, abs=0.01)
+def test_paired_difference_is_scipys_paired_t():
+    diff, ci = results.paired_difference(_A, _B)
+    paired = stats.ttest_rel(_A, _B).confidence_interval(0.95)
+    assert diff == pytest.approx(np.mean(_A) - np.mean(_B)) and ci == pytest.approx([paired.low, paired.high])
+    assert ci[0] > 0  # a beats b on these episodes: the pairing removes the episodes' shared difficulty ...
+    unpaired = stats.ttest_ind(_A, _B).confidence_interval(0.95)
+    assert unpaired.low < 0 < unpaired.high  # ... which an unpaired interval does not
+    assert ci[1] - ci[0] < (unpaired.high - unpaired.low) / 3
+    swapped, (lo, hi) = results.paired_difference(_B, _A)
+    assert swapped == pytest.approx(-diff) and [lo, hi] == pytest.approx([-ci[1], -ci[0]])
+
+
+def test_success_ci95_is_wilsons_interval():
+    for successes, n in ((5, 10), (3, 10), (0, 8), (12, 12), (1, 50)):
+        pct, ci = results.success_ci95([True] * successes + [False] * (n - successes))
+        assert pct == pytest.approx(100 * successes / n)
+        assert ci == pytest.approx([100 * v for v in _wilson(successes, n)], abs=1e-9)
+    assert results.success_ci95([True] * 3 + [False] * 7)[1] == pytest.approx([10.78, 60.32], abs=0.01)
 
 
 def test_episode_metrics_reads_lerobot_eval_output(tmp_path):
@@ -191,6 +223,28 @@ def test_scheduler_runs_two_at_once_in_priority_order_and_skips_dependents_of_fa
         run_jobs([Job("x", lambda: None, ("y",))])
 
 
+def noisy_rewards(mean: float, key: str, spread: float, n: int = 10) -> list[float]:
+    """`n` per-episode max rewards with exactly this `mean`, spread differently for each `key` (a run's name), so
+    the differences between two runs vary from episode to episode (mean +- spread stays inside [0, 1])."""
+    noise = np.random.default_rng(zlib.crc32(key.encode())).uniform(-spread, spread, n)
+    return (mean + noise - noise.mean()).tolist()
+
+
+def assert_paired_t(claim: dict, a: dict, b: dict) -> None:
+    """A claim's differences and their intervals are scipy's paired t over the two rows' episodes."""
+    for diff, ci, key, scale in (
+        ("diff", "ci95", "max_rewards", 1),
+        ("success_diff", "success_ci95", "successes", 100),
+    ):
+        x, y = scale * np.asarray(a[key], float), scale * np.asarray(b[key], float)  # success: percentage points
+        assert claim[diff] == pytest.approx(np.mean(x - y))
+        if np.std(x - y) > 0:
+            expected = stats.ttest_rel(x, y).confidence_interval(0.95)
+            assert claim[ci] == pytest.approx([expected.low, expected.high]) and claim[ci][0] < claim[ci][1]
+        else:
+            assert claim[ci] == pytest.approx([np.mean(x - y)] * 2)
+
+
 class FakeScripts:
     """Stands in for GridRunner.run: writes what each console script would write; records the calls."""
 
@@ -215,8 +269,9 @@ class FakeScripts:
                 trace += [(10.0, 1), (11.0, 3)]  # 2 steps/s
         elif cmd[0] == "lerobot-eval":
             variant = args["policy.path"].split("/runs/")[1].split("/")[0]
-            reward = self.REWARDS.get(variant, 0.4) + (0.05 if args.get("policy.decoding.num_candidates") == "4" else 0)
-            rewards = np.clip(reward + np.linspace(-0.1, 0.1, 10), 0, 1).tolist()
+            n = args.get("policy.decoding.num_candidates")
+            reward = self.REWARDS.get(variant, 0.4) + (0.05 if n == "4" else 0)
+            rewards = noisy_rewards(reward, f"{variant}_N{n}", 0.1)
             Path(args["output_dir"]).mkdir(parents=True)
             (Path(args["output_dir"]) / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": {
                 "max_rewards": rewards, "successes": [r > 0.95 for r in rewards], "video_paths": []}}]}))  # fmt: skip
@@ -291,7 +346,15 @@ def test_grid_runs_pairs_writes_partial_reports_and_resumes(tmp_path, monkeypatc
     assert old[5:] == list(OLD_LABEL_FLAGS)
     assert set(summary["labels_vs_ground_truth"]) == {"mixed_annotated", "mixed_annotated_old", "bias_annotated"}
     md = (tmp_path / "comparison.md").read_text()
-    assert "| (b) binary, default decoding vs vanilla | b_binary_N4 | b_vanilla_N1 | +0.150 [+0.150, +0.150]" in md
+    by = {r["run"]: r for r in summary["rows"]}
+    ci = stats.ttest_rel(by["b_binary_N4"]["max_rewards"], by["b_vanilla_N1"]["max_rewards"]).confidence_interval()
+    assert (
+        f"| (b) binary, default decoding vs vanilla | b_binary_N4 | b_vanilla_N1 | +0.150 [{ci.low:+.3f}, {ci.high:+.3f}]"
+        in md
+    )
+    assert ci.high - ci.low > 0.02
+    for claim in results.claims(summary["rows"]):
+        assert_paired_t(claim, by[claim["a"]], by[claim["b"]])
     assert "| vanilla | 88.32 | 50.00 (b_vanilla_N1) |" in md
 
     # Resume: nothing is run again, the report is the same.
@@ -346,8 +409,8 @@ def _summary(rows, partial=False):
 
 
 def _row(variant, n, reward, setting="b", mode="off", group="main", stage="student", successes=0, losses=None):
-    rewards = np.clip(reward + np.linspace(-0.2, 0.2, 10), 0, 1).tolist()
     run = variant if n is None else (f"{variant}_teacher" if stage == "teacher" else f"{variant}_N{n}")
+    rewards = noisy_rewards(reward, run, 0.2)
     return {"run": run, "variant": variant, "group": group, "setting": setting, "label": variant, "mode": mode,
             "policy_stage": stage, "decoding_n": n, "max_rewards": rewards, "avg_max_reward": float(np.mean(rewards)),
             "avg_max_reward_ci95": [reward - 0.05, reward + 0.05], "successes": [i < successes for i in range(10)],
@@ -360,7 +423,7 @@ def _row(variant, n, reward, setting="b", mode="off", group="main", stage="stude
 def test_report_paired_differences_and_partial_title(tmp_path):
     rows = [_row("b_vanilla", 1, 0.5), _row("b_binary", 1, 0.6, mode="binary", successes=3),
             _row("b_binary", 4, 0.65, mode="binary", successes=4), _row("b_continuous", 4, 0.7, mode="continuous"),
-            _row("b_good_only", 1, 0.45),
+            _row("b_good_only", 1, 0.3),
             _row("b_diffusion", None, 0.3, group="peer", stage="peer", losses={"loss": 0.07}),
             _row("b_binary_critic", 4, 0.6, mode="binary", group="ablation"),
             _row("b_binary_old_labels", 1, 0.55, mode="binary", group="ablation"),
@@ -369,17 +432,30 @@ def test_report_paired_differences_and_partial_title(tmp_path):
     found = {c["claim"]: c for c in results.claims(rows)}
     assert found["(b) binary, training alone (N=1) vs vanilla"]["diff"] == pytest.approx(0.1)
     assert found["(b) binary, training alone (N=1) vs vanilla"]["success_diff"] == pytest.approx(30.0)
-    assert found["(b) binary (default N) vs good-only"]["diff"] == pytest.approx(0.2)
+    assert found["(b) binary (default N) vs good-only"]["diff"] == pytest.approx(0.35)
     assert found["(b) binary (default N) vs LeRobot diffusion, same wall clock"]["diff"] == pytest.approx(0.35)
     assert found["b_binary: one-step student (N=1) vs its teacher"]["ratio"] == pytest.approx(0.6 / 0.7)
     assert "held-bias copies: binary N=1 vs vanilla" not in found  # not run: no claim
     assert found["ablation: current labels vs old label defaults (binary, N=1)"]["diff"] == pytest.approx(0.05)
     assert "ablation: current labels vs old label defaults (binary, default N)" not in found  # its N=4 not run
+    by = {r["run"]: r for r in rows}
+    for claim in found.values():
+        assert_paired_t(claim, by[claim["a"]], by[claim["b"]])
     results.write_report(_summary(rows, partial=True), tmp_path)
     md = (tmp_path / "comparison.md").read_text()
     assert md.startswith("# Push-T comparison, `cpu` profile (PARTIAL: 10 of 17 evaluations)")
-    assert "| (b) good-only vs vanilla | b_good_only_N1 | b_vanilla_N1 | -0.050 [-0.050, -0.050] | 0.90 |" in md
-    assert "no: a is worse" in md and "## Ablations" in md and "## Teachers" in md and "## Peer" in md
+    good = stats.ttest_rel(by["b_good_only_N1"]["max_rewards"], by["b_vanilla_N1"]["max_rewards"]).confidence_interval()
+    line = f"| (b) good-only vs vanilla | b_good_only_N1 | b_vanilla_N1 | -0.200 [{good.low:+.3f}, {good.high:+.3f}] | 0.60 |"
+    assert line in md and good.low < -0.2 < good.high < 0
+    # The verdict column reads the interval: above 0, below 0, or across it (each occurs here).
+    verdicts = []
+    for claim in found.values():
+        row = next(line for line in md.splitlines() if line.startswith(f"| {claim['claim']} |"))
+        lo, hi = claim["ci95"]
+        verdicts.append("yes" if lo > 0 else ("no: a is worse" if hi < 0 else "no: within the interval"))
+        assert row.endswith(f"| {verdicts[-1]} |")
+    assert set(verdicts) == {"yes", "no: a is worse", "no: within the interval"}
+    assert "## Ablations" in md and "## Teachers" in md and "## Peer" in md
     assert "| contrastive | 92.46 | 70.00 (b_continuous_N4) |" in md
     assert "pc_success" in md and "| b_diffusion: b_diffusion | peer | - |" in md
     assert "| train: loss 0.07 |" in md and "| teacher: dsm_loss 1 |" in md  # the total only where it is alone
