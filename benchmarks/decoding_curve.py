@@ -3,7 +3,8 @@
 Distils the comparison grid's setting-(b) binary teacher (mixed-quality demos, binary consensus labels) into a
 one-step student with the default CTM target, through stock `lerobot-train`; evaluates it with stock
 `lerobot-eval` on the grid's 100 env seeds for each N (N = 1 is plain sampling; N > 1 draws N chunks in one
-batched pass, filters them by consensus and picks the critic's best); and times one chunk at batch 1 on CPU
+batched pass, filters them by consensus and picks the best by the policy's default `decoding.score`: the
+generator's f, which for the default student is the frozen teacher's); and times one chunk at batch 1 on CPU
 (1 thread) for each N. Differences are paired against N = 1 over the same episodes.
 Run the grid first (`examples/run_pusht_comparison.py --profile=cpu --output_dir=outputs/cmp_cpu`), then:
 

@@ -1,20 +1,25 @@
 """Per-chunk inference latency at batch 1 on CPU: this policy vs LeRobot's Diffusion Policy, same U-Net.
 
 Times `predict_action_chunk` on one normalised observation (pre/post-processors excluded for every policy)
-for: the contrastive_consistency student at 1 and 3 steps, its EDM teacher (Heun), contrastive decoding
-with N = 2, 4, 8, 16 candidates (score critic; the generator's own f and both at N = 16) against N = 1, and
-`lerobot.policies.diffusion` with 100 DDPM and 10 DDIM steps. All variants run in one process, interleaved
-round-robin in blocks, so background load hits them alike. Weights are random (latency does not depend on them).
+for: the contrastive_consistency student (binary mode, the policy's defaults) at 1 and 3 steps, its EDM teacher
+(Heun), contrastive decoding with N = 2, 4 (the default N), 8 and 16 candidates scored as by default (`generator`:
+the frozen teacher's implicit reward f, one extra batched pass of expert + amateur), N = 4 and 16 scored by the
+separate MLP critic (`contrast=critic`), and `lerobot.policies.diffusion` with 100 DDPM and 10 DDIM steps. All
+variants run in one process, interleaved round-robin in blocks, so background load hits them alike. Weights are
+random (latency does not depend on them). The load average at the start and the end is recorded.
 
-It also writes a roofline for decoding: the U-Net's FLOPs per candidate (torch's FlopCounterMode) and this
-machine's measured fp32 GEMM rate give the least time N - 1 extra candidates can add to the N = 1 latency,
-hence the lowest N = 16 / N = 1 ratio any implementation of batched decoding could reach here.
+It also writes a roofline for decoding: the FLOPs of N = 1 and of N = 16 (torch's FlopCounterMode) and this
+machine's measured fp32 GEMM rate give the least time the extra FLOPs can add to the N = 1 latency, hence the
+lowest N = 16 / N = 1 ratio any implementation of that decoding could reach here.
 
-Run: ``.venv/bin/python benchmarks/latency.py`` (``--quick`` for a smoke run, ``--sizes cpu gpu`` to add the
-GPU-profile U-Net). Writes ``latency.json``, ``latency.md`` and ``latency.png`` in ``--out``.
+Run: ``OMP_NUM_THREADS=2 .venv/bin/python benchmarks/latency.py --threads 2`` and
+``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/latency.py --threads 1 --out benchmarks/results/latency_1thread``
+(``--quick`` for a smoke run, ``--sizes cpu gpu`` to add the GPU-profile U-Net). Writes ``latency.json``,
+``latency.md`` and ``latency.png`` in ``--out``.
 """
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -39,14 +44,14 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import (  
 )
 
 OUT = Path(__file__).resolve().parent / "results"
-# Critic and quality conditioning present in every contrastive variant, so N = 1 vs N = 16 differ only by decoding.
-# Both contrasts trained, so that every decoding score can be timed on one policy.
-BINARY = ContrastiveConfig(mode="binary", contrast="both")
+BINARY = ContrastiveConfig(mode="binary")  # the defaults: generator contrast, decoding scored by the teacher's f
+CRITIC = ContrastiveConfig(mode="binary", contrast="critic")
 ONE_STEP, DDPM, DDIM = "cc 1 step", "diffusion DDPM 100", "diffusion DDIM 10"
 CANDIDATES = (2, 4, 8, 16)
+CRITIC_CANDIDATES = (4, 16)
 
 
-def decoded_name(n: int, score: str = "critic") -> str:
+def decoded_name(n: int, score: str = "generator") -> str:
     return f"cc 1 step N={n} {score}"
 
 
@@ -56,18 +61,17 @@ N16 = decoded_name(16)
 def variants(size: str) -> dict:
     """Name -> (policy, U-Net passes per chunk) for one U-Net size."""
 
-    def policy(n: int = 1, score: str = "critic", **overrides):
-        # N is always explicit: a contrastive mode's default N (8) must not leak into the N = 1 rows.
-        return contrastive_policy(size, contrastive=BINARY, decoding=DecodingConfig(num_candidates=n, score=score),
+    def policy(n: int = 1, contrastive: ContrastiveConfig = BINARY, **overrides):
+        # N is always explicit: a contrastive mode's default N (4) must not leak into the N = 1 rows.
+        return contrastive_policy(size, contrastive=contrastive, decoding=DecodingConfig(num_candidates=n),
                                   **{"stage": "distill", **overrides})  # fmt: skip
 
     return {
         ONE_STEP: (policy(), "1"),
         "cc 3 steps": (policy(inference_steps=3), "3"),
         "cc teacher Heun 10": (policy(stage="teacher"), "20"),
-        **{decoded_name(n): (policy(n), f"1 (batch {n}) + critic") for n in CANDIDATES},
-        decoded_name(16, "generator"): (policy(16, "generator"), "1 (batch 16) + 2 (batch 16)"),
-        decoded_name(16, "both"): (policy(16, "both"), "1 (batch 16) + 2 (batch 16) + critic"),
+        **{decoded_name(n): (policy(n), f"1 (batch {n}) + teacher's f (batch {2 * n})") for n in CANDIDATES},
+        **{decoded_name(n, "critic"): (policy(n, CRITIC), f"1 (batch {n}) + critic") for n in CRITIC_CANDIDATES},
         DDPM: (diffusion_policy(size, "DDPM", 100), "100"),
         DDIM: (diffusion_policy(size, "DDIM", 10), "10"),
     }
@@ -84,15 +88,20 @@ def gemm_gflops(size: int = 1024, calls: int = 30) -> float:
     return 2 * size**3 * calls / (time.perf_counter() - start) / 1e9
 
 
-def roofline(policy, batch, one_step_ms: float) -> dict:
-    """Least N = 16 / N = 1 ratio here: N = 1 latency + 15 candidates' FLOPs at the measured GEMM rate."""
+def mflop(policy, batch) -> float:
+    """MFLOP of one `predict_action_chunk` call (torch's FlopCounterMode)."""
     counter = FlopCounterMode(display=False)
     with counter:
         policy.predict_action_chunk(batch)
-    mflop = counter.get_total_flops() / 1e6
+    return counter.get_total_flops() / 1e6
+
+
+def roofline(policies: dict, batch, one_step_ms: float) -> dict:
+    """Least N = 16 / N = 1 ratio here: N = 1 latency + N = 16's extra FLOPs at the measured GEMM rate."""
+    one, sixteen = mflop(policies[ONE_STEP][0], batch), mflop(policies[N16][0], batch)
     gflops = gemm_gflops()
-    extra_ms = 15 * mflop / gflops
-    return {"mflop_per_candidate": mflop, "gemm_gflops": gflops, "least_extra_ms_n16": extra_ms,
+    extra_ms = (sixteen - one) / gflops
+    return {"mflop_n1": one, "mflop_n16": sixteen, "gemm_gflops": gflops, "least_extra_ms_n16": extra_ms,
             "least_ratio_n16": (one_step_ms + extra_ms) / one_step_ms}  # fmt: skip
 
 
@@ -111,7 +120,7 @@ def measure(size: str, rounds: int, block: int, warmup: int) -> dict:
             for name, (_, passes) in policies.items()
         }  # fmt: skip
         one_step = rows[ONE_STEP]["median"]
-        bound = roofline(policies[ONE_STEP][0], batch, one_step)
+        bound = roofline(policies, batch, one_step)
     ratios = {
         "one_step_speedup_vs_ddpm100": rows[DDPM]["median"] / one_step,
         "one_step_speedup_vs_ddim10": rows[DDIM]["median"] / one_step,
@@ -120,7 +129,7 @@ def measure(size: str, rounds: int, block: int, warmup: int) -> dict:
     targets = {
         "one step >= 50x faster than DDPM 100": ratios["one_step_speedup_vs_ddpm100"] >= 50,
         "one step >= 5x faster than DDIM 10": ratios["one_step_speedup_vs_ddim10"] >= 5,
-        "N=16 (critic) <= 2x N=1": ratios[f"{N16} / N=1"] <= 2,
+        "N=16 (default score) <= 2x N=1": ratios[f"{N16} / N=1"] <= 2,
     }
     return {"unet": UNET_SIZES[size], "rows": rows, "ratios": ratios, "targets": targets, "roofline": bound}
 
@@ -129,7 +138,8 @@ def markdown(results: dict, args) -> str:
     parts = [
         f"Batch 1, `predict_action_chunk` (16-step chunk, 8 executed), random weights, {args.threads} torch threads. "
         f"{args.rounds} rounds x {args.block} calls per variant, round-robin, after {args.warmup} warm-up calls each; "
-        "ms per chunk. `cc` = contrastive_consistency (distill stage unless noted, contrastive.mode=binary); "
+        "ms per chunk. `cc` = contrastive_consistency (distill stage unless noted, contrastive.mode=binary, "
+        "default decoding score `generator`: the frozen teacher's f; `critic`: contrast=critic); "
         "diffusion = `lerobot.policies.diffusion` (state-based) at the same U-Net sizes. Ratios within one table "
         "are side by side (same process, interleaved).\n"
     ]
@@ -150,10 +160,11 @@ def markdown(results: dict, args) -> str:
                                            [[k, "PASS" if v else "FAIL"] for k, v in result["targets"].items()]))  # fmt: skip
         bound = result["roofline"]
         parts.append(
-            f"\nRoofline of decoding: one candidate is {bound['mflop_per_candidate']:.1f} MFLOP; this machine "
-            f"multiplies fp32 matrices at {bound['gemm_gflops']:.0f} GFLOP/s with {args.threads} threads, so 15 more "
-            f"candidates add at least {bound['least_extra_ms_n16']:.1f} ms to N=1's {result['rows'][ONE_STEP]['median']:.1f} ms: "
-            f"N=16 / N=1 >= {bound['least_ratio_n16']:.2f} for any implementation at full GEMM speed.\n"
+            f"\nRoofline of decoding: N=1 is {bound['mflop_n1']:.1f} MFLOP and N=16 (default score) "
+            f"{bound['mflop_n16']:.1f} MFLOP; this machine multiplies fp32 matrices at {bound['gemm_gflops']:.0f} "
+            f"GFLOP/s with {args.threads} threads, so N=16 adds at least {bound['least_extra_ms_n16']:.1f} ms to "
+            f"N=1's {result['rows'][ONE_STEP]['median']:.1f} ms: N=16 / N=1 >= {bound['least_ratio_n16']:.2f} for "
+            "any implementation at full GEMM speed.\n"
         )
     return "".join(parts)
 
@@ -179,8 +190,10 @@ def plot(results: dict, path: Path) -> None:
         counts = [1, *CANDIDATES]
         one = rows[ONE_STEP]["median"]
         measured = [one, *(rows[decoded_name(n)]["median"] for n in CANDIDATES)]
-        per_candidate = result["roofline"]["least_extra_ms_n16"] / 15
-        curve.plot(counts, measured, "o-", label="measured (critic decoding)")
+        per_candidate = result["roofline"]["least_extra_ms_n16"] / 15  # FLOPs grow linearly in N
+        curve.plot(counts, measured, "o-", label="measured (default score: the teacher's f)")
+        critic = [rows[decoded_name(n, "critic")]["median"] for n in CRITIC_CANDIDATES]
+        curve.plot(CRITIC_CANDIDATES, critic, "s:", label="measured (critic score)")
         curve.plot(
             counts, [one + (n - 1) * per_candidate for n in counts], "--", label="roofline: N=1 + FLOPs at GEMM speed"
         )
@@ -210,10 +223,11 @@ def main() -> None:
     if args.quick:
         args.rounds, args.block, args.warmup = 1, 2, 0
     torch.set_num_threads(args.threads)
+    load_at_start = os.getloadavg()
     results = {size: measure(size, args.rounds, args.block, args.warmup) for size in args.sizes}
     for size, result in results.items():
         print(size, {k: f"{v:.2f}" for k, v in result["ratios"].items()}, result["targets"])
-    write_results(args.out, "latency", {"threads": args.threads, "rounds": args.rounds, "block": args.block,
+    write_results(args.out, "latency", {"load_average_at_start": load_at_start, "threads": args.threads, "rounds": args.rounds, "block": args.block,
                                         "warmup": args.warmup, "results": results},
                   "Per-chunk inference latency, batch 1, CPU", markdown(results, args), args.note)  # fmt: skip
     plot(results, args.out / "latency.png")

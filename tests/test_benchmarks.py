@@ -10,9 +10,9 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 LATENCY_ROWS = {
-    "cc 1 step", "cc 3 steps", "cc teacher Heun 10", "cc 1 step N=2 critic", "cc 1 step N=4 critic",
-    "cc 1 step N=8 critic", "cc 1 step N=16 critic", "cc 1 step N=16 generator",
-    "cc 1 step N=16 both", "diffusion DDPM 100", "diffusion DDIM 10",
+    "cc 1 step", "cc 3 steps", "cc teacher Heun 10", "cc 1 step N=2 generator", "cc 1 step N=4 generator",
+    "cc 1 step N=8 generator", "cc 1 step N=16 generator", "cc 1 step N=4 critic", "cc 1 step N=16 critic",
+    "diffusion DDPM 100", "diffusion DDIM 10",
 }  # fmt: skip
 THROUGHPUT_ROWS = {"cc teacher, k=4", "cc teacher, k=1", "cc distill, k=4", "cc teacher, k=4, binary critic",
                    "cc teacher, k=4, binary generator contrast", "diffusion (DDPM)"}  # fmt: skip
@@ -29,6 +29,7 @@ def _run(script: str, out: Path) -> dict:
 def _check(out: Path, result: dict, rows: set[str], markdown: str) -> None:
     assert set(result["results"]["cpu"]["rows"]) == rows
     assert result["torch_threads"] == 1 and result["command"].endswith(f"--out {out}")
+    assert result["commit"] and result["date"] and result["machine"]
     text = (out / markdown).read_text()
     assert text.startswith("# ") and "Command: `" in text
     assert all(f"| {row} |" in text for row in rows)
@@ -39,11 +40,14 @@ def test_latency_quick(tmp_path):
     _check(tmp_path, result, LATENCY_ROWS, "latency.md")
     assert (tmp_path / "latency.png").read_bytes().startswith(b"\x89PNG")
     assert set(result["results"]["cpu"]["targets"]) == {
-        "one step >= 50x faster than DDPM 100", "one step >= 5x faster than DDIM 10", "N=16 (critic) <= 2x N=1",
+        "one step >= 50x faster than DDPM 100", "one step >= 5x faster than DDIM 10",
+        "N=16 (default score) <= 2x N=1",
     }  # fmt: skip
-    # The N = 1 row is one U-Net [64,128,256] pass at batch 1 (~38 MFLOP), not a contrastive mode's default N = 8.
+    # The N = 1 row is one U-Net [64,128,256] pass at batch 1 (~38 MFLOP), not a contrastive mode's default N = 4;
+    # N = 16 with the default score adds the teacher's f, expert + amateur over the 16 candidates: 48 such passes.
     bound = result["results"]["cpu"]["roofline"]
-    assert 20 < bound["mflop_per_candidate"] < 60
+    assert 20 < bound["mflop_n1"] < 60
+    assert bound["mflop_n16"] == pytest.approx(48 * bound["mflop_n1"], rel=0.1)
     assert bound["gemm_gflops"] > 0 and bound["least_ratio_n16"] > 1
     assert "Roofline of decoding" in (tmp_path / "latency.md").read_text()
 

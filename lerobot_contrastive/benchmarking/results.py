@@ -4,21 +4,36 @@ import json
 import os
 import platform
 import shlex
+import subprocess
 import sys
+from datetime import UTC, datetime
 from pathlib import Path
 
 import torch
 
 
 def machine_info() -> dict:
-    """Command, machine, torch version, threads and load average, for the result files."""
+    """Command, commit, date (UTC), machine, torch version, threads and load average, for the result files."""
     return {
         "command": shlex.join([".venv/bin/python", _relative(sys.argv[0]), *sys.argv[1:]]),
+        "commit": git_commit(),
+        "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, {_cpu_model()}",
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "load_average_at_end": os.getloadavg(),
     }
+
+
+def git_commit() -> str:
+    """The checkout's HEAD commit, with "+dirty" when tracked files differ from it; "unknown" outside git."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, check=True).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
 
 
 def _relative(path: str) -> str:

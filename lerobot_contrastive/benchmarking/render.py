@@ -1,0 +1,274 @@
+"""Results tables of the docs, rendered from `benchmarks/results/*.json`.
+
+Every block of README.md, docs/*.md and benchmarks/README.md written as
+
+    <!-- results:<renderer> <json path relative to the repository root> -->
+    ...
+    <!-- /results -->
+
+is rewritten with the Markdown that `RENDERERS[<renderer>]` makes from that JSON, followed by a line naming the
+file, its commit, machine, date and command. `python -m lerobot_contrastive.benchmarking.render` rewrites the
+blocks; `--check` rewrites nothing and exits 1 naming each stale block. A renderer gets the parsed JSON, or None
+where the file does not exist (the renderers of results not measured yet say so; the others raise).
+"""
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+from lerobot_contrastive.benchmarking.results import markdown_table
+from lerobot_contrastive.experiments.results import claims, interval
+
+ROOT = Path(__file__).resolve().parents[2]
+DOCUMENTS = ("README.md", "docs/*.md", "benchmarks/README.md")
+BLOCK = re.compile(r"(<!-- results:(?P<renderer>\S+) (?P<path>\S+) -->\n)(?P<body>.*?)(<!-- /results -->)", re.S)
+NOT_MEASURED = "Not measured yet: `{path}` does not exist (the command above writes it)."
+
+
+def _interval(stats: dict, key: str = "avg_max_reward") -> str:
+    return interval(stats[key], stats[f"{key}_ci95"])
+
+
+def comparison_headline(payload: dict) -> str:
+    """One row per trained variant of the grid: its one-step student at N = 1 and N = 4, its teacher, the peer."""
+    variants: dict[str, dict] = {}
+    for row in payload["rows"]:
+        entry = variants.setdefault(row["variant"], {"label": row["label"], "group": row["group"]})
+        key = row["policy_stage"] if row["policy_stage"] != "student" else f"N{row['decoding_n']}"
+        entry[key] = row
+    table = []
+    for variant, entry in variants.items():
+        first = entry.get("N1") or entry.get("peer")
+        cell = f"{_interval(first)}, pc {first['pc_success']:.0f} %" if first else "-"
+        decoded = entry.get("N4")
+        table.append([
+            f"{entry['label']} (`{variant}`)",
+            cell,
+            f"{_interval(decoded)}, pc {decoded['pc_success']:.0f} %" if decoded else "-",
+            _interval(entry["teacher"]) if "teacher" in entry else "-",
+        ])  # fmt: skip
+    headers = ["variant", "one-step student, N = 1 (peer: DDIM 10)", "N = 4 (contrastive decoding)",
+               "its teacher (4 Heun steps)"]  # fmt: skip
+    partial = " **PARTIAL: the grid has not finished.**" if payload.get("partial") else ""
+    seeds = payload["eval_seeds"]
+    return (
+        f"avg_max_reward [95 % CI] over {payload['eval_episodes']} episodes (env seeds {seeds[0]}..{seeds[1]}), "
+        f"training seed {payload['train_seed']}, `{payload['profile']}` profile.{partial}\n\n"
+        + markdown_table(headers, table)
+    )
+
+
+def comparison_claims(payload: dict) -> str:
+    """The grid's paired differences (same episodes) with 95 % intervals."""
+    rows = [[c["claim"], interval(c["diff"], c["ci95"], signed=True),
+             "yes" if c["ci95"][0] > 0 else ("no: worse" if c["ci95"][1] < 0 else "no: within the interval")]
+            for c in claims(payload["rows"])]  # fmt: skip
+    return markdown_table(["claim (a vs b)", "avg_max_reward a - b [95 % CI]", "a beats b beyond the interval"], rows)
+
+
+def latency(payload: dict) -> str:
+    """Median ms per chunk at batch 1 of each variant, and its ratio to the one-step N = 1 row."""
+    parts = []
+    for size, result in payload["results"].items():
+        rows, one = result["rows"], result["rows"]["cc 1 step"]["median"]
+        parts.append(
+            f"U-Net {list(result['unet']['down_dims'])} (`{size}` profile), {payload['torch_threads']} torch "
+            f"threads, median of {next(iter(rows.values()))['calls']} calls per variant, interleaved:\n\n"
+            + markdown_table(
+                ["variant", "U-Net passes", "ms per chunk", "x one step"],
+                [
+                    [name, r["network_passes"], f"{r['median']:.1f}", f"{r['median'] / one:.2f}"]
+                    for name, r in rows.items()
+                ],
+            )  # fmt: skip
+        )
+        bound = result["roofline"]
+        parts.append(
+            f"\nRoofline: N = 16 with the default score is {bound['mflop_n16']:.0f} MFLOP against "
+            f"{bound['mflop_n1']:.0f} for N = 1; at this machine's {bound['gemm_gflops']:.0f} GFLOP/s fp32 GEMM rate "
+            f"no implementation gets N = 16 / N = 1 below {bound['least_ratio_n16']:.2f}.\n"
+        )
+    load = payload.get("load_average_at_start")
+    if load:
+        parts.append(f"\nLoad average (1 min) at the start {load[0]:.1f}, at the end "
+                     f"{payload['load_average_at_end'][0]:.1f}.\n")  # fmt: skip
+    return "".join(parts)
+
+
+def _cell(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.3g}"
+    if isinstance(value, dict) and "median" in value:
+        return f"{value['median']:.3g}"
+    return str(value)
+
+
+def _generic_rows(rows: dict | list) -> str:
+    """Any rows (a name -> row dict or a list of rows): one column per key that holds a scalar or a median."""
+    named = rows.items() if isinstance(rows, dict) else ((r.get("name", i), r) for i, r in enumerate(rows))
+    named = list(named)
+    keys = []
+    for _, row in named:
+        keys += [k for k, v in row.items() if k not in keys and k != "name" and (
+            isinstance(v, int | float | str) or (isinstance(v, dict) and "median" in v))]  # fmt: skip
+    return markdown_table(["row", *keys], [[name, *(_cell(row.get(k, "-")) for k in keys)] for name, row in named])
+
+
+def train_throughput(payload: dict) -> str:
+    """Samples per second of each training step variant (whatever rows the file has)."""
+    parts = []
+    for size, result in payload.get("results", {}).items():
+        rows = result["rows"]
+        if all("samples_per_s" in r for r in rows.values()):
+            table = markdown_table(
+                ["variant", "samples/s", "step s (median)", "U-Net passes per noise level", "x diffusion"],
+                [[name, f"{r['samples_per_s']:.1f}", f"{r['step_s']['median']:.3f}",
+                  r.get("unet_passes_per_noise_level", "-"), f"{r.get('samples_per_s_vs_diffusion', 1.0):.2f}"]
+                 for name, r in rows.items()],
+            )  # fmt: skip
+        else:
+            table = _generic_rows(rows)
+        parts.append(f"U-Net {list(result['unet']['down_dims'])} (`{size}` profile), batch "
+                     f"{payload.get('batch_size', '?')}, {payload['torch_threads']} torch threads:\n\n{table}")  # fmt: skip
+    if "rows" in payload:  # e.g. a before/after pair of measurements
+        parts.append(_generic_rows(payload["rows"]))
+    return "\n".join(parts)
+
+
+def main_job(payload: dict | None) -> str:
+    """`bash scripts/main.sh`: its wall time, printed result and stage times."""
+    if payload is None:
+        return NOT_MEASURED.format(path="benchmarks/results/main_job.json") + "\n"
+    result = payload["result"]
+    stages = markdown_table(["stage", "minutes"], [[name.removesuffix("_s"), f"{s / 60:.1f}"]
+                                                   for name, s in payload["stages"].items()])  # fmt: skip
+    return (
+        f"**{payload['wall_s'] / 60:.1f} min** in all; it printed avg_max_reward **{result['avg_max_reward']:.3f}**, "
+        f"pc_success {result['pc_success']:.1f} % ({result['n_episodes']} episodes, N = "
+        f"{result['num_candidates']}).\n\n{stages}"
+    )
+
+
+def test_suite(payload: dict | None) -> str:
+    """`bash scripts/test.sh`: wall time, counts and the slowest tests."""
+    if payload is None:
+        return NOT_MEASURED.format(path="benchmarks/results/test_suite.json") + "\n"
+    slowest = markdown_table(["slowest tests", "s"], [[f"`{t['test']}`", f"{t['s']:.0f}"] for t in payload["slowest"]])
+    return (
+        f"**{payload['wall_s'] / 60:.1f} min**: {payload['passed']} passed, {payload['failed']} failed, "
+        f"{payload['skipped']} skipped.\n\n{slowest}"
+    )
+
+
+def distillation(payload: dict) -> str:
+    """Each CTM target's student and the teacher, paired against the baseline target."""
+    rows = [[r["name"], r["network_passes"], _interval(r),
+             "0" if r["difference_vs_baseline"] == 0 else interval(r["difference_vs_baseline"], r["difference_ci95"],
+                                                                   signed=True)]
+            for r in payload["rows"]]  # fmt: skip
+    return (
+        f"Teacher {payload['teacher_steps']} steps, students {payload['distill_steps']} CTM steps, "
+        f"`{payload['profile']}` profile; differences paired against `{payload['baseline']}`.\n\n"
+        + markdown_table(
+            ["policy", "U-Net passes per chunk", "avg_max_reward [95 % CI]", "vs baseline, paired"], rows
+        )  # fmt: skip
+    )
+
+
+def decoding_curve(payload: dict) -> str:
+    """avg_max_reward and latency of a one-step student against N, with the score it was measured with."""
+    rows = [[r["N"], _interval(r),
+             "" if r["N"] == 1 else interval(r["difference_vs_plain"], r["difference_ci95"], signed=True),
+             f"{r['chunk_ms']:.1f}", f"{r['latency_ratio']:.2f}"] for r in payload["rows"]]  # fmt: skip
+    score = payload.get("decoding_score", "the policy's default")
+    return f"Candidates scored by: **{score}**.\n\n" + markdown_table(
+        ["N", "avg_max_reward [95 % CI]", "N - (N = 1), paired", "ms per chunk", "x N = 1"], rows
+    )
+
+
+def checkpoint_size(payload: dict) -> str:
+    """Megabytes of a local checkpoint, a pushed export and the optimizer state per stage (gpu-profile U-Net)."""
+    rows = [[stage, f"{s['checkpoint_model_MB']:.0f}", f"{s['pushed_model_MB']:.0f}", f"{s['optimizer_state_MB']:.0f}"]
+            for stage, s in payload.items() if isinstance(s, dict) and "pushed_model_MB" in s]  # fmt: skip
+    return markdown_table(["stage", "checkpoint model.safetensors MB", "pushed model.safetensors MB",
+                           "optimizer state MB"], rows)  # fmt: skip
+
+
+RENDERERS: dict[str, Callable[[dict | None], str]] = {
+    "comparison_headline": comparison_headline,
+    "comparison_claims": comparison_claims,
+    "latency": latency,
+    "train_throughput": train_throughput,
+    "main_job": main_job,
+    "test_suite": test_suite,
+    "distillation": distillation,
+    "decoding_curve": decoding_curve,
+    "checkpoint_size": checkpoint_size,
+}
+# Renderers that render a "not measured yet" line where their file does not exist.
+OPTIONAL = {"main_job", "test_suite"}
+
+
+def provenance(payload: dict, path: str) -> str:
+    """The line under every table: file, commit, machine, date, command (and a provenance note if any)."""
+    commit = str(payload.get("commit", "not recorded"))[:7] + (
+        "+dirty" if "dirty" in str(payload.get("commit")) else ""
+    )
+    line = (f"<sub>From `{path}`: commit {commit}, {payload.get('machine', 'machine not recorded')}, "
+            f"{str(payload.get('date', 'date not recorded'))[:10]}; `{payload.get('command', 'command not recorded')}`"
+            )  # fmt: skip
+    note = payload.get("provenance_note")
+    return line + (f" ({note})" if note else "") + ".</sub>\n"
+
+
+def render_block(renderer: str, path: str, root: Path = ROOT) -> str:
+    """The Markdown of one block: `renderer` applied to the JSON at `path`, then its provenance line."""
+    if renderer not in RENDERERS:
+        raise KeyError(f"unknown renderer {renderer!r} for {path}; known: {', '.join(RENDERERS)}")
+    file = root / path
+    payload = json.loads(file.read_text()) if file.exists() else None
+    if payload is None and renderer not in OPTIONAL:
+        raise FileNotFoundError(f"{path}: no such results file (renderer {renderer!r} needs it)")
+    body = RENDERERS[renderer](payload)
+    return body + ("\n" + provenance(payload, path) if payload is not None else "")
+
+
+def render_text(text: str, root: Path = ROOT) -> tuple[str, list[str]]:
+    """`text` with every results block rendered, and the `renderer path` of each block that changed."""
+    stale = []
+
+    def replace(match: re.Match) -> str:
+        body = "\n" + render_block(match["renderer"], match["path"], root) + "\n"
+        if body != match["body"]:
+            stale.append(f"{match['renderer']} {match['path']}")
+        return match.group(1) + body + match.group(5)
+
+    return BLOCK.sub(replace, text), stale
+
+
+def documents(root: Path = ROOT) -> list[Path]:
+    return sorted({p for pattern in DOCUMENTS for p in root.glob(pattern)})
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block is stale")
+    args = parser.parse_args(argv)
+    all_stale = []
+    for doc in documents():
+        text = doc.read_text()
+        rendered, stale = render_text(text)
+        all_stale += [f"{doc.relative_to(ROOT)}: {block}" for block in stale]
+        if stale and not args.check:
+            doc.write_text(rendered)
+    if all_stale:
+        verb = "stale (run python -m lerobot_contrastive.benchmarking.render)" if args.check else "rewritten"
+        print("\n".join(f"{verb}: {block}" for block in all_stale))
+    return 1 if args.check and all_stale else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
