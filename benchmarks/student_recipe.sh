@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Student recipe pilot (issue 9 item 2: what holds the one-step student below its teacher): one-step students
+# Student recipe pilot (what holds the one-step student below its teacher): one-step students
 # distilled from ONE teacher, the main job's (binary labels, the 206 clean demos, 1000 steps), each with one flag
 # set, 1000 CTM steps, evaluated with N = 1 (and N = 4 where asked) on 50 episodes, env seeds 1000..1049.
 #   bash examples/pusht_end_to_end.sh                       # once: the teacher (and the main job's own student)

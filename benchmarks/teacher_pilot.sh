@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Teacher pilot of the generator-side contrast (how the defaults contrastive.generator_weight / max_sigma were
-# chosen): one EDM teacher per flag set, 600 steps of the issue-5 `cpu` teacher recipe on setting (b), evaluated
+# chosen): one EDM teacher per flag set, 600 steps of the earlier `cpu` teacher recipe on setting (b), evaluated
 # with 4 Heun steps (teacher_inference_steps=4), N = 1, 100 episodes, env seeds 100000..100099.
 #   bash benchmarks/teacher_pilot.sh NAME DATASET_ROOT [extra lerobot-train flags]
 # DATASET_ROOT: an annotated setting-(b) dataset, e.g. outputs/cmp_cpu/data/mixed_annotated (made by
-# examples/run_pusht_comparison.py) or its mixed_annotated_old (the labels before issue 11). Prints
+# examples/run_pusht_comparison.py) or its mixed_annotated_old (the old label defaults, `datasets.OLD_LABEL_FLAGS`). Prints
 # "NAME avg_max_reward pc_success". Runs under outputs/teacher_pilot/NAME.
 set -euo pipefail
 name=$1; root=$2; shift 2

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Does the 0.835 teacher of issue 5 owe its score to its LR schedule? That run's cosine ran over 2000 steps and was
+# Does the 0.835 teacher of the earlier 600-step teacher profile (configs/README.md) owe its score to its LR schedule? That run's cosine ran over 2000 steps and was
 # checkpointed at 1000 (LR still at half height); the grid's a_vanilla teacher anneals over its 1000 steps. This
 # trains the grid's a_vanilla teacher command with --steps=2000 --save_freq=1000, stops it once checkpoint 001000
 # is saved, evaluates that checkpoint with 4 and 10 Heun steps, and distils it with the grid's distill command

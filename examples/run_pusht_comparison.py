@@ -1,4 +1,4 @@
-"""The Push-T comparison of issue 9 in one command: datasets, training, evaluation, tables and chart.
+"""The Push-T comparison in one command: datasets, training, evaluation, tables and chart.
 
     python examples/run_pusht_comparison.py --profile=cpu --output_dir=outputs/cmp_cpu --results_dir=benchmarks/results
 

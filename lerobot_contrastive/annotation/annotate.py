@@ -58,7 +58,7 @@ MODES = ("score", "consensus", "combined")
 AGENT = "observation.state"
 QUALITY_DIR = "meta/quality"
 QUALITY_FEATURE = {"dtype": "float32", "shape": (1,), "names": None}
-# The labelling before issue 11 (paper's mu / sigma, k = 1.6, whole trajectories, twins counted as neighbours).
+# The old label defaults (paper's mu / sigma, k = 1.6, whole trajectories, twins counted as neighbours).
 OLD_DEFAULTS = {"statistic": "mean_std", "k": 1.6, "tail": 1.0, "exclude_same_start": False}
 
 

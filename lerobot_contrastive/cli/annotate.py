@@ -5,7 +5,7 @@ Example (the defaults: robust clipped center / scale, k = 3, lower outliers bad)
     lerobot-contrastive-annotate --repo_id=local/pusht --root=data/pusht \
         --new_repo_id=local/pusht_annotated --new_root=data/pusht_annotated
 
-The labels before issue 11 (the paper's mu / sigma with k = 1.6, whole-trajectory consensus with twins):
+The old label defaults (the paper's mu / sigma with k = 1.6, whole-trajectory consensus with twins):
 ``--statistic=mean_std --k=1.6 --tail=1.0 --exclude_same_start=false``.
 """
 

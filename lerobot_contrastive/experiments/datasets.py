@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 CORRUPT_FRACTION = 1 / 3
-# The labels before the robust thresholds of issue 11 (`lerobot_contrastive.annotation.annotate.OLD_DEFAULTS`):
+# The labels before the robust thresholds (`lerobot_contrastive.annotation.annotate.OLD_DEFAULTS`):
 # the paper's mu / sigma, k = 1.6, the whole trajectory for the consensus.
 OLD_LABEL_FLAGS = ("--mode=score", "--rule=lower_outliers", "--statistic=mean_std", "--k=1.6", "--tail=1.0",
                    "--exclude_same_start=false")  # fmt: skip

@@ -97,7 +97,7 @@ class GridRunner:
         self.best_mode_source = "best of setting (b) at the largest N"
         self._report_lock = threading.Lock()
         self._procs: set[subprocess.Popen] = set()
-        # One OpenMP thread per process: two processes side by side use the 2 cores (issue 9: 1.75 steps/s each
+        # One OpenMP thread per process: two processes side by side use the 2 cores (measured: 1.75 steps/s each
         # against 2.2 for one process with two threads); spinning threads of an oversubscribed process made a
         # training step ~30x slower on the loaded machine.
         self.env = {"OMP_NUM_THREADS": "1", **os.environ, "HF_HUB_OFFLINE": "1"}
@@ -263,7 +263,7 @@ class GridRunner:
         ref = self.data.get(variant.dataset)
         run_dir = self.out / "runs" / variant.name
         # Calibrated right before the training it sizes (also on a resume), so both run under the same load: a
-        # calibration kept from a busier session under-trained the peer (25 of its 35 min in session 4).
+        # calibration kept from a busier time under-trained the peer (25 of its 35 min).
         c_steps, trace = self.profile.peer_calibration_steps, []
         cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "calibration"), c_steps)
         ran = self._train_stage(cmd, run_dir / "calibration", f"{variant.name}_calibration",
@@ -399,7 +399,7 @@ class GridRunner:
     # ------------------------------------------------------------------------------------------ grid
     def jobs(self, best_mode: str | None = None, only: set[str] | None = None) -> list[Job]:
         """The grid's jobs in priority order: b_vanilla first (the peer needs its wall time), the peer soon
-        after it, the rest of setting (b), its ablations (old labels first: issue 11's downstream check), then
+        after it, the rest of setting (b), its ablations (old labels first: the labels' downstream check), then
         setting (a) last (its contrastive mode once (b)'s evaluations exist), so both worker slots stay busy.
 
         `only`: names of the variants to run; naming a_binary / a_continuous picks setting (a)'s mode; the peer

@@ -1,4 +1,4 @@
-"""The Push-T comparison grid (issue 9): training profiles, variants, and the lerobot-train / lerobot-eval flags.
+"""The Push-T comparison grid: training profiles, variants, and the lerobot-train / lerobot-eval flags.
 
 Setting (b): the 206 human demos plus corrupted copies of a third of them; setting (a): the 206 clean demos.
 Every variant trains an EDM teacher, then distils it into the one-step consistency student (the shipped policy),
@@ -81,8 +81,8 @@ PROFILES = {
         peer_max_steps=4,
     ),
     # 2-core CPU, variants in pairs with one thread each (configs/README.md): a light U-Net, 4 noise levels per
-    # loaded sample for the teacher (issue 9: a 1000-step teacher reached 0.835 on the clean demos), then 1000
-    # CTM steps (the 1000-step distillation of issue 9 reached 0.678 at N = 1, 200 steps 0.462).
+    # loaded sample for the teacher (a 1000-step teacher reached 0.835 on the clean demos), then 1000
+    # CTM steps (a 1000-step distillation reached 0.678 at N = 1, 200 steps 0.462).
     "cpu": Profile(
         "cpu", teacher_steps=1000, distill_steps=1000, batch_size=64, num_workers=0, eval_episodes=100,
         eval_batch_size=50,
@@ -164,7 +164,7 @@ PEER = Variant(
 )
 PEER_BUDGET_OF = "b_vanilla"
 # Run after setting (b), before setting (a) (or alone with --only): the same budget as b_binary, one thing
-# changed each; old labels first (issue 11's downstream check).
+# changed each; old labels first (the labels' downstream check).
 ABLATIONS = (
     _contrastive("b_binary_old_labels", "b", "binary, old label defaults", "binary", data="mixed_annotated_old"),
     Variant("b_bias_vanilla", "b", "vanilla BC, held-bias copies", data="bias_annotated"),
