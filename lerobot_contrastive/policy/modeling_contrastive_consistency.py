@@ -41,17 +41,10 @@ from torch import Tensor
 
 from lerobot_contrastive.annotation import provenance
 from lerobot_contrastive.policy import checkpointing, decoding
+from lerobot_contrastive.policy.contrast import Contrast, fixed_condition, reward_logs, training_condition
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
-from lerobot_contrastive.policy.distributed import gather_negatives
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
-from lerobot_contrastive.policy.losses import (
-    ctm_loss,
-    dsm_loss,
-    implicit_reward,
-    infonce_loss,
-    quality_contrastive_loss,
-    weighted_sq_error,
-)
+from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
 from lerobot_contrastive.policy.observation_encoder import ObservationEncoder
 from lerobot_contrastive.policy.processor_contrastive_consistency import make_annotation_step
@@ -97,6 +90,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             if config.uses_critic
             else None
         )
+        self.contrast = Contrast(config, self.schedule)
         self.ema = self._frozen_copy(self.generator)
         # The generator's contrast in the teacher stage is measured against its initial weights (distill: the teacher).
         self.reference = self._frozen_copy(self.generator) if config.uses_frozen_reference else None
@@ -272,22 +266,6 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             )
         return batch[key].reshape(-1).float()
 
-    def _condition(self, quality: Tensor | None, batch_size: int, device) -> Tensor:
-        """Training condition: (q, present) pairs, (B, 2); in training mode the quality is dropped (present = 0, the
-        unconditional branch) with probability `label_dropout`."""
-        if quality is None or not self.config.uses_quality_condition:
-            return torch.zeros(batch_size, 2, device=device)
-        present = torch.ones(batch_size, device=device)
-        if self.training:
-            present = (torch.rand(batch_size, device=device) >= self.config.contrastive.label_dropout).float()
-        return torch.stack([quality * present, present], dim=-1)
-
-    def _fixed_condition(self, quality: float, batch_size: int, device) -> Tensor:
-        """(quality, 1) for every sample, (B, 2): 1 = the "expert", 0 = the "amateur"; zeros when unconditioned."""
-        if not self.config.uses_quality_condition:
-            return torch.zeros(batch_size, 2, device=device)
-        return torch.tensor([quality, 1.0], device=device).expand(batch_size, 2)
-
     # -------------------------------------------------------------------------------------- training
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         """Total loss (scalar, or (B,) with reduction="none") and each term for lerobot-train's log."""
@@ -295,7 +273,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         x0 = batch[ACTION]
         b, k = x0.shape[0], self.config.noise_samples_per_item
         quality = self._quality(batch) if self.config.uses_labels else None
-        cond = self._condition(quality, b, x0.device)
+        cond = training_condition(self.config, quality, b, x0.device, self.training)
 
         # Several noise levels per loaded sample: repeat the batch k times.
         obs_k, x0_k, cond_k = (v.repeat_interleave(k, dim=0) for v in (obs, x0, cond))
@@ -329,7 +307,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
                 self._generator_contrast_loss(obs, x0, quality)
             )
             per_sample = per_sample + weight * terms["generator_contrast_loss"]
-            logs = _reward_logs(reward, quality)
+            logs = reward_logs(reward, quality)
         if self.critic is not None:
             terms["critic_loss"], terms["critic_accuracy"] = self._critic_loss(obs, x0, quality)
             per_sample = per_sample + self.config.contrastive.critic_weight * terms["critic_loss"]
@@ -340,80 +318,25 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         return per_sample.mean(), logs
 
     def _critic_loss(self, obs: Tensor, x0: Tensor, quality: Tensor | None) -> tuple[Tensor, Tensor]:
-        """Contrastive critic loss per sample (B,) over candidates = the batch's chunks (+ generator samples).
-
-        Also returns, per sample, whether f ranks the sample's own chunk first (1) or not (0).
-        """
-        b = x0.shape[0]
-        pool, _ = gather_negatives(x0, local_first=True)  # (world * B, H, A): every process's chunks, own first
-        candidates = pool.unsqueeze(0).expand(b, *pool.shape)  # (B, world * B, H, A): s_i with every a_j
-        if self.config.contrastive.critic_sampled_negatives > 0:
+        """The critic's contrastive loss (B,) and accuracy (B,), with `critic_sampled_negatives` generator chunks."""
+        sampled = None
+        if (n := self.config.contrastive.critic_sampled_negatives) > 0:
             with torch.no_grad():
-                negatives = self._sample_chunks(obs, self.config.contrastive.critic_sampled_negatives)
-            candidates = torch.cat([candidates, negatives], dim=1)
-        logits = self.critic(obs, candidates)
-        accuracy = (logits.argmax(dim=1) == torch.arange(b, device=x0.device)).float()
-        if self.config.contrastive.mode == "infonce":
-            return infonce_loss(logits), accuracy
-        return quality_contrastive_loss(logits, quality), accuracy
+                sampled = self._sample_chunks(obs, n)
+        return self.contrast.critic_loss(self.critic, obs, x0, quality, sampled)
 
     def _generator_contrast_loss(
         self, obs: Tensor, x0: Tensor, quality: Tensor | None
     ) -> tuple[Tensor, Tensor, Tensor]:
-        """The contrastive loss on the generator's own implicit reward f(s_i, a), per sample (B,).
+        """The generator's contrastive loss (B,), accuracy (B,) and implicit reward (B, M) (see `Contrast`)."""
+        return self.contrast.generator_loss(self.generator, self._reference_network(self.generator), obs, x0, quality)
 
-        Candidates of observation s_i: its own chunk a_i (column 0) and the chunks of the next
-        `generator_negatives` samples of the (shuffled) batch. Returns the loss (B,), whether f ranks a_i first
-        (B,) and f (B, M).
-        """
-        b = x0.shape[0]
-        m = min(1 + self.config.contrastive.generator_negatives, b)
-        index = (torch.arange(b, device=x0.device)[:, None] + torch.arange(m, device=x0.device)) % b
-        sigma = self.schedule.sample_training_sigmas(b, self.config.p_mean, self.config.p_std, x0.device)
-        sigma = sigma.clamp(max=self.config.contrastive.max_sigma)
-        reward = self._implicit_reward(self.generator, obs, x0[index], sigma, one_step=self.config.stage == "distill")
-        accuracy = (reward.argmax(dim=1) == 0).float()
-        positive = torch.zeros(b, dtype=torch.long, device=x0.device)
-        if self.config.contrastive.mode == "infonce":
-            return infonce_loss(reward, positive), accuracy, reward
-        return quality_contrastive_loss(reward, quality, positive), accuracy, reward
-
-    def _implicit_reward(
-        self, network: torch.nn.Module, obs: Tensor, chunks: Tensor, sigma: Tensor, one_step: bool
-    ) -> Tensor:
-        """Bounded implicit reward f(s_i, a) of `network` against the reference, (B, M), for chunks (B, M, H, A).
-
-        Every candidate is noised at the observation's sigma (B,) with one shared noise draw, and reconstructed
-        under the "expert" condition, with the head that samples: the EDM denoiser g(x, sigma, sigma) of a teacher,
-        or the one-step head g(x, sigma, sigma_min) of a student (`one_step`).
-        """
-        b, m = chunks.shape[:2]
-        clean = chunks.flatten(0, 1)
-        sig = sigma.repeat_interleave(m)
-        noise = torch.randn(b, 1, *chunks.shape[2:], device=chunks.device).expand_as(chunks).flatten(0, 1)
-        x_t = clean + sig.reshape(-1, 1, 1) * noise
-        head = torch.full_like(sig, self.config.sigma_min) if one_step else sig
-        obs_m = obs.repeat_interleave(m, dim=0)
-        expert = self._fixed_condition(1.0, b * m, obs.device)
-        if self.config.contrastive.reference == "amateur":
-            reference, condition = network, self._fixed_condition(0.0, b * m, obs.device)
-        else:
-            reference, condition = self._reference_network(), expert
-        if reference is network and not torch.is_grad_enabled():  # decoding: expert and amateur in one pass
-            both = network(x_t.repeat(2, 1, 1), sig.repeat(2), head.repeat(2), obs_m.repeat(2, 1),
-                           torch.cat([expert, condition]))  # fmt: skip
-            errors = weighted_sq_error(both, clean.repeat(2, 1, 1), sig.repeat(2), self.schedule)
-            error, reference_error = errors.chunk(2)
-        else:
-            error = weighted_sq_error(network(x_t, sig, head, obs_m, expert), clean, sig, self.schedule)
-            with torch.no_grad():
-                reference_out = reference(x_t, sig, head, obs_m, condition)
-            reference_error = weighted_sq_error(reference_out, clean, sig, self.schedule)
-        contrastive = self.config.contrastive
-        return implicit_reward(error, reference_error, contrastive.beta, contrastive.reward_bound).reshape(b, m)
-
-    def _reference_network(self) -> torch.nn.Module:
-        if self.config.contrastive.reference == "ema":
+    def _reference_network(self, network: torch.nn.Module) -> torch.nn.Module:
+        """The network whose error `network`'s implicit reward is measured against."""
+        reference = self.config.contrastive.reference
+        if reference == "amateur":
+            return network
+        if reference == "ema":
             return self.ema
         return self.reference if self.config.stage == "teacher" else self.teacher
 
@@ -446,7 +369,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         """
         b = obs.shape[0]
         obs_n = obs.repeat_interleave(n, dim=0)
-        cond = self._fixed_condition(quality, b * n, obs.device)
+        cond = fixed_condition(self.config, quality, b * n, obs.device)
 
         def level(sigma: Tensor) -> Tensor:
             return sigma.expand(b * n)
@@ -471,18 +394,13 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
     def _contrast_scores(self, obs: Tensor, candidates: Tensor) -> Tensor:
         """Decoding score of each candidate, (B, N), higher is better."""
-        kind = self.config.decoding.score
-        if kind == "critic":
-            return self.critic(obs, candidates)
-        sigma = torch.full((obs.shape[0],), self.config.decoding.generator_sigma, device=obs.device)
         # A student that did not train the contrast is scored by its teacher's f (the teacher's denoiser head).
         network, one_step = (
             (self.teacher, False) if self.config.scores_with_teacher else (self.ema, self.config.stage == "distill")
         )
-        generator = self._implicit_reward(network, obs, candidates, sigma, one_step)
-        if kind == "generator":
-            return generator
-        return decoding.standardise(self.critic(obs, candidates)) + decoding.standardise(generator)
+        return self.contrast.decoding_scores(
+            self.critic, network, self._reference_network(network), obs, candidates, one_step
+        )
 
     @torch.no_grad()
     def generate_chunk(self, batch: dict[str, Tensor]) -> Tensor:
@@ -544,17 +462,3 @@ def _condition_mismatches(teacher: ContrastiveConsistencyConfig, student: Contra
             f"{student.quality_feature}"
         ]
     return []
-
-
-def _reward_logs(reward: Tensor, quality: Tensor | None) -> dict[str, float]:
-    """Mean implicit reward of the samples' own chunks, overall and (with labels) for good and bad ones."""
-    own = reward[:, 0].detach()
-    logs = {"reward_own": own.mean().item()}
-    if reward.shape[1] > 1:
-        logs["reward_gap"] = (own - reward[:, 1:].detach().mean(1)).mean().item()
-    if quality is not None:
-        good = quality >= 0.5
-        for name, mask in (("reward_good", good), ("reward_bad", ~good)):
-            if mask.any():
-                logs[name] = own[mask].mean().item()
-    return logs
