@@ -49,9 +49,10 @@ def comparison_headline(payload: dict) -> str:
             cell,
             f"{_interval(decoded)}, pc {decoded['pc_success']:.0f} %" if decoded else "-",
             _interval(entry["teacher"]) if "teacher" in entry else "-",
+            " / ".join(f"{r['latency_ms_per_chunk']:.1f}" for r in (first, decoded) if r and r.get("latency_ms_per_chunk")),
         ])  # fmt: skip
     headers = ["variant", "one-step student, N = 1 (peer: DDIM 10)", "N = 4 (contrastive decoding)",
-               "its teacher (4 Heun steps)"]  # fmt: skip
+               "its teacher (4 Heun steps)", "ms per chunk, N = 1 / 4"]  # fmt: skip
     partial = " **PARTIAL: the grid has not finished.**" if payload.get("partial") else ""
     seeds = payload["eval_seeds"]
     return (
@@ -197,6 +198,104 @@ def checkpoint_size(payload: dict) -> str:
                            "optimizer state MB"], rows)  # fmt: skip
 
 
+def student_gap(payload: dict) -> str:
+    """Each grid student against its teacher sampled with the grid's and with more Heun steps, and the students
+    distilled again with added flags (paired against the grid's student)."""
+    steps = payload["heun_steps"]
+    first = markdown_table(
+        ["variant", "grid's student, N = 1", "teacher (grid's Heun steps)", f"teacher ({steps} Heun)",
+         f"student / teacher ({steps} Heun)"],
+        [[f"{r['label']} (`{r['variant']}`)", _interval(r["student"]), _interval(r["teacher_grid"]),
+          _interval(r["teacher"]), f"{100 * r['student_vs_teacher']['ratio']:.0f} %"] for r in payload["rows"]],
+    )  # fmt: skip
+    again = []
+    for r in payload["rows"]:
+        for flags, student in (r.get("new_students") or {}).items():
+            grid, teacher = student["vs_student"], student["vs_teacher"]
+            again.append([f"`{r['variant']}`", f"`{flags}`", _interval(student),
+                          interval(grid["diff"], grid["ci95"], signed=True), f"{100 * teacher['ratio']:.0f} %"])  # fmt: skip
+    if not again:
+        return first
+    return (
+        first
+        + "\n"
+        + markdown_table(
+            [
+                "variant",
+                "distilled again with",
+                "student, N = 1",
+                "vs the grid's student, paired",
+                f"of teacher ({steps} Heun)",
+            ],
+            again,
+        )
+    )
+
+
+def contrast_reference(payload: dict) -> str:
+    """DSM loss and the own (bad) chunk's f after pushing bad chunks away, per reference and bound."""
+    rows = [[r["reference"], r["label_conditioning"], "DSM + push" if r["push"] else "DSM only",
+             ("unbounded" if r["bound"] > 100 else f"{r['bound']:g}") if r["push"] else "-", f"{r['dsm_loss']:.2f}",
+             f"{r['reward_own']:+.2f}"] for r in payload["rows"]]  # fmt: skip
+    return markdown_table(["reference", "label conditioning", "loss", "reward bound", "DSM loss", "f of the bad chunk"],
+                          rows)  # fmt: skip
+
+
+def label_quality(payload: dict) -> str:
+    """Precision, recall and ROC-AUC of "bad" against the ground truth, old and new label defaults (mode score)."""
+    by = {(r["setting"], r["noise"], r["p"], r["config"]): r for r in payload["summary"] if r["mode"] == "score"}
+    rows = [[setting, noise, f"{100 * p:.0f} %", f"{old['precision']:.2f} -> {new['precision']:.2f}",
+             f"{old['recall']:.2f} -> {new['recall']:.2f}", f"{new['roc_auc']:.3f}"]
+            for (setting, noise, p, config), new in by.items() if config == "new"
+            for old in [by[(setting, noise, p, "old")]]]  # fmt: skip
+    return markdown_table(["set", "noise", "corrupted", "precision old -> new", "recall old -> new",
+                           "ROC-AUC of the score"], rows)  # fmt: skip
+
+
+def label_quality_selection(payload: dict) -> str:
+    """How the statistic and k were chosen: sets meeting both targets, worst recall and precision."""
+    rows = [[r["statistic"], r["k"], f"{r['sets_meeting_targets']}/{r['sets']}", f"{r['min_recall']:.3f}",
+             f"{r['min_precision']:.3f}", f"{r['heldout_mean_recall']:.3f}"] for r in payload["selection"]]  # fmt: skip
+    targets = payload["targets"]
+    return f"Targets: recall >= {targets['recall']}, precision >= {targets['precision']}.\n\n" + markdown_table(
+        ["statistic", "k", "sets meeting both targets", "min recall", "min precision", "held-out mean recall"], rows
+    )
+
+
+K_SWEEP_KS = (1.0, 1.5, 1.6, 2.0, 2.5, 3.0)
+
+
+def label_quality_k_sweep(payload: dict) -> str:
+    """Demos kept (labelled good) against k, for the paper's upper-tail rule and the lower-outlier rule."""
+    by = {(r["rule"], r["statistic"], r["k"]): r for r in payload["k_sweep"]}
+    rows = []
+    for rule, statistic in (("paper_upper", "mean_std"), ("paper_upper", "clipped"), ("lower_outliers", "mean_std"),
+                            ("lower_outliers", "clipped")):  # fmt: skip
+        cells = [by[(rule, statistic, k)] for k in K_SWEEP_KS]
+        rows.append([f"`{rule}`, `{statistic}`: clean demos kept of 206", *(r["clean_kept"] for r in cells)])
+        if rule == "paper_upper":  # what the rule keeps of the corrupted sets, and the corrupted share of it
+            rows.append([f"`{rule}`, `{statistic}`: kept in the corrupted sets / corrupted share",
+                         *(f"{r['corrupted_kept']:.1f} / {100 * r['kept_corrupted_share']:.1f} %" for r in cells)])  # fmt: skip
+        else:
+            rows.append([f"`{rule}`, `{statistic}`: recall of bad (corrupted sets)",
+                         *(f"{r['recall']:.2f}" for r in cells)])  # fmt: skip
+    return markdown_table(["rule, statistic", *(f"k = {k:g}" for k in K_SWEEP_KS)], rows)
+
+
+def image_annotation(payload: dict) -> str:
+    """Labels that agree with the exact pose's, and rank correlation of the labelled value, per annotate mode."""
+    rows = [[f"`{mode}`", f"{r['labels_agree_reward']} / {r['episodes']}, {r['value_rank_correlation_reward']:.3f}",
+             f"{r['labels_agree_fit']} / {r['episodes']}, {r['value_rank_correlation_fit']:.3f}"]
+            for mode, r in payload["results"].items() if mode != "pose_fit"]  # fmt: skip
+    fit = payload["results"]["pose_fit"]
+    return (
+        f"Fitted last-frame pose error: {fit['last_frame_position_error_px']['median']:.2f} px / "
+        f"{fit['last_frame_angle_error_deg']['median']:.2f} deg (median; max "
+        f"{fit['last_frame_position_error_px']['max']:.1f} px / {fit['last_frame_angle_error_deg']['max']:.1f} deg).\n\n"
+        + markdown_table(["mode", "`next.reward` only", "`--pose_from_images=true`"], rows)
+    )
+
+
 RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "comparison_headline": comparison_headline,
     "comparison_claims": comparison_claims,
@@ -207,6 +306,12 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "distillation": distillation,
     "decoding_curve": decoding_curve,
     "checkpoint_size": checkpoint_size,
+    "student_gap": student_gap,
+    "contrast_reference": contrast_reference,
+    "label_quality": label_quality,
+    "label_quality_selection": label_quality_selection,
+    "label_quality_k_sweep": label_quality_k_sweep,
+    "image_annotation": image_annotation,
 }
 # Renderers that render a "not measured yet" line where their file does not exist.
 OPTIONAL = {"main_job", "test_suite"}
