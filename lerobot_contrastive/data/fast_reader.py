@@ -1,0 +1,127 @@
+"""A cheap read path for LeRobot 0.6.1's dataset reader: numeric columns cached once as tensors.
+
+`DatasetReader` (lerobot/datasets/dataset_reader.py) answers every frame with one row read plus, for each
+delta-timestamp key, `torch.stack(hf_dataset[key][indices])`. With `datasets` 4.x each `hf_dataset[key]` builds a
+`Column` that deep-copies the dataset's `Features`, and each row read formats every column through
+`hf_transform_to_torch`: ~4.4 ms per Push-T frame, ~0.3 s per batch of 64, so a DataLoader worker costs about as
+much CPU as the training step it feeds (upstream: huggingface/lerobot#2549 and #2895, column-first
+`_query_hf_dataset` slower than row-first; the fix there is still open in 0.6.1).
+
+`install()` replaces two `DatasetReader` methods; where the stock reader would index a numeric column it indexes
+a tensor made ONCE per reader from that whole column through the stock conversion (`hf_dataset[key]`, the same
+`hf_transform_to_torch` per element), so values, dtypes and shapes are byte for byte the stock reader's
+(tests/test_fast_reader.py checks whole batches against the stock reader on the real demos). Image columns (PIL
+frames in parquet) and video keys keep the stock path; so does every other step of `get_item` (padding, video
+decoding, image transforms, depth units, the task string). It is installed on import of the package (LeRobot's
+plugin discovery imports it in lerobot-train before the dataset is built), only for the LeRobot version it was
+written against, and `LEROBOT_CONTRASTIVE_FAST_READER=0` switches it off.
+"""
+
+import importlib.metadata
+import logging
+import os
+
+import torch
+from lerobot.datasets.dataset_reader import DatasetReader
+
+# The LeRobot release whose `DatasetReader.get_item` / `_query_hf_dataset` the replacements below reproduce.
+PATCHED_LEROBOT = "0.6.1"
+SWITCH = "LEROBOT_CONTRASTIVE_FAST_READER"
+_STOCK = {"get_item": DatasetReader.get_item, "_query_hf_dataset": DatasetReader._query_hf_dataset}
+
+
+def enabled() -> bool:
+    """True unless `LEROBOT_CONTRASTIVE_FAST_READER` is set to 0 / false / off."""
+    return os.environ.get(SWITCH, "1").strip().lower() not in ("0", "false", "off", "no")
+
+
+def install() -> bool:
+    """Replaces the two reader methods (idempotent); False, with a log line, on another LeRobot version or when off."""
+    if not enabled():
+        return False
+    version = importlib.metadata.version("lerobot")
+    if version != PATCHED_LEROBOT:
+        logging.info("fast_reader: LeRobot %s is not %s; keeping its own dataset reader", version, PATCHED_LEROBOT)
+        return False
+    DatasetReader.get_item = _get_item
+    DatasetReader._query_hf_dataset = _query_hf_dataset
+    return True
+
+
+def uninstall() -> None:
+    """Restores LeRobot's own reader methods."""
+    for name, method in _STOCK.items():
+        setattr(DatasetReader, name, method)
+
+
+def _columns(reader: DatasetReader) -> dict[str, torch.Tensor]:
+    """Tensor columns of `reader.hf_dataset`, each stacked once into a (num_frames, ...) tensor.
+
+    Built on first use and rebuilt when the reader loads another hf_dataset; DataLoader workers build their own.
+    Image columns are not read (decoding every frame would cost what the cache saves), nor is any column whose
+    stock conversion gives something other than tensors (strings, nested dicts).
+    """
+    if isinstance(reader.hf_dataset, _CachedRow):  # inside `_get_item`
+        return reader.hf_dataset.columns
+    cache = reader.__dict__.get("_fast_columns")
+    if cache is not None and cache[0] is reader.hf_dataset:
+        return cache[1]
+    features = reader.hf_dataset.features
+    candidates = [key for key, ft in features.items() if type(ft).__name__ not in ("Image", "Video")]
+    # One formatted read of all rows (the stock `hf_transform_to_torch`, batched), not one per frame.
+    table = reader.hf_dataset.select_columns(candidates)[:] if candidates and len(reader.hf_dataset) else {}
+    columns = {key: torch.stack(v) for key, v in table.items() if all(isinstance(x, torch.Tensor) for x in v)}
+    reader._fast_columns = (reader.hf_dataset, columns)
+    return columns
+
+
+def _relative(reader: DatasetReader, indices: list[int]) -> list[int]:
+    mapping = reader._absolute_to_relative_idx
+    return indices if mapping is None else [mapping[i] for i in indices]
+
+
+def _query_hf_dataset(self: DatasetReader, query_indices: dict[str, list[int]]) -> dict:
+    """`DatasetReader._query_hf_dataset`: (len(indices), ...) stacks per key, numeric keys from the cached tensors."""
+    columns = _columns(self)
+    result = {}
+    rest = {}
+    for key, indices in query_indices.items():
+        if key in self._meta.video_keys:
+            continue
+        if key in columns:
+            result[key] = columns[key][torch.tensor(_relative(self, indices), dtype=torch.long)]
+        else:
+            rest[key] = indices
+    if rest:
+        result |= _STOCK["_query_hf_dataset"](self, rest)
+    return result
+
+
+class _CachedRow:
+    """Stands in for `hf_dataset` inside one stock `get_item` call: its row read `hf_dataset[idx]` returns the
+    cached numeric values plus the stock row read of the remaining (image) columns only; every other attribute is
+    the real dataset's."""
+
+    def __init__(self, hf_dataset, columns: dict[str, torch.Tensor]):
+        self._hf_dataset, self.columns = hf_dataset, columns
+
+    def __getitem__(self, idx):
+        if not isinstance(idx, int):
+            return self._hf_dataset[idx]
+        others = [key for key in self._hf_dataset.column_names if key not in self.columns]
+        row = self._hf_dataset.select_columns(others)[idx] if others else {}
+        return {key: row[key] if key in row else self.columns[key][idx] for key in self._hf_dataset.column_names}
+
+    def __getattr__(self, name):
+        return getattr(self._hf_dataset, name)
+
+
+def _get_item(self: DatasetReader, idx) -> dict:
+    """`DatasetReader.get_item` with the frame's own row read from the cached columns (same keys, order, values)."""
+    columns = _columns(self)
+    real = self.hf_dataset
+    self.hf_dataset = _CachedRow(real, columns)
+    try:
+        return _STOCK["get_item"](self, int(idx))
+    finally:
+        self.hf_dataset = real
