@@ -296,6 +296,16 @@ def image_annotation(payload: dict) -> str:
     )
 
 
+def student_recipe(payload: dict) -> str:
+    """Students of one teacher, one flag set each, paired against that teacher."""
+    rows = [[r["name"], f"`{r['flags']}`", r["N"], _interval(r), f"{r['pc_success']:.0f} %",
+             interval(r["vs_teacher"], r["vs_teacher_ci95"], signed=True), f"{100 * r['ratio_to_teacher']:.0f} %"]
+            for r in payload["rows"]]  # fmt: skip
+    return f"Teacher: {_interval(payload['teacher'])}.\n\n" + markdown_table(
+        ["student", "distill flags", "N", "avg_max_reward [95 % CI]", "pc_success", "vs teacher, paired",
+         "of teacher"], rows)  # fmt: skip
+
+
 RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "comparison_headline": comparison_headline,
     "comparison_claims": comparison_claims,
@@ -312,6 +322,7 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "label_quality_selection": label_quality_selection,
     "label_quality_k_sweep": label_quality_k_sweep,
     "image_annotation": image_annotation,
+    "student_recipe": student_recipe,
 }
 # Renderers that render a "not measured yet" line where their file does not exist.
 OPTIONAL = {"main_job", "test_suite"}
@@ -361,12 +372,13 @@ def documents(root: Path = ROOT) -> list[Path]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--check", action="store_true", help="write nothing; exit 1 if a block is stale")
+    parser.add_argument("--root", type=Path, default=ROOT, help="repository root (default: this checkout)")
     args = parser.parse_args(argv)
     all_stale = []
-    for doc in documents():
+    for doc in documents(args.root):
         text = doc.read_text()
-        rendered, stale = render_text(text)
-        all_stale += [f"{doc.relative_to(ROOT)}: {block}" for block in stale]
+        rendered, stale = render_text(text, args.root)
+        all_stale += [f"{doc.relative_to(args.root)}: {block}" for block in stale]
         if stale and not args.check:
             doc.write_text(rendered)
     if all_stale:

@@ -1,0 +1,135 @@
+"""The user docs: results tables equal their rendering from benchmarks/results, links resolve, README stays short,
+no tracked file speaks of sessions or issue numbers, every results file records where it came from."""
+
+import json
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from lerobot_contrastive.benchmarking import render
+
+REPO = Path(__file__).resolve().parents[1]
+DOCS = render.documents(REPO)
+# Markdown links and images: [text](target) / ![alt](target); the target up to a space or the closing parenthesis.
+LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
+HISTORY = re.compile(r"\bsessions? [0-9]|\bissues? #?[0-9]+|\bissue-[0-9]", re.IGNORECASE)
+# Being rewritten by another change; its words are checked there.
+HISTORY_EXEMPT = ("lerobot_contrastive/policy/",)
+MAIN_JOB = {"command": "bash scripts/main.sh", "commit": "abc1234def", "machine": "x86_64, 2 logical CPUs, Test CPU",
+            "date": "2026-01-01T00:00:00+00:00", "wall_s": 1500.0, "stages": {"setup_s": 120.0, "teacher_s": 600.0},
+            "result": {"avg_max_reward": 0.7891, "pc_success": 2.0, "n_episodes": 50, "num_candidates": 4}}  # fmt: skip
+
+
+def tracked_files() -> list[str]:
+    try:
+        out = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout: no list of tracked files")
+    return out.splitlines()
+
+
+def test_the_docs_have_results_blocks():
+    names = {doc.relative_to(REPO).as_posix() for doc in DOCS}
+    assert {"README.md", "benchmarks/README.md", "docs/results.md"} <= names
+    assert "<!-- results:comparison_headline benchmarks/results/comparison.json -->" in (REPO / "README.md").read_text()
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.relative_to(REPO).as_posix())
+def test_committed_tables_equal_their_rendering(doc):
+    _, stale = render.render_text(doc.read_text(), REPO)
+    assert not stale, (
+        f"stale results blocks in {doc.name}: {stale}; run python -m lerobot_contrastive.benchmarking.render"
+    )
+
+
+def test_check_exits_1_naming_a_stale_block_and_the_rewrite_fixes_it(tmp_path, capsys):
+    (tmp_path / "benchmarks/results").mkdir(parents=True)
+    (tmp_path / "benchmarks/results/main_job.json").write_text(json.dumps(MAIN_JOB))
+    readme = tmp_path / "README.md"
+    readme.write_text(
+        "# x\n<!-- results:main_job benchmarks/results/main_job.json -->\nold numbers\n<!-- /results -->\n"
+    )
+    assert render.main(["--check", "--root", str(tmp_path)]) == 1
+    assert "README.md: main_job benchmarks/results/main_job.json" in capsys.readouterr().out
+    assert "old numbers" in readme.read_text()  # --check writes nothing
+    assert render.main(["--root", str(tmp_path)]) == 0
+    text = readme.read_text()
+    assert "old numbers" not in text and "25.0 min" in text and "0.789" in text and "| teacher | 10.0 |" in text
+    assert "commit abc1234" in text and "2026-01-01" in text and "`bash scripts/main.sh`" in text
+    assert render.main(["--check", "--root", str(tmp_path)]) == 0
+
+
+def test_results_not_measured_yet_render_a_line_saying_so(tmp_path):
+    for renderer, name in (("main_job", "main_job"), ("test_suite", "test_suite")):
+        text = render.render_block(renderer, f"benchmarks/results/{name}.json", tmp_path)
+        assert text.startswith("Not measured yet") and f"{name}.json" in text
+    with pytest.raises(FileNotFoundError, match="latency.json"):
+        render.render_block("latency", "benchmarks/results/latency.json", tmp_path)
+    with pytest.raises(KeyError, match="unknown renderer 'nope'"):
+        render.render_block("nope", "benchmarks/results/latency.json", tmp_path)
+
+
+def test_the_test_suite_renderer_lists_counts_and_the_slowest_tests():
+    payload = {"wall_s": 600.0, "passed": 280, "failed": 1, "skipped": 6,
+               "slowest": [{"test": "tests/test_x.py::test_a", "s": 95.4}]}  # fmt: skip
+    text = render.test_suite(payload)
+    assert "**10.0 min**: 280 passed, 1 failed, 6 skipped" in text and "| `tests/test_x.py::test_a` | 95 |" in text
+
+
+def test_train_throughput_renders_whatever_rows_it_has():
+    payload = {"torch_threads": 2, "batch_size": 64,
+               "results": {"cpu": {"unet": {"down_dims": [64, 128, 256]}, "rows": {
+                   "cc teacher, k=4": {"samples_per_s": 129.2, "step_s": {"median": 0.4957},
+                                       "samples_per_s_vs_diffusion": 0.33}}}},
+               "rows": [{"name": "before", "samples_per_s": 100.0}, {"name": "after", "samples_per_s": 150.0}]}  # fmt: skip
+    text = render.train_throughput(payload)
+    assert "| cc teacher, k=4 | 129.2 | 0.496 |" in text
+    assert "| before | 100 |" in text and "| after | 150 |" in text
+
+
+def test_the_readme_stays_short():
+    lines = len((REPO / "README.md").read_text().splitlines())
+    assert lines <= 300, f"README.md has {lines} lines; move details to docs/"
+
+
+def test_no_tracked_file_speaks_of_sessions_or_issue_numbers():
+    found = []
+    for name in tracked_files():
+        path = REPO / name
+        if name.startswith(HISTORY_EXEMPT) or not path.is_file():
+            continue
+        try:
+            text = path.read_text()
+        except UnicodeDecodeError:  # images, binaries
+            continue
+        found += [f"{name}:{i}: {line.strip()[:80]}" for i, line in enumerate(text.splitlines(), 1)
+                  if HISTORY.search(line)]  # fmt: skip
+    assert not found, "history belongs in git, not in files:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.relative_to(REPO).as_posix())
+def test_every_relative_link_points_to_an_existing_file(doc):
+    broken = []
+    for target in LINK.findall(doc.read_text()):
+        if re.match(r"[a-z]+:", target) or target.startswith("#"):  # https:, mailto:, anchors in the same page
+            continue
+        path = target.split("#", 1)[0]
+        if not (doc.parent / path).exists():
+            broken.append(target)
+    assert not broken, f"{doc.name} links to missing files: {broken}"
+
+
+def test_every_results_file_records_commit_machine_date_and_command():
+    missing = {}
+    for path in sorted((REPO / "benchmarks/results").rglob("*.json")):
+        payload = json.loads(path.read_text())
+        lacks = [
+            key
+            for key in ("commit", "machine", "date", "command")
+            if not (isinstance(payload, dict) and payload.get(key))
+        ]
+        if lacks:
+            missing[path.relative_to(REPO).as_posix()] = lacks
+    assert not missing, f"results files without their provenance: {missing}"
