@@ -88,7 +88,7 @@ def test_default_number_of_candidates_depends_on_the_mode():
 
 
 def test_generator_score_with_the_teacher_as_reference_calls_the_teacher_once():
-    policy = make_policy(stage="distill", mode="binary", num_candidates=8, contrastive={"reference": "initial"})
+    policy = make_policy(stage="distill", mode="binary", num_candidates=8, contrastive={"reference": "frozen"})
     policy.eval()
     calls, teacher_calls = _count_generator_calls(policy), []
     policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
@@ -122,6 +122,6 @@ def test_a_student_that_does_not_train_the_contrast_scores_with_its_teachers_f()
 
 def test_the_distill_stage_weight_follows_the_reference():
     assert make_config(mode="binary").contrastive.distill_generator_weight == 0  # amateur: the teacher scores
-    infonce = make_config(mode="infonce", contrastive={"generator_weight": 0.3})  # initial: the student trains f
-    assert infonce.contrastive.reference == "initial" and infonce.contrastive.distill_generator_weight == 0.3
+    infonce = make_config(mode="infonce", contrastive={"generator_weight": 0.3})  # frozen: the student trains f
+    assert infonce.contrastive.reference == "frozen" and infonce.contrastive.distill_generator_weight == 0.3
     assert not make_config(mode="binary").scores_with_teacher  # a teacher scores with its own f

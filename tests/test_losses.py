@@ -80,7 +80,7 @@ def test_ctm_term_changes_the_student_weights():
         lambda x, t, s: policy.generator(x, t, s, obs, cond),
         lambda x, t, s: policy.ema(x, t, s, obs, cond),
         lambda x, sigma: policy.teacher(x, sigma, sigma, obs, cond),
-        x0, policy.schedule, policy.huber_c, "uniform", 2,
+        x0, policy.schedule.sample_ctm_triplet(4, "uniform"), policy.schedule, policy.huber_c, 2,
     ).mean()  # fmt: skip
     loss.backward()
     grads = [p.grad for p in policy.generator.parameters() if p.grad is not None]

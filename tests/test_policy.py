@@ -223,7 +223,7 @@ def test_mode_off_from_the_command_line_is_not_a_yaml_boolean():
     [
         ({"reference": "amateur"}, True),  # the student does not train the contrast: the teacher's f scores
         ({"reference": "amateur", "distill_generator_weight": 0.1}, False),  # the student's own f scores
-        ({"reference": "initial"}, True),  # the student's f is measured against the teacher
+        ({"reference": "frozen"}, True),  # the student's f is measured against the teacher
     ],
 )
 def test_an_inference_export_keeps_the_teacher_only_when_decoding_reads_it(tmp_path, contrastive, teacher_kept):

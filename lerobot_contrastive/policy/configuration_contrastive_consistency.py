@@ -22,9 +22,14 @@ from lerobot_contrastive.flags import check, check_choice
 STAGES = ("teacher", "distill")
 CTM_JUMPS = ("neighbour", "uniform")
 CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
-CONTRASTS = ("generator", "critic", "both")
-REFERENCES = ("initial", "ema", "amateur")
+CONTRASTS = ("generator", "critic", "both", "none")
+# "initial" is the former name of "frozen" (configs saved before it was renamed read as "frozen").
+REFERENCES = ("amateur", "unconditional", "frozen", "ema", "initial")
+NEGATIVE_SOURCES = ("batch", "noised", "neighbours")
+NOISE_KINDS = ("ou", "bias")
 DECODING_SCORES = ("generator", "critic", "both")
+# References that are the scored network itself under another condition.
+SELF_REFERENCES = ("amateur", "unconditional")
 DEFAULT_NUM_CANDIDATES = 4
 # The LR schedules `DiffuserSchedulerConfig` can build.
 SCHEDULERS = tuple(s.value for s in SchedulerType)
@@ -48,6 +53,8 @@ class ContrastiveConfig:
                     `reference`. A proxy of log p_theta(a|s) - log p_ref(a|s), so the gradients shape the POLICY.
         critic      a separate MLP critic f(s, a) (its gradients stop in the critic; decoding can use it).
         both        the two losses summed.
+        none        no contrastive loss: the labels only condition the generator (`label_conditioning`), select the
+                    ambient samples (`ambient_sigma_min`) or weight the loss (`quality_weighted_loss`).
     """
 
     mode: str = "off"
@@ -55,12 +62,19 @@ class ContrastiveConfig:
     # `quality.strength` is the trajectory-consensus strength).
     score_feature: str = "quality.score"
     contrast: str = "generator"
-    # Reference of the generator's implicit reward: "amateur" = the generator itself conditioned on "bad" quality,
-    # without gradients (needs label conditioning); "initial" = the weights at the start of the stage, frozen
-    # (distill stage: the teacher); "ema" = the EMA generator. None: "amateur" when the generator is
-    # quality-conditioned, else "initial". Measured in tests/test_losses.py and the README: a moving EMA reference
-    # lets the push drift and wrecks the denoising loss; the random initial weights of a teacher saturate f.
+    # Reference of the generator's implicit reward, always a trained network queried with its own denoiser head
+    # g(x, sigma, sigma), without gradients: "amateur" = the generator itself conditioned on "bad" quality (needs
+    # label conditioning); "unconditional" = the generator's unconditional branch (the condition dropped, trained
+    # by `label_dropout`; needs label conditioning); "frozen" = a frozen snapshot of the generator taken after
+    # `reference_warmup_steps` teacher steps (the contrast starts then), in the distill stage the teacher;
+    # "ema" = the EMA generator. None: "amateur" when the generator is quality-conditioned, else "frozen".
+    # Measured in tests/test_losses.py and the README: a moving EMA reference lets the push drift and wrecks the
+    # denoising loss; the random initial weights of a teacher saturate f (f = +bound, df/de ~ 1e-5), which is why
+    # "frozen" waits for a trained snapshot.
     reference: str | None = None
+    # Teacher steps (optimizer updates) of denoising alone before the "frozen" reference is snapshot and the
+    # generator's contrast starts. 200 = a fifth of the cpu profile's 1000 teacher steps.
+    reference_warmup_steps: int = 200
     # Weight of the generator's contrastive loss in the total loss. Measured on Push-T setting (b) teachers
     # (benchmarks/results/teacher_pilot.md): 1.0 lowered avg_max_reward from vanilla's 0.42 to 0.25-0.31, 0.1 raised
     # it to 0.52 with the denoising loss unchanged.
@@ -75,13 +89,32 @@ class ContrastiveConfig:
     # |f| <= reward_bound: once a bad chunk's error is ~reward_bound / beta above the reference's, its push
     # saturates (tanh), so pushing bad chunks away cannot wreck the denoising loss.
     reward_bound: float = 2.0
-    # Noise levels of the generator's contrast: the DSM loss's log-normal sigmas, clamped to at most this. Near the
-    # data the denoising error measures a chunk's local likelihood; at high noise the contrast would instead pull the
-    # denoiser away from the conditional mean it must predict there.
+    # Noise levels of the generator's contrast: the DSM loss's log-normal sigmas (p_mean, p_std) restricted to
+    # [min_sigma, max_sigma] (inverse-CDF sampling: no draw piles up at a bound). Near the data the denoising error
+    # measures a chunk's local likelihood; at high noise the contrast would instead pull the denoiser away from the
+    # conditional mean it must predict there. min_sigma None: the schedule's sigma_min. Defaults: the former range.
+    min_sigma: float | None = None
     max_sigma: float = 0.5
-    # Candidates of each observation for the generator's loss: its own chunk and this many chunks of other samples
-    # of the batch (each costs one generator pass with gradients and one reference pass, per loaded sample).
+    # Candidates of each observation for the generator's loss: its own chunk and this many negatives (each costs one
+    # generator pass with gradients and one reference pass, per loaded sample).
     generator_negatives: int = 1
+    # Where the negatives of observation s_i come from, and the loss form:
+    #   batch       the chunks of the next samples of the (shuffled) batch, i.e. of other states; eq. 3.5's softmax
+    #               over [own, negatives]: a good own chunk is pulled above them, a bad one pushed below them (which
+    #               pulls the other states' chunks up under s_i).
+    #   noised      same-state: the own chunk plus temporally correlated noise (`negative_noise`), made on the fly;
+    #   neighbours  same-state: the chunks of bad-labelled demonstrations (other episodes) at the observations nearest
+    #               to s_i (an index built once per dataset by the `nearest_bad_chunks` processor step).
+    #   With same-state negatives every negative is bad, so the loss is q * pull + (1 - q) * push_own with
+    #   pull = -log softmax(f(s_i, [own, negatives]))_own (the own chunk above its bad negatives, which are pushed
+    #   down) and push_own = -log sigmoid(-f(s_i, own)) (a bad own chunk pushed below the reference alone): no term
+    #   pulls any chunk but a good own chunk up. infonce (q = 1) with noised negatives needs no labels.
+    negatives: str = "batch"
+    # Noise of the "noised" negatives: "ou" (Ornstein-Uhlenbeck, theta 0.15 per step) or "bias" (a random offset held
+    # 10 steps), annotation/noise.py's generators, with a stationary std / offset length of `negative_noise_std` in
+    # normalised action units (Push-T: 0.08 is about the corruption's 20 px on its ~500 px action range).
+    negative_noise: str = "ou"
+    negative_noise_std: float = 0.08
     # Weight of the critic's contrastive loss in the total loss.
     critic_weight: float = 1.0
     # Hidden widths of the critic MLP f(s, a).
@@ -89,14 +122,26 @@ class ContrastiveConfig:
     # Condition the generator on quality (an "expert" and an "amateur" in one network, as in
     # classifier-free guidance). Ignored when mode is off/infonce.
     label_conditioning: bool = True
-    # Probability of dropping the quality condition during training (the unconditional branch).
-    label_dropout: float = 0.2
+    # Probability of dropping the quality condition during training (trains the unconditional branch). None: 0.2
+    # when the unconditional branch is used (reference=unconditional), else 0 (no sample's label is wasted).
+    label_dropout: float | None = None
     # Weight each sample's denoising / distillation loss by its quality, floored at `min_sample_weight`.
     quality_weighted_loss: bool = False
     min_sample_weight: float = 0.1
     # Extra negatives for the critic: this many chunks per observation drawn from the generator (0 = only
     # the other chunks of the batch). Costs one no-grad generator pass per training step.
     critic_sampled_negatives: int = 0
+    # Ambient baseline (Ambient Diffusion Policy): bad-labelled samples (quality < 0.5) enter the denoising loss
+    # (and a student's CTM loss, by its start time t) only at sigma >= ambient_sigma_min, where their noised
+    # distribution matches the good one, and, if set, also at sigma <= ambient_sigma_max_low (the low-noise
+    # variant). None: off (every sample at every sigma). Needs labels (mode=binary|continuous).
+    ambient_sigma_min: float | None = None
+    ambient_sigma_max_low: float | None = None
+    # Guidance by the amateur branch: D = D(x, sigma | good) + w (D(x, sigma | good) - D(x, sigma | bad)), in the
+    # teacher's Heun sampler and in the distill stage's CTM target (the teacher ODE), where the student and its
+    # EMA target are then conditioned on "good": the one-step student carries the guidance at no decoding cost.
+    # 0 = off. Needs label conditioning.
+    guidance_weight: float = 0.0
 
     def __post_init__(self):
         # draccus reads command-line values as YAML, where a bare `off` is the boolean false.
@@ -111,7 +156,8 @@ class DecodingConfig:
     N candidate chunks come from ONE batched generator pass; candidates whose consensus density (a Gaussian
     kernel over pairwise distances, bandwidth = median pairwise distance) is below `alpha` times the best
     density are discarded (the plausibility constraint of contrastive decoding for text), and the kept
-    candidate with the highest contrast score is executed.
+    candidate with the highest contrast score is executed. The bandwidth of a candidate's density is the median
+    pairwise distance among the OTHER candidates, so an outlier cannot widen its own kernel (N = 2: both kept).
     """
 
     # N; 1 means plain sampling. None: 4 with a contrastive mode (the largest N within 2x the batch-1 CPU latency
@@ -121,11 +167,13 @@ class DecodingConfig:
     # Plausibility threshold in (0, 1]: keep candidates with density >= alpha * max density.
     alpha: float = 0.1
     # generator: the generator's own implicit reward f (see ContrastiveConfig.contrast; needs a fixed reference,
-    # "initial" or "amateur"); critic: the MLP critic; both: the sum of the two, each standardised over the
+    # any but "ema"); critic: the MLP critic; both: the sum of the two, each standardised over the
     # candidates. None: "generator" when the generator is trained contrastively, else "critic".
     score: str | None = None
-    # Noise level at which the generator's f reconstructs each candidate (one shared noise draw).
+    # Noise level at which the generator's f reconstructs each candidate (one noise draw shared by the candidates).
     generator_sigma: float = 0.5
+    # Noise draws the generator's score is averaged over (all in one batched pass of 2 * N * score_draws chunks).
+    score_draws: int = 1
 
 
 @PreTrainedConfig.register_subclass("contrastive_consistency")
@@ -232,17 +280,23 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         self._check_combinations()
 
     def _resolve_defaults(self) -> None:
-        """Defaults that follow other flags: the contrast's reference, the decoding score and N."""
+        """Defaults that follow other flags: the contrast's reference, label dropout, the decoding score and N."""
         c, d = self.contrastive, self.decoding
         if c.reference is None:
-            c.reference = "amateur" if self.uses_quality_condition else "initial"
+            c.reference = "amateur" if self.uses_quality_condition else "frozen"
+        if c.reference == "initial":
+            c.reference = "frozen"
+        if c.label_dropout is None:
+            c.label_dropout = 0.2 if c.reference == "unconditional" else 0.0
+        if c.min_sigma is None:
+            c.min_sigma = self.sigma_min
         if c.distill_generator_weight is None:
-            c.distill_generator_weight = 0.0 if c.reference == "amateur" else c.generator_weight
+            c.distill_generator_weight = 0.0 if c.reference in SELF_REFERENCES else c.generator_weight
         if d.score is None:
             decodable = self.uses_generator_contrast and c.reference != "ema"
             d.score = "generator" if decodable or not self.uses_critic else "critic"
         if d.num_candidates is None:
-            d.num_candidates = DEFAULT_NUM_CANDIDATES if c.mode != "off" else 1
+            d.num_candidates = DEFAULT_NUM_CANDIDATES if self.uses_contrast else 1
 
     def _check_values(self) -> None:
         """Each flag on its own: raises InvalidFlag naming `--policy.<flag>` and its allowed values."""
@@ -252,6 +306,8 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
             ("contrastive.mode", c.mode, CONTRASTIVE_MODES),
             ("contrastive.contrast", c.contrast, CONTRASTS),
             ("contrastive.reference", c.reference, REFERENCES),
+            ("contrastive.negatives", c.negatives, NEGATIVE_SOURCES),
+            ("contrastive.negative_noise", c.negative_noise, NOISE_KINDS),
             ("decoding.score", d.score, DECODING_SCORES),
             ("ctm_jump", self.ctm_jump, CTM_JUMPS),
             ("scheduler_name", self.scheduler_name, SCHEDULERS),
@@ -297,7 +353,23 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
              non_negative),
             ("contrastive.beta", c.beta, c.beta > 0, "a number > 0"),
             ("contrastive.reward_bound", c.reward_bound, c.reward_bound > 0, "a number > 0"),
-            ("contrastive.max_sigma", c.max_sigma, c.max_sigma >= self.sigma_min, f"a number >= sigma_min={self.sigma_min}"),
+            ("contrastive.min_sigma", c.min_sigma, self.sigma_min <= c.min_sigma < self.sigma_max,
+             f"null (sigma_min) or a number in [sigma_min={self.sigma_min}, sigma_max={self.sigma_max})"),
+            ("contrastive.max_sigma", c.max_sigma, c.min_sigma < c.max_sigma <= self.sigma_max,
+             f"a number in (contrastive.min_sigma={c.min_sigma}, sigma_max={self.sigma_max}]"),
+            ("contrastive.reference_warmup_steps", c.reference_warmup_steps, c.reference_warmup_steps >= 1,
+             positive_int),
+            ("contrastive.negative_noise_std", c.negative_noise_std, c.negative_noise_std > 0, "a number > 0"),
+            ("contrastive.ambient_sigma_min", c.ambient_sigma_min,
+             c.ambient_sigma_min is None or self.sigma_min < c.ambient_sigma_min <= self.sigma_max,
+             f"null (off) or a number in (sigma_min={self.sigma_min}, sigma_max={self.sigma_max}]"),
+            ("contrastive.ambient_sigma_max_low", c.ambient_sigma_max_low,
+             c.ambient_sigma_max_low is None or (c.ambient_sigma_min is not None
+                                                 and self.sigma_min <= c.ambient_sigma_max_low < c.ambient_sigma_min),
+             f"null (off) or a number in [sigma_min={self.sigma_min}, contrastive.ambient_sigma_min="
+             f"{c.ambient_sigma_min}) (needs --policy.contrastive.ambient_sigma_min)"),
+            ("contrastive.guidance_weight", c.guidance_weight, c.guidance_weight >= 0, non_negative),
+            ("decoding.score_draws", d.score_draws, d.score_draws >= 1, positive_int),
             ("contrastive.critic_sampled_negatives", c.critic_sampled_negatives, c.critic_sampled_negatives >= 0,
              "an integer >= 0"),
             ("spatial_softmax_num_keypoints", self.spatial_softmax_num_keypoints,
@@ -329,19 +401,34 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
               "layers, as in LeRobot's diffusion policy)")  # fmt: skip
         c, d = self.contrastive, self.decoding
         check("policy.contrastive.reference", c.reference,
-              not (self.uses_generator_contrast and c.reference == "amateur" and not self.uses_quality_condition),
-              "initial|ema without a quality-conditioned generator (amateur needs --policy.contrastive.mode="
-              "binary|continuous and --policy.contrastive.label_conditioning=true)")  # fmt: skip
+              not (self.uses_generator_contrast and c.reference in SELF_REFERENCES and not self.uses_quality_condition),
+              "frozen|ema without a quality-conditioned generator (amateur|unconditional need --policy.contrastive."
+              "mode=binary|continuous and --policy.contrastive.label_conditioning=true)")  # fmt: skip
+        check("policy.contrastive.label_dropout", c.label_dropout,
+              c.reference != "unconditional" or c.label_dropout > 0,
+              "a number in (0, 1) with --policy.contrastive.reference=unconditional (it trains that branch)")  # fmt: skip
+        check("policy.contrastive.negatives", c.negatives, c.negatives == "batch" or self.uses_generator_contrast,
+              "batch without the generator's contrast (negatives feed --policy.contrastive.contrast=generator|both)")  # fmt: skip
+        check("policy.contrastive.negatives", c.negatives, c.negatives != "neighbours" or self.uses_labels,
+              "batch|noised with --policy.contrastive.mode=infonce (neighbours are bad-labelled demonstrations: "
+              "mode=binary|continuous)")  # fmt: skip
+        check("policy.contrastive.ambient_sigma_min", c.ambient_sigma_min,
+              c.ambient_sigma_min is None or self.uses_labels,
+              "null without labels (the ambient baseline reads them: --policy.contrastive.mode=binary|continuous)")  # fmt: skip
+        check("policy.contrastive.guidance_weight", c.guidance_weight,
+              c.guidance_weight == 0 or self.uses_quality_condition,
+              "0 without a quality-conditioned generator (guidance needs --policy.contrastive.mode=binary|continuous "
+              "and --policy.contrastive.label_conditioning=true)")  # fmt: skip
         if d.num_candidates > 1:
-            check("policy.decoding.num_candidates", d.num_candidates, c.mode != "off",
-                  "1 with --policy.contrastive.mode=off (contrastive decoding needs what "
-                  f"--policy.contrastive.mode={'|'.join(CONTRASTIVE_MODES[1:])} trains)")  # fmt: skip
+            check("policy.decoding.num_candidates", d.num_candidates, self.uses_contrast,
+                  "1 with --policy.contrastive.mode=off or --policy.contrastive.contrast=none (contrastive decoding "
+                  f"needs what --policy.contrastive.mode={'|'.join(CONTRASTIVE_MODES[1:])} trains)")  # fmt: skip
             check("policy.decoding.score", d.score, d.score == "generator" or self.uses_critic,
                   "generator, or critic|both with --policy.contrastive.contrast=critic|both (no critic is trained)")  # fmt: skip
             check("policy.decoding.score", d.score,
                   d.score == "critic" or (self.uses_generator_contrast and c.reference != "ema"),
                   "critic, or generator|both with --policy.contrastive.contrast=generator|both and "
-                  "--policy.contrastive.reference=initial|amateur (the EMA is the inference network itself)")  # fmt: skip
+                  "--policy.contrastive.reference=amateur|unconditional|frozen (the EMA is the inference network itself)")  # fmt: skip
 
     @property
     def uses_labels(self) -> bool:
@@ -359,14 +446,19 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         return self.uses_labels and self.contrastive.label_conditioning
 
     @property
+    def uses_contrast(self) -> bool:
+        """True when a contrastive loss is trained (the generator's, the critic's or both)."""
+        return self.contrastive.mode != "off" and self.contrastive.contrast != "none"
+
+    @property
     def uses_critic(self) -> bool:
         """True when a separate MLP critic f(s, a) is trained."""
-        return self.contrastive.mode != "off" and self.contrastive.contrast in ("critic", "both")
+        return self.uses_contrast and self.contrastive.contrast in ("critic", "both")
 
     @property
     def uses_generator_contrast(self) -> bool:
         """True when the generator's own implicit reward is trained contrastively (its gradients shape the policy)."""
-        return self.contrastive.mode != "off" and self.contrastive.contrast in ("generator", "both")
+        return self.uses_contrast and self.contrastive.contrast in ("generator", "both")
 
     @property
     def generator_contrast_weight(self) -> float:
@@ -379,18 +471,18 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
     @property
     def scores_with_teacher(self) -> bool:
         """True when a student's decoding scores candidates with the frozen teacher's f: the student does not train
-        the contrast itself, and the teacher's f needs no other network (the "amateur" reference)."""
+        the contrast itself, and the teacher's f needs no other network (the "amateur" or "unconditional" reference)."""
         return (
             self.stage == "distill"
             and self.uses_generator_contrast
             and self.generator_contrast_weight == 0
-            and self.contrastive.reference == "amateur"
+            and self.contrastive.reference in SELF_REFERENCES
         )
 
     @property
     def uses_frozen_reference(self) -> bool:
-        """True when the generator's reward needs a frozen copy of the initial weights (teacher stage)."""
-        return self.uses_generator_contrast and self.contrastive.reference == "initial" and self.stage == "teacher"
+        """True when the generator's reward needs a frozen snapshot of its weights (teacher stage)."""
+        return self.uses_generator_contrast and self.contrastive.reference == "frozen" and self.stage == "teacher"
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(

@@ -1,9 +1,12 @@
-"""The contrast of the policy: quality conditions, the generator's implicit reward f(s, a), its contrastive loss, the
-critic's loss, the decoding scores and the reward logs.
+"""The contrast of the policy: quality conditions, the generator's implicit reward f(s, a) against its reference,
+its contrastive loss over batch or same-state negatives, the critic's loss, the decoding scores, the reward logs and
+guidance by the "bad" condition.
 
 The policy owns the networks (generator, EMA, teacher, reference, critic) and passes them in; `Contrast` holds only
 the config and the noise schedule, so everything here is a function of its arguments.
 """
+
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor
@@ -11,8 +14,27 @@ from torch import Tensor
 from lerobot_contrastive.policy import decoding
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.policy.distributed import gather_negatives
-from lerobot_contrastive.policy.karras import KarrasSchedule
-from lerobot_contrastive.policy.losses import implicit_reward, infonce_loss, quality_contrastive_loss, weighted_sq_error
+from lerobot_contrastive.policy.karras import Denoiser, KarrasSchedule
+from lerobot_contrastive.policy.losses import (
+    implicit_reward,
+    quality_contrastive_loss,
+    same_state_contrastive_loss,
+    weighted_sq_error,
+)
+from lerobot_contrastive.policy.negatives import noised_chunks
+
+
+@dataclass(frozen=True)
+class Head:
+    """A network and the head it is queried with: the one-step head g(x, sigma, sigma_min) of a student
+    (`one_step`), or the EDM denoiser g(x, sigma, sigma) a teacher is trained as."""
+
+    network: torch.nn.Module
+    one_step: bool = False
+
+    def __call__(self, x: Tensor, sigma: Tensor, obs: Tensor, condition: Tensor) -> Tensor:
+        s = torch.full_like(sigma, self.network.schedule.sigma_min) if self.one_step else sigma
+        return self.network(x, sigma, s, obs, condition)
 
 
 def fixed_condition(config: ContrastiveConsistencyConfig, quality: float, batch_size: int, device) -> Tensor:
@@ -20,6 +42,46 @@ def fixed_condition(config: ContrastiveConsistencyConfig, quality: float, batch_
     if not config.uses_quality_condition:
         return torch.zeros(batch_size, 2, device=device)
     return torch.tensor([quality, 1.0], device=device).expand(batch_size, 2)
+
+
+def reference_condition(config: ContrastiveConsistencyConfig, batch_size: int, device) -> Tensor:
+    """The condition the reference is queried under, (B, 2): "bad" (amateur), dropped (unconditional), else expert."""
+    reference = config.contrastive.reference
+    if reference == "unconditional":
+        return torch.zeros(batch_size, 2, device=device)
+    return fixed_condition(config, 0.0 if reference == "amateur" else 1.0, batch_size, device)
+
+
+def guided_denoiser(
+    config: ContrastiveConsistencyConfig, network: torch.nn.Module, obs: Tensor, weight: float, quality: float = 1.0
+) -> Denoiser:
+    """D(x, sigma) = D(x, sigma | good) + w (D(x, sigma | good) - D(x, sigma | bad)) of the EDM denoiser `network`
+    for observations obs (B, D), "good" = `quality`, "bad" = 0; both branches in one batched pass. w = 0: the plain
+    D(x, sigma | quality) (unconditioned when the generator is)."""
+    b = obs.shape[0]
+    good = fixed_condition(config, quality, b, obs.device)
+    if weight == 0:
+        return lambda x, sigma: network(x, sigma, sigma, obs, good)
+    both = torch.cat([good, fixed_condition(config, 0.0, b, obs.device)])
+    obs2 = obs.repeat(2, 1)
+
+    def denoiser(x: Tensor, sigma: Tensor) -> Tensor:
+        d_good, d_bad = network(x.repeat(2, 1, 1), sigma.repeat(2), sigma.repeat(2), obs2, both).chunk(2)
+        return d_good + weight * (d_good - d_bad)
+
+    return denoiser
+
+
+def ambient_weight(config: ContrastiveConsistencyConfig, sigma: Tensor, quality: Tensor | None) -> Tensor | float:
+    """The ambient baseline's per-sample weight at noise level sigma (B,): 0 for a bad-labelled sample (quality
+    < 0.5) outside [ambient_sigma_min, inf) and (-inf, ambient_sigma_max_low], else 1; 1.0 when off."""
+    c = config.contrastive
+    if c.ambient_sigma_min is None or quality is None:
+        return 1.0
+    keep = sigma >= c.ambient_sigma_min
+    if c.ambient_sigma_max_low is not None:
+        keep = keep | (sigma <= c.ambient_sigma_max_low)
+    return torch.where(quality >= 0.5, torch.ones_like(sigma), keep.float())
 
 
 def training_condition(
@@ -43,42 +105,47 @@ class Contrast:
         self.schedule = schedule
 
     def generator_loss(
-        self, generator: torch.nn.Module, reference: torch.nn.Module, obs: Tensor, x0: Tensor, quality: Tensor | None
+        self, scored: Head, reference: Head, obs: Tensor, x0: Tensor, quality: Tensor | None, neighbours: Tensor | None
     ) -> tuple[Tensor, Tensor, Tensor]:
         """The contrastive loss on the generator's own implicit reward f(s_i, a), per sample (B,).
 
-        Candidates of observation s_i: its own chunk a_i (column 0) and the chunks of the next
-        `generator_negatives` samples of the (shuffled) batch. Returns the loss (B,), whether f ranks a_i first
-        (B,) and f (B, M).
+        Candidates of observation s_i (`candidates`): its own chunk a_i (column 0) and `generator_negatives`
+        negatives; sigma log-normal in [min_sigma, max_sigma]. `neighbours` (B, K, H, A): the nearest bad chunks
+        (negatives=neighbours). Returns the loss (B,), whether f orders a_i against its negatives as the label asks
+        (B,, see `ordering_accuracy`) and f (B, M).
         """
-        config = self.config
-        b = x0.shape[0]
-        m = min(1 + config.contrastive.generator_negatives, b)
-        index = (torch.arange(b, device=x0.device)[:, None] + torch.arange(m, device=x0.device)) % b
-        sigma = self.schedule.sample_training_sigmas(b, config.p_mean, config.p_std, x0.device)
-        sigma = sigma.clamp(max=config.contrastive.max_sigma)
-        reward = self.implicit_reward(generator, reference, obs, x0[index], sigma, one_step=config.stage == "distill")
-        accuracy = (reward.argmax(dim=1) == 0).float()
-        positive = torch.zeros(b, dtype=torch.long, device=x0.device)
-        if config.contrastive.mode == "infonce":
-            return infonce_loss(reward, positive), accuracy, reward
-        return quality_contrastive_loss(reward, quality, positive), accuracy, reward
+        config, c = self.config, self.config.contrastive
+        chunks = self.candidates(x0, neighbours)
+        sigma = self.schedule.sample_sigmas_in(x0.shape[0], config.p_mean, config.p_std, c.min_sigma, c.max_sigma,
+                                               x0.device)  # fmt: skip
+        reward = self.implicit_reward(scored, reference, obs, chunks, sigma)
+        positive = torch.zeros(x0.shape[0], dtype=torch.long, device=x0.device)
+        target = torch.ones_like(reward[:, 0]) if quality is None or c.mode == "infonce" else quality
+        if c.negatives == "batch":
+            loss = quality_contrastive_loss(reward, target, positive)
+        else:
+            loss = same_state_contrastive_loss(reward, target)
+        return loss, ordering_accuracy(reward, positive, _labels(config, quality)), reward
 
-    def implicit_reward(
-        self,
-        network: torch.nn.Module,
-        reference: torch.nn.Module,
-        obs: Tensor,
-        chunks: Tensor,
-        sigma: Tensor,
-        one_step: bool,
-    ) -> Tensor:
-        """Bounded implicit reward f(s_i, a) of `network` against `reference`, (B, M), for chunks (B, M, H, A).
+    def candidates(self, x0: Tensor, neighbours: Tensor | None) -> Tensor:
+        """The own chunk and its negatives, (B, H, A) -> (B, M, H, A) (see `ContrastiveConfig.negatives`)."""
+        c = self.config.contrastive
+        if c.negatives == "batch":
+            b = x0.shape[0]
+            m = min(1 + c.generator_negatives, b)
+            return x0[(torch.arange(b, device=x0.device)[:, None] + torch.arange(m, device=x0.device)) % b]
+        if c.negatives == "noised":
+            negatives = noised_chunks(x0, c.generator_negatives, c.negative_noise, c.negative_noise_std)
+        else:
+            negatives = neighbours
+        return torch.cat([x0.unsqueeze(1), negatives.to(x0)], dim=1)
 
-        Every candidate is noised at the observation's sigma (B,) with one shared noise draw, and reconstructed
-        under the "expert" condition, with the head that samples: the EDM denoiser g(x, sigma, sigma) of a teacher,
-        or the one-step head g(x, sigma, sigma_min) of a student (`one_step`). The "amateur" reference is `network`
-        itself under the "bad" condition.
+    def implicit_reward(self, scored: Head, reference: Head, obs: Tensor, chunks: Tensor, sigma: Tensor) -> Tensor:
+        """Bounded implicit reward f(s_i, a) of `scored` against `reference`, (B, M), for chunks (B, M, H, A).
+
+        Every candidate is noised at the observation's sigma (B,) with one noise draw shared by its candidates, and
+        reconstructed by `scored` under the "expert" condition with the head that samples, and by `reference` under
+        `reference_condition` with its own head (a teacher-stage network: its denoiser head, in distribution).
         """
         config = self.config
         b, m = chunks.shape[:2]
@@ -86,23 +153,17 @@ class Contrast:
         sig = sigma.repeat_interleave(m)
         noise = torch.randn(b, 1, *chunks.shape[2:], device=chunks.device).expand_as(chunks).flatten(0, 1)
         x_t = clean + sig.reshape(-1, 1, 1) * noise
-        head = torch.full_like(sig, config.sigma_min) if one_step else sig
         obs_m = obs.repeat_interleave(m, dim=0)
         expert = fixed_condition(config, 1.0, b * m, obs.device)
-        if config.contrastive.reference == "amateur":
-            condition = fixed_condition(config, 0.0, b * m, obs.device)
-        else:
-            condition = expert
-        if reference is network and not torch.is_grad_enabled():  # decoding: expert and amateur in one pass
-            both = network(x_t.repeat(2, 1, 1), sig.repeat(2), head.repeat(2), obs_m.repeat(2, 1),
-                           torch.cat([expert, condition]))  # fmt: skip
+        condition = reference_condition(config, b * m, obs.device)
+        if reference == scored and not torch.is_grad_enabled():  # decoding: expert and reference in one pass
+            both = scored(x_t.repeat(2, 1, 1), sig.repeat(2), obs_m.repeat(2, 1), torch.cat([expert, condition]))
             errors = weighted_sq_error(both, clean.repeat(2, 1, 1), sig.repeat(2), self.schedule)
             error, reference_error = errors.chunk(2)
         else:
-            error = weighted_sq_error(network(x_t, sig, head, obs_m, expert), clean, sig, self.schedule)
+            error = weighted_sq_error(scored(x_t, sig, obs_m, expert), clean, sig, self.schedule)
             with torch.no_grad():
-                reference_out = reference(x_t, sig, head, obs_m, condition)
-            reference_error = weighted_sq_error(reference_out, clean, sig, self.schedule)
+                reference_error = weighted_sq_error(reference(x_t, sig, obs_m, condition), clean, sig, self.schedule)
         contrastive = config.contrastive
         return implicit_reward(error, reference_error, contrastive.beta, contrastive.reward_bound).reshape(b, m)
 
@@ -117,41 +178,65 @@ class Contrast:
         if sampled is not None:
             candidates = torch.cat([candidates, sampled], dim=1)
         logits = critic(obs, candidates)
-        accuracy = (logits.argmax(dim=1) == torch.arange(b, device=x0.device)).float()
+        positive = torch.arange(b, device=x0.device)
+        accuracy = ordering_accuracy(logits, positive, _labels(self.config, quality))
         if self.config.contrastive.mode == "infonce":
-            return infonce_loss(logits), accuracy
-        return quality_contrastive_loss(logits, quality), accuracy
+            quality = torch.ones(b, device=x0.device)
+        return quality_contrastive_loss(logits, quality, positive), accuracy
 
     def decoding_scores(
-        self,
-        critic: torch.nn.Module | None,
-        network: torch.nn.Module,
-        reference: torch.nn.Module,
-        obs: Tensor,
-        candidates: Tensor,
-        one_step: bool,
+        self, critic: torch.nn.Module | None, scored: Head, reference: Head, obs: Tensor, candidates: Tensor
     ) -> Tensor:
         """Decoding score of each candidate (B, N, H, A) -> (B, N), higher is better: the critic's f, the implicit
-        reward of `network` against `reference` at `decoding.generator_sigma`, or both standardised and summed."""
-        kind = self.config.decoding.score
-        if kind == "critic":
+        reward of `scored` against `reference` at `decoding.generator_sigma` averaged over `decoding.score_draws`
+        noise draws (one batched pass), or both standardised and summed."""
+        d = self.config.decoding
+        if d.score == "critic":
             return critic(obs, candidates)
-        sigma = torch.full((obs.shape[0],), self.config.decoding.generator_sigma, device=obs.device)
-        generator = self.implicit_reward(network, reference, obs, candidates, sigma, one_step)
-        if kind == "generator":
+        b, n, k = obs.shape[0], candidates.shape[1], d.score_draws
+        sigma = torch.full((k * b,), d.generator_sigma, device=obs.device)
+        rewards = self.implicit_reward(scored, reference, obs.repeat(k, 1), candidates.repeat(k, 1, 1, 1), sigma)
+        generator = rewards.reshape(k, b, n).mean(dim=0)
+        if d.score == "generator":
             return generator
         return decoding.standardise(critic(obs, candidates)) + decoding.standardise(generator)
 
 
-def reward_logs(reward: Tensor, quality: Tensor | None) -> dict[str, float]:
-    """Mean implicit reward of the samples' own chunks, overall and (with labels) for good and bad ones."""
-    own = reward[:, 0].detach()
+def _labels(config: ContrastiveConsistencyConfig, quality: Tensor | None) -> Tensor | None:
+    """Whether each sample is labelled good (quality >= 0.5), (B,) bool; None when the mode reads no labels."""
+    return None if quality is None or config.contrastive.mode == "infonce" else quality >= 0.5
+
+
+def ordering_accuracy(logits: Tensor, positive: Tensor, good: Tensor | None) -> Tensor:
+    """1 where f orders the own chunk against every other candidate as the label asks, else 0, (B,): a good own chunk
+    (or any, when `good` is None) above all of them, a bad one below all of them. logits (B, M); positive (B,)."""
+    own = logits.gather(1, positive[:, None]).squeeze(1)
+    is_own = torch.zeros_like(logits, dtype=torch.bool).scatter_(1, positive[:, None], True)
+    above = own > logits.masked_fill(is_own, float("-inf")).max(dim=1).values
+    if good is None:
+        return above.float()
+    below = own < logits.masked_fill(is_own, float("inf")).min(dim=1).values
+    return torch.where(good, above, below).float()
+
+
+def reward_logs(reward: Tensor, accuracy: Tensor, quality: Tensor | None) -> dict[str, float]:
+    """The implicit reward of the own chunks (`reward_own`, and `reward_good` / `reward_bad` with labels), the gap
+    own - mean negative signed by the label (`reward_gap`: > 0 when ordered as asked, for good and bad samples alike)
+    and `generator_contrast_accuracy` per label (`_good` / `_bad`). reward (B, M), accuracy (B,), quality (B,)."""
+    reward = reward.detach()
+    own = reward[:, 0]
     logs = {"reward_own": own.mean().item()}
-    if reward.shape[1] > 1:
-        logs["reward_gap"] = (own - reward[:, 1:].detach().mean(1)).mean().item()
-    if quality is not None:
-        good = quality >= 0.5
-        for name, mask in (("reward_good", good), ("reward_bad", ~good)):
-            if mask.any():
-                logs[name] = own[mask].mean().item()
+    good = torch.ones_like(own, dtype=torch.bool) if quality is None else quality >= 0.5
+    sign = good.float() * 2 - 1
+    gap = sign * (own - reward[:, 1:].mean(1)) if reward.shape[1] > 1 else None
+    if gap is not None:
+        logs["reward_gap"] = gap.mean().item()
+    if quality is None:
+        return logs
+    for label, mask in (("good", good), ("bad", ~good)):
+        if mask.any():
+            logs[f"reward_{label}"] = own[mask].mean().item()
+            logs[f"generator_contrast_accuracy_{label}"] = accuracy[mask].mean().item()
+            if gap is not None:
+                logs[f"reward_gap_{label}"] = gap[mask].mean().item()
     return logs

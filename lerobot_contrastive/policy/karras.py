@@ -6,6 +6,7 @@ G(x_t, t, s) = (s / t) x_t + (1 - s / t) g(x_t, t, s) (Kim et al., 2024), the He
 arbitrary noise levels used as the distillation teacher, and the log-normal training sigmas.
 """
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -63,6 +64,12 @@ class KarrasSchedule:
         """Log-normal sigmas (EDM's training distribution), clamped to [sigma_min, sigma_max]; (n,)."""
         sigma = (torch.randn(n, device=device) * p_std + p_mean).exp()
         return sigma.clamp(self.sigma_min, self.sigma_max)
+
+    def sample_sigmas_in(self, n: int, p_mean: float, p_std: float, low: float, high: float, device=None) -> Tensor:
+        """Log-normal sigmas restricted to [low, high] by inverse-CDF sampling, so no draw piles up at a bound; (n,)."""
+        cdf = torch.special.ndtr(torch.tensor([math.log(low) - p_mean, math.log(high) - p_mean]) / p_std)
+        u = cdf[0] + (cdf[1] - cdf[0]) * torch.rand(n, device=device)
+        return (p_mean + p_std * torch.special.ndtri(u)).exp().clamp(low, high)
 
     def sample_ctm_triplet(self, n: int, jump: str, device=None) -> tuple[Tensor, Tensor, Tensor]:
         """CTM times t > u >= s on the grid; three (n,) tensors of sigmas. s is uniform on the grid below t.

@@ -32,20 +32,20 @@ def ctm_loss(
     target: XPredictor,
     teacher: Callable[[Tensor, Tensor], Tensor],
     x0: Tensor,
+    times: tuple[Tensor, Tensor, Tensor],
     schedule: KarrasSchedule,
     huber_c: float,
-    jump: str,
     teacher_steps: int,
 ) -> Tensor:
     """Consistency trajectory matching (Kim et al. 2024; Consistency Policy's distillation). Returns (B,).
 
-    With t > u >= s on the Karras grid (`jump`: see `KarrasSchedule.sample_ctm_triplet`): the student jumps
+    With times t > u >= s (B,) each on the Karras grid (`KarrasSchedule.sample_ctm_triplet`): the student jumps
     G_theta(x_t, t, s); the target first solves the teacher ODE t -> u with `teacher_steps` Heun steps, then
     jumps with the EMA network G_ema(x_u, u, s). Both are mapped to sigma_min with the EMA network and compared. Gradients flow through the student jump AND through the EMA
     network's map of it (its parameters are frozen, its input is not): the public Consistency Policy code ran
     this whole computation under no_grad until July 2024, which silently made the CTM term a no-op.
     """
-    t, u, s = schedule.sample_ctm_triplet(x0.shape[0], jump, device=x0.device)
+    t, u, s = times
     s_min = torch.full_like(s, schedule.sigma_min)
     x_t = x0 + t.reshape(-1, 1, 1) * torch.randn_like(x0)
 
@@ -88,6 +88,19 @@ def quality_contrastive_loss(logits: Tensor, quality: Tensor, positive: Tensor |
         positive = torch.arange(logits.shape[0], device=logits.device)
     pull = F.cross_entropy(logits, positive, reduction="none")
     push = F.cross_entropy(-logits, positive, reduction="none")
+    return quality * pull + (1 - quality) * push
+
+
+def same_state_contrastive_loss(logits: Tensor, quality: Tensor) -> Tensor:
+    """The contrastive loss with same-state negatives, all of them bad: logits (B, M) = f(s_i, .) of the own chunk
+    (column 0) and M - 1 negatives of the same state; quality (B,) in [0, 1]. Returns (B,).
+
+    loss_i = q_i (-log softmax(f_i)_0) + (1 - q_i) (-log sigmoid(-f_i0)): a good own chunk is pulled above its
+    (bad) negatives, which are pushed down; a bad own chunk is pushed below the reference (f = 0) alone, so no
+    chunk but a good own one is ever pulled up.
+    """
+    pull = F.cross_entropy(logits, torch.zeros_like(quality, dtype=torch.long), reduction="none")
+    push = F.softplus(logits[:, 0])
     return quality * pull + (1 - quality) * push
 
 

@@ -41,9 +41,19 @@ from torch import Tensor
 
 from lerobot_contrastive.annotation import provenance
 from lerobot_contrastive.policy import checkpointing, decoding
-from lerobot_contrastive.policy.contrast import Contrast, fixed_condition, reward_logs, training_condition
+from lerobot_contrastive.policy.configuration_contrastive_consistency import SELF_REFERENCES
+from lerobot_contrastive.policy.contrast import (
+    Contrast,
+    Head,
+    ambient_weight,
+    fixed_condition,
+    guided_denoiser,
+    reward_logs,
+    training_condition,
+)
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
+from lerobot_contrastive.policy.negatives import NEGATIVES_KEY
 from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
 from lerobot_contrastive.policy.observation_encoder import ObservationEncoder
@@ -92,7 +102,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         )
         self.contrast = Contrast(config, self.schedule)
         self.ema = self._frozen_copy(self.generator)
-        # The generator's contrast in the teacher stage is measured against its initial weights (distill: the teacher).
+        # The "frozen" reference of a teacher: a snapshot of the generator after `reference_warmup_steps` (see update).
         self.reference = self._frozen_copy(self.generator) if config.uses_frozen_reference else None
         if config.stage == "teacher":
             self.ema_observation_encoder = self._frozen_copy(self.observation_encoder)
@@ -222,11 +232,11 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         return tuple(prefixes)
 
     def _decodes_with_teacher(self) -> bool:
-        """True when contrastive decoding reads the frozen teacher: a student's `initial` reference, or a student
+        """True when contrastive decoding reads the frozen teacher: a student's `frozen` reference, or a student
         whose candidates the teacher's f scores (`config.scores_with_teacher`)."""
         return (
             self.config.stage == "distill"
-            and (self.config.contrastive.reference == "initial" or self.config.scores_with_teacher)
+            and (self.config.contrastive.reference == "frozen" or self.config.scores_with_teacher)
             and self.config.decoding.score in ("generator", "both")
         )
 
@@ -271,43 +281,21 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         """Total loss (scalar, or (B,) with reduction="none") and each term for lerobot-train's log."""
         obs = self._observation(batch)
         x0 = batch[ACTION]
-        b, k = x0.shape[0], self.config.noise_samples_per_item
         quality = self._quality(batch) if self.config.uses_labels else None
-        cond = training_condition(self.config, quality, b, x0.device, self.training)
-
-        # Several noise levels per loaded sample: repeat the batch k times.
-        obs_k, x0_k, cond_k = (v.repeat_interleave(k, dim=0) for v in (obs, x0, cond))
-
-        def g(x, t, s):
-            return self.generator(x, t, s, obs_k, cond_k)
-
-        sigma = self.schedule.sample_training_sigmas(b * k, self.config.p_mean, self.config.p_std, x0.device)
-        terms = {"dsm_loss": dsm_loss(g, x0_k, sigma, self.huber_c, self.schedule).reshape(b, k).mean(1)}
-        generator_loss = self.config.dsm_weight * terms["dsm_loss"]
-        if self.config.stage == "distill":
-
-            def target(x, t, s):
-                return self.ema(x, t, s, obs_k, cond_k)
-
-            def teacher(x, sigma):
-                return self.teacher(x, sigma, sigma, obs_k, cond_k)
-
-            terms["ctm_loss"] = ctm_loss(
-                g, target, teacher, x0_k, self.schedule, self.huber_c, self.config.ctm_jump,
-                self.config.ctm_teacher_steps,
-            ).reshape(b, k).mean(1)  # fmt: skip
-            generator_loss = generator_loss + self.config.ctm_weight * terms["ctm_loss"]
+        terms = self._imitation_terms(obs, x0, quality)
+        per_sample = self.config.dsm_weight * terms["dsm_loss"]
+        if "ctm_loss" in terms:
+            per_sample = per_sample + self.config.ctm_weight * terms["ctm_loss"]
         if quality is not None and self.config.contrastive.quality_weighted_loss:
-            generator_loss = generator_loss * quality.clamp_min(self.config.contrastive.min_sample_weight)
+            per_sample = per_sample * quality.clamp_min(self.config.contrastive.min_sample_weight)
 
-        per_sample = generator_loss
         logs = {}
-        if (weight := self.config.generator_contrast_weight) > 0:
+        if self._trains_generator_contrast():
             terms["generator_contrast_loss"], terms["generator_contrast_accuracy"], reward = (
-                self._generator_contrast_loss(obs, x0, quality)
+                self._generator_contrast_loss(obs, x0, quality, self._neighbours(batch))
             )
-            per_sample = per_sample + weight * terms["generator_contrast_loss"]
-            logs = reward_logs(reward, quality)
+            per_sample = per_sample + self.config.generator_contrast_weight * terms["generator_contrast_loss"]
+            logs = reward_logs(reward, terms["generator_contrast_accuracy"], quality)
         if self.critic is not None:
             terms["critic_loss"], terms["critic_accuracy"] = self._critic_loss(obs, x0, quality)
             per_sample = per_sample + self.config.contrastive.critic_weight * terms["critic_loss"]
@@ -316,6 +304,65 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         if reduction == "none":
             return per_sample, logs
         return per_sample.mean(), logs
+
+    def _imitation_terms(self, obs: Tensor, x0: Tensor, quality: Tensor | None) -> dict[str, Tensor]:
+        """The DSM loss and, in distillation, the CTM loss, (B,) each, averaged over `noise_samples_per_item` noise
+        levels per loaded sample (the batch is repeated); the ambient baseline drops a bad sample's levels outside
+        its range. With `guidance_weight` > 0 the CTM target solves the guided teacher ODE and the student and its
+        EMA target are conditioned on "good"."""
+        config = self.config
+        b, k = x0.shape[0], config.noise_samples_per_item
+        cond = training_condition(config, quality, b, x0.device, self.training)
+        obs_k, x0_k, cond_k = (v.repeat_interleave(k, dim=0) for v in (obs, x0, cond))
+        quality_k = None if quality is None else quality.repeat_interleave(k)
+
+        def g(x, t, s):
+            return self.generator(x, t, s, obs_k, cond_k)
+
+        sigma = self.schedule.sample_training_sigmas(b * k, config.p_mean, config.p_std, x0.device)
+        dsm = dsm_loss(g, x0_k, sigma, self.huber_c, self.schedule) * ambient_weight(config, sigma, quality_k)
+        terms = {"dsm_loss": dsm.reshape(b, k).mean(1)}
+        if config.stage != "distill":
+            return terms
+        guidance = config.contrastive.guidance_weight
+        cond_ctm = cond_k if guidance == 0 else fixed_condition(config, 1.0, b * k, x0.device)
+
+        def student(x, t, s):
+            return self.generator(x, t, s, obs_k, cond_ctm)
+
+        def target(x, t, s):
+            return self.ema(x, t, s, obs_k, cond_ctm)
+
+        if guidance == 0:
+
+            def teacher(x, sigma):
+                return self.teacher(x, sigma, sigma, obs_k, cond_k)
+
+        else:
+            teacher = guided_denoiser(config, self.teacher, obs_k, guidance)
+        times = self.schedule.sample_ctm_triplet(b * k, config.ctm_jump, device=x0.device)
+        ctm = ctm_loss(student, target, teacher, x0_k, times, self.schedule, self.huber_c, config.ctm_teacher_steps)
+        terms["ctm_loss"] = (ctm * ambient_weight(config, times[0], quality_k)).reshape(b, k).mean(1)
+        return terms
+
+    def _trains_generator_contrast(self) -> bool:
+        """True when this stage trains the generator's contrast and, with a "frozen" teacher-stage reference, its
+        snapshot has been taken (after `reference_warmup_steps` updates)."""
+        if self.config.generator_contrast_weight == 0:
+            return False
+        warmup = self.config.contrastive.reference_warmup_steps
+        return not self.config.uses_frozen_reference or self.ema_updates.item() >= warmup
+
+    def _neighbours(self, batch: dict[str, Tensor]) -> Tensor | None:
+        """The nearest bad chunks (B, K, H, A) the `nearest_bad_chunks` processor step adds (negatives=neighbours)."""
+        if self.config.contrastive.negatives != "neighbours":
+            return None
+        if NEGATIVES_KEY not in batch:
+            raise ValueError(
+                f"`contrastive.negatives=neighbours` needs `{NEGATIVES_KEY}` in the batch, added by the preprocessor's "
+                "`nearest_bad_chunks` step: train through lerobot-train on an annotated dataset."
+            )
+        return batch[NEGATIVES_KEY]
 
     def _critic_loss(self, obs: Tensor, x0: Tensor, quality: Tensor | None) -> tuple[Tensor, Tensor]:
         """The critic's contrastive loss (B,) and accuracy (B,), with `critic_sampled_negatives` generator chunks."""
@@ -326,19 +373,21 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         return self.contrast.critic_loss(self.critic, obs, x0, quality, sampled)
 
     def _generator_contrast_loss(
-        self, obs: Tensor, x0: Tensor, quality: Tensor | None
+        self, obs: Tensor, x0: Tensor, quality: Tensor | None, neighbours: Tensor | None = None
     ) -> tuple[Tensor, Tensor, Tensor]:
         """The generator's contrastive loss (B,), accuracy (B,) and implicit reward (B, M) (see `Contrast`)."""
-        return self.contrast.generator_loss(self.generator, self._reference_network(self.generator), obs, x0, quality)
+        scored = Head(self.generator, one_step=self.config.stage == "distill")
+        return self.contrast.generator_loss(scored, self._reference_head(scored), obs, x0, quality, neighbours)
 
-    def _reference_network(self, network: torch.nn.Module) -> torch.nn.Module:
-        """The network whose error `network`'s implicit reward is measured against."""
+    def _reference_head(self, scored: Head) -> Head:
+        """What `scored`'s implicit reward is measured against: itself under another condition (amateur,
+        unconditional), the EMA, or the frozen snapshot / the teacher with its denoiser head."""
         reference = self.config.contrastive.reference
-        if reference == "amateur":
-            return network
+        if reference in SELF_REFERENCES:
+            return scored
         if reference == "ema":
-            return self.ema
-        return self.reference if self.config.stage == "teacher" else self.teacher
+            return Head(self.ema, scored.one_step)
+        return Head(self.reference if self.config.stage == "teacher" else self.teacher)
 
     @torch.no_grad()
     def update(self) -> None:
@@ -359,13 +408,16 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
             for averaged, current in zip(ema.buffers(), online.buffers(), strict=True):
                 averaged.copy_(current)  # BatchNorm statistics (use_group_norm=false) are copied, not averaged
         self.ema_updates += 1
+        if self.config.uses_frozen_reference and n + 1 == self.config.contrastive.reference_warmup_steps:
+            self.reference.load_state_dict(self.generator.state_dict())
 
     # ------------------------------------------------------------------------------------- inference
     def _sample_chunks(self, obs: Tensor, n: int, quality: float = 1.0) -> Tensor:
         """n chunks per observation in ONE batched generator call per step: obs (B, D) -> (B, n, H, A).
 
         The generator is conditioned on `quality` (1 = the "expert", good demonstrations) when it is
-        quality-conditioned, and unconditioned otherwise.
+        quality-conditioned, and unconditioned otherwise; a teacher's Heun sampler is guided away from the "bad"
+        condition with `contrastive.guidance_weight` (`guided_denoiser`).
         """
         b = obs.shape[0]
         obs_n = obs.repeat_interleave(n, dim=0)
@@ -383,10 +435,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
                     x = x + (t**2 - sigmas[-1] ** 2).sqrt() * torch.randn_like(x)
                 x = ctm_transition(x, self.ema(x, level(t), s_min, obs_n, cond), level(t), s_min)
         else:
-
-            def denoiser(x_: Tensor, sigma: Tensor) -> Tensor:
-                return self.ema(x_, sigma, sigma, obs_n, cond)
-
+            denoiser = guided_denoiser(self.config, self.ema, obs_n, self.config.contrastive.guidance_weight, quality)
             sigmas = self.schedule.inference_sigmas(self.config.teacher_inference_steps).to(obs.device)
             for t, u in zip(sigmas[:-1], sigmas[1:], strict=True):
                 x = heun_step(denoiser, x, level(t), level(u))
@@ -395,12 +444,10 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
     def _contrast_scores(self, obs: Tensor, candidates: Tensor) -> Tensor:
         """Decoding score of each candidate, (B, N), higher is better."""
         # A student that did not train the contrast is scored by its teacher's f (the teacher's denoiser head).
-        network, one_step = (
-            (self.teacher, False) if self.config.scores_with_teacher else (self.ema, self.config.stage == "distill")
+        scored = (
+            Head(self.teacher) if self.config.scores_with_teacher else Head(self.ema, self.config.stage == "distill")
         )
-        return self.contrast.decoding_scores(
-            self.critic, network, self._reference_network(network), obs, candidates, one_step
-        )
+        return self.contrast.decoding_scores(self.critic, scored, self._reference_head(scored), obs, candidates)
 
     @torch.no_grad()
     def generate_chunk(self, batch: dict[str, Tensor]) -> Tensor:

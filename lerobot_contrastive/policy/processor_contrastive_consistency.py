@@ -1,6 +1,7 @@
 """Pre/post-processors of the ``contrastive_consistency`` policy.
 
-Input:  rename -> add batch dim -> consensus_annotation (quality by frame index) -> device -> normalise.
+Input:  rename -> add batch dim -> consensus_annotation (quality by frame index) -> device -> normalise
+        (-> nearest_bad_chunks, the same-state negatives of `contrastive.negatives=neighbours`).
 Output: unnormalise -> cpu. The annotation step reads the `quality.*` columns of the training dataset,
 which LeRobot's `make_policy` records on the config as `_runtime_dataset_meta` before the processors are
 made; it is saved with the preprocessor, so `--resume` and evaluation need no dataset.
@@ -15,6 +16,7 @@ from lerobot.processor.factory import make_default_policy_processor_steps, make_
 
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
+from lerobot_contrastive.policy.negatives import NearestBadChunksStep
 
 
 def make_annotation_step(config: ContrastiveConsistencyConfig) -> ConsensusAnnotationStep:
@@ -49,8 +51,11 @@ def make_contrastive_consistency_pre_post_processors(
 ]:
     """Builds the policy's (preprocessor, postprocessor) pair, LeRobot's default steps plus quality labels."""
     steps = make_default_policy_processor_steps(config, dataset_stats)
-    return make_policy_processor_pipelines(
-        input_steps=[steps.rename_observations, steps.add_batch_dim, make_annotation_step(config), steps.to_device,
-                     steps.normalize],
-        output_steps=[steps.unnormalize, steps.to_cpu],
-    )  # fmt: skip
+    input_steps = [steps.rename_observations, steps.add_batch_dim, make_annotation_step(config), steps.to_device,
+                   steps.normalize]  # fmt: skip
+    if config.contrastive.negatives == "neighbours":
+        # make_annotation_step has checked that the training dataset is given and labelled.
+        input_steps.append(
+            NearestBadChunksStep.from_dataset(config._runtime_dataset_meta.root, config, steps.normalize)
+        )
+    return make_policy_processor_pipelines(input_steps=input_steps, output_steps=[steps.unnormalize, steps.to_cpu])
