@@ -133,3 +133,13 @@ def test_every_results_file_records_commit_machine_date_and_command():
         if lacks:
             missing[path.relative_to(REPO).as_posix()] = lacks
     assert not missing, f"results files without their provenance: {missing}"
+
+
+def test_the_provenance_line_names_commit_date_machine_and_command_without_the_runs_note():
+    payload = {"commit": "0123456789abcdef+dirty", "date": "2026-02-03T04:05:06+00:00", "machine": "x86_64, Test CPU",
+               "command": ".venv/bin/python benchmarks/latency.py --threads 2 --note 'Idle machine, 2 threads.'",
+               "provenance_note": "commit recorded later from git"}  # fmt: skip
+    line = render.provenance(payload, "benchmarks/results/latency.json")
+    assert "commit 0123456+dirty, x86_64, Test CPU, 2026-02-03" in line
+    assert "`.venv/bin/python benchmarks/latency.py --threads 2`" in line and "Idle" not in line
+    assert "(commit recorded later from git)" in line

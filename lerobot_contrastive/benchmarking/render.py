@@ -15,6 +15,7 @@ where the file does not exist (the renderers of results not measured yet say so;
 import argparse
 import json
 import re
+import shlex
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -328,14 +329,22 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
 OPTIONAL = {"main_job", "test_suite"}
 
 
+def _without_note(command: str) -> str:
+    """`command` without a benchmark's `--note '...'` (a free-text remark on the run, kept in the JSON only)."""
+    words = shlex.split(command)
+    if "--note" not in words:
+        return command
+    i = words.index("--note")
+    return shlex.join(words[:i] + words[i + 2 :])
+
+
 def provenance(payload: dict, path: str) -> str:
     """The line under every table: file, commit, machine, date, command (and a provenance note if any)."""
-    commit = str(payload.get("commit", "not recorded"))[:7] + (
-        "+dirty" if "dirty" in str(payload.get("commit")) else ""
-    )
+    commit = str(payload.get("commit", "not recorded"))
+    commit = commit[:7] + ("+dirty" if commit.endswith("+dirty") else "")
+    command = _without_note(str(payload.get("command", "command not recorded")))
     line = (f"<sub>From `{path}`: commit {commit}, {payload.get('machine', 'machine not recorded')}, "
-            f"{str(payload.get('date', 'date not recorded'))[:10]}; `{payload.get('command', 'command not recorded')}`"
-            )  # fmt: skip
+            f"{str(payload.get('date', 'date not recorded'))[:10]}; `{command}`")  # fmt: skip
     note = payload.get("provenance_note")
     return line + (f" ({note})" if note else "") + ".</sub>\n"
 
