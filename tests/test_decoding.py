@@ -34,6 +34,25 @@ def test_plausibility_constraint_removes_an_outlier_the_critic_likes():
     assert info["chosen"].item() == 2
 
 
+@pytest.mark.parametrize("n", [3, 4, 16])
+def test_an_injected_outlier_is_removed_and_normal_candidates_are_kept(n):
+    """+1.0 per dimension among candidates of spread 0.1: the bandwidth from the other candidates removes it (the
+    former bandwidth, the median pairwise distance including the candidate's own, never did at N = 3)."""
+    g = torch.Generator().manual_seed(n)
+    clean = torch.rand(200, 1, 16, 2, generator=g) + 0.1 * torch.randn(200, n, 16, 2, generator=g)
+    with_outlier = clean.clone()
+    with_outlier[:, 0] += 1.0
+    mask = plausible_mask(with_outlier, alpha=0.1)[0]
+    assert not mask[:, 0].any() and mask[:, 1:].all()
+    assert plausible_mask(clean, alpha=0.1)[0].all()
+
+
+def test_two_candidates_cannot_outvote_each_other():
+    candidates = torch.zeros(1, 2, 16, 2)
+    candidates[0, 1] += 3.0
+    assert plausible_mask(candidates, alpha=0.1)[0].all()
+
+
 def test_density_is_uniform_for_identical_candidates_and_single_sample():
     same = torch.ones(2, 5, 4, 2)
     assert torch.allclose(consensus_density(same), torch.ones(2, 5))
@@ -65,6 +84,26 @@ def test_n_candidates_cost_one_generator_call(score):
     assert calls == [16] and teacher_calls == ([] if score == "critic" else [32])
     assert set(policy.last_decoding) == {"scores", "density", "plausible", "chosen"}
     assert policy.last_decoding["scores"].shape == (1, 16)
+
+
+def test_the_generator_score_averages_score_draws_noise_draws_in_one_pass():
+    policy = make_policy(stage="distill", mode="binary", num_candidates=4)
+    policy.eval()
+    obs = policy._observation(make_batch(2), inference=True)
+    candidates = torch.rand(2, 4, 16, 2) * 2 - 1
+    teacher_calls = []
+    policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
+
+    def spread(draws: int) -> float:
+        policy.config.decoding.score_draws = draws
+        torch.manual_seed(0)
+        with torch.no_grad():  # as in generate_chunk
+            scores = torch.stack([policy._contrast_scores(obs, candidates) for _ in range(12)])
+        return scores.std(dim=0).mean().item()
+
+    single, averaged = spread(1), spread(16)
+    assert teacher_calls[-1] == 2 * 4 * 2 * 16  # expert + amateur of B * N candidates per draw, one call
+    assert averaged < 0.5 * single  # ~ 1 / sqrt(16)
 
 
 def test_decoding_is_deterministic_under_a_seed():

@@ -154,10 +154,10 @@ class DecodingConfig:
     """Contrastive decoding at inference (paper sections 2 and 3.3).
 
     N candidate chunks come from ONE batched generator pass; candidates whose consensus density (a Gaussian
-    kernel over pairwise distances, bandwidth = median pairwise distance) is below `alpha` times the best
-    density are discarded (the plausibility constraint of contrastive decoding for text), and the kept
-    candidate with the highest contrast score is executed. The bandwidth of a candidate's density is the median
-    pairwise distance among the OTHER candidates, so an outlier cannot widen its own kernel (N = 2: both kept).
+    kernel over the distances to the other candidates, bandwidth = the median pairwise distance among those
+    others, so an outlier cannot widen its own kernel; N = 2: both kept) is below `alpha` times the best density
+    are discarded (the plausibility constraint of contrastive decoding for text), and the kept candidate with the
+    highest contrast score is executed (benchmarks/results/decoding_filter.md: the rates).
     """
 
     # N; 1 means plain sampling. None: 4 with a contrastive mode (the largest N within 2x the batch-1 CPU latency

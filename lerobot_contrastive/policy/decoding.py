@@ -2,8 +2,8 @@
 
 Contrastive decoding for text keeps only tokens with p_expert >= alpha * max p_expert and then maximises
 the expert-amateur contrast. A one-step generator has no tractable likelihood, so the plausibility of a
-candidate is estimated by its consensus with the other samples: a Gaussian kernel density over pairwise
-distances of the N chunks (bandwidth = median pairwise distance), a Monte-Carlo proxy of p_expert.
+candidate is estimated by its consensus with the other samples: a Gaussian kernel density over its distances to the
+other chunks (bandwidth = the median pairwise distance among those others), a Monte-Carlo proxy of p_expert.
 """
 
 import torch
@@ -13,16 +13,24 @@ from torch import Tensor
 def consensus_density(candidates: Tensor) -> Tensor:
     """Leave-one-out kernel density of each candidate among the other N - 1 samples of its observation.
 
-    candidates: (B, N, H, A) -> (B, N), in [0, 1]; all ones when N = 1 or all candidates coincide.
+    The bandwidth of candidate i is the median pairwise distance among the OTHER candidates, so an outlier cannot
+    widen its own kernel (a bandwidth that includes its own distances lets it pass the filter). With N = 2 there is
+    no such distance (two candidates cannot outvote each other): all ones, as for N = 1 or coinciding candidates.
+    candidates: (B, N, H, A) -> (B, N), in [0, 1].
     """
     flat = candidates.flatten(2)
     b, n = flat.shape[:2]
-    if n == 1:
+    if n <= 2:
         return torch.ones(b, n, device=flat.device)
+    dist = torch.cdist(flat, flat)
     others = ~torch.eye(n, dtype=torch.bool, device=flat.device)
-    dist = torch.cdist(flat, flat)[:, others].reshape(b, n, n - 1)  # distances to the other candidates
-    bandwidth = dist.flatten(1).median(dim=1).values.clamp_min(1e-6).reshape(-1, 1, 1)
-    return torch.exp(-0.5 * (dist / bandwidth) ** 2).mean(dim=2)
+    rows, cols = torch.triu_indices(n, n, offset=1, device=flat.device)  # the P = N (N - 1) / 2 pairs
+    pairs = dist[:, rows, cols]  # (B, P)
+    # (N, P') the pairs that involve neither j nor k = i, P' = (N - 1) (N - 2) / 2
+    without = torch.stack([torch.nonzero((rows != i) & (cols != i)).reshape(-1) for i in range(n)])
+    bandwidth = pairs[:, without].median(dim=2).values.clamp_min(1e-6)  # (B, N)
+    to_others = dist[:, others].reshape(b, n, n - 1)
+    return torch.exp(-0.5 * (to_others / bandwidth.unsqueeze(-1)) ** 2).mean(dim=2)
 
 
 def plausible_mask(candidates: Tensor, alpha: float) -> tuple[Tensor, Tensor]:
