@@ -1,11 +1,43 @@
-"""Shared fixtures. Real-data tests skip with a reason when ../shared (a user's fresh clone) is absent."""
+"""Shared fixtures and the test order. Real-data tests skip with a reason when ../shared (a user's fresh clone) is
+absent."""
 
+import os
 from pathlib import Path
 
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 PUSHT_ZARR = REPO_ROOT.parent / "shared" / "data" / "pusht" / "pusht_cchi_v7_replay.zarr"
+
+# scripts/test.sh runs the suite in pytest-xdist workers, one test module at a time per worker (`--dist loadscope
+# --no-loadscope-reorder`), in the order below: the modules of the longest end-to-end runs first, those tests first
+# in their module (benchmarks/results/test_suite.json), so that they overlap instead of ending the run one after
+# another; then the other modules in file order. A prefix names a test or a whole module.
+START_FIRST = (
+    "tests/test_experiments.py::test_micro_grid_end_to_end_and_resume",
+    "tests/test_benchmarks.py::test_distillation_micro",
+    "tests/test_examples.py",
+    "tests/test_hub.py",
+    "tests/test_multiprocess.py",
+    "tests/test_lerobot_integration.py",
+    "tests/test_images_end_to_end.py",
+)
+
+if "PYTEST_XDIST_WORKER" in os.environ:  # the workers share the cores: one thread each, and in what they start
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Sorts the modules by their first START_FIRST match, then the tests of a module by theirs (stable: the rest
+    keep their order), so a module stays in one piece."""
+
+    def rank(item: pytest.Item) -> int:
+        return next((i for i, prefix in enumerate(START_FIRST) if item.nodeid.startswith(prefix)), len(START_FIRST))
+
+    module_rank: dict[Path, int] = {}
+    for item in items:
+        module_rank[item.path] = min(module_rank.get(item.path, len(START_FIRST)), rank(item))
+    items.sort(key=lambda item: (module_rank[item.path], rank(item)))
 
 
 @pytest.fixture(scope="session")
