@@ -26,7 +26,7 @@ from lerobot_contrastive.experiments.results import claims, interval
 ROOT = Path(__file__).resolve().parents[2]
 DOCUMENTS = ("README.md", "docs/*.md", "benchmarks/README.md")
 BLOCK = re.compile(r"(<!-- results:(?P<renderer>\S+) (?P<path>\S+) -->\n)(?P<body>.*?)(<!-- /results -->)", re.S)
-NOT_MEASURED = "Not measured yet: `{path}` does not exist (the command above writes it)."
+NOT_MEASURED = "Not measured yet: there is no `{path}`."
 
 
 def _interval(stats: dict, key: str = "avg_max_reward") -> str:
