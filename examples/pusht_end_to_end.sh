@@ -7,6 +7,7 @@
 # of its teacher's score, benchmarks/results/distillation.md); the one-step student decodes N = 4 candidates.
 # DISTILL_STEPS=0 evaluates the teacher instead (4 Heun steps, 8 network passes per chunk).
 # Finished stages are skipped on a rerun. Override any of the variables below from the environment.
+# Writes $OUT/main_job.json: each stage's wall time (SETUP_S: the setup's, from scripts/main.sh) and the result.
 set -euo pipefail
 ZARR="${ZARR:-../shared/data/pusht/pusht_cchi_v7_replay.zarr}"
 OUT="${OUT:-outputs/pusht_end_to_end}"
@@ -19,13 +20,21 @@ export HF_HUB_OFFLINE=1
 
 [ -e "$ZARR" ] || { echo "Push-T demonstrations not found at $ZARR (set ZARR=...)" >&2; exit 1; }
 mkdir -p "$OUT"
-[ -d "$OUT/data/pusht" ] || lerobot-contrastive-import --zarr_path="$ZARR" --repo_id=local/pusht --root="$OUT/data/pusht"
-[ -d "$OUT/data/pusht_annotated" ] || lerobot-contrastive-annotate --repo_id=local/pusht --root="$OUT/data/pusht" \
-  --new_repo_id=local/pusht_annotated --new_root="$OUT/data/pusht_annotated"
+TIMINGS="$OUT/stage_times.txt"
+if [ -n "${SETUP_S:-}" ]; then echo "setup $SETUP_S ran" > "$TIMINGS"; else : > "$TIMINGS"; fi
+stage() {  # name done_marker command...: runs the command unless done_marker exists; appends its wall time
+  local name=$1 marker=$2 start=$SECONDS; shift 2
+  if [ -e "$marker" ]; then echo "$name 0 skipped" >> "$TIMINGS"; return; fi
+  "$@"
+  echo "$name $((SECONDS - start)) ran" >> "$TIMINGS"
+}
+stage import "$OUT/data/pusht" \
+  lerobot-contrastive-import --zarr_path="$ZARR" --repo_id=local/pusht --root="$OUT/data/pusht"
+stage annotate "$OUT/data/pusht_annotated" lerobot-contrastive-annotate --repo_id=local/pusht \
+  --root="$OUT/data/pusht" --new_repo_id=local/pusht_annotated --new_root="$OUT/data/pusht_annotated"
 
 train() {  # stage output_dir steps noise_levels_per_sample warmup_steps [extra flags]
   local stage=$1 dir=$2 steps=$3 noise=$4 warmup=$5; shift 5
-  [ -f "$dir/checkpoints/last/pretrained_model/model.safetensors" ] && return
   rm -rf "$dir"
   lerobot-train --policy.type=contrastive_consistency --policy.stage="$stage" --policy.contrastive.mode="$MODE" \
     --dataset.repo_id=local/pusht_annotated --dataset.root="$OUT/data/pusht_annotated" \
@@ -34,22 +43,20 @@ train() {  # stage output_dir steps noise_levels_per_sample warmup_steps [extra 
     --policy.down_dims='[32,64,128]' --policy.noise_samples_per_item="$noise" --policy.scheduler_warmup_steps="$warmup" \
     --policy.teacher_inference_steps=4 "$@"
 }
-train teacher "$OUT/teacher" "$TEACHER_STEPS" 4 100
-model="$OUT/teacher/checkpoints/last/pretrained_model"
+checkpoint="checkpoints/last/pretrained_model"
+stage teacher "$OUT/teacher/$checkpoint/model.safetensors" train teacher "$OUT/teacher" "$TEACHER_STEPS" 4 100
+model="$OUT/teacher/$checkpoint"
 if [ "$DISTILL_STEPS" -gt 0 ]; then
   # A fast EMA: on 1000 steps the default 0.999 lags the student (0.505 vs 0.730 avg_max_reward, variants.py).
-  train distill "$OUT/distill" "$DISTILL_STEPS" 1 20 --policy.teacher_path="$model" --policy.ema_decay=0.9
-  model="$OUT/distill/checkpoints/last/pretrained_model"
+  stage distill "$OUT/distill/$checkpoint/model.safetensors" \
+    train distill "$OUT/distill" "$DISTILL_STEPS" 1 20 --policy.teacher_path="$model" --policy.ema_decay=0.9
+  model="$OUT/distill/$checkpoint"
 fi
 
 decoding=1; [ "$MODE" = off ] || decoding="$CANDIDATES"
-lerobot-eval --policy.path="$model" --env.type=pusht \
+rm -rf "$OUT/eval"
+stage eval "$OUT/eval/eval_info.json" lerobot-eval --policy.path="$model" --env.type=pusht \
   --env.obs_type=environment_state_agent_pos --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=50 \
   --policy.device=cpu --policy.decoding.num_candidates="$decoding" --seed=1000 \
   --output_dir="$OUT/eval"
-python - "$OUT/eval/eval_info.json" <<'PY'
-import json, sys
-overall = json.load(open(sys.argv[1]))["overall"]
-print(f"Push-T, {overall['n_episodes']} episodes: pc_success {overall['pc_success']:.1f} %, "
-      f"avg_max_reward {overall['avg_max_reward']:.3f}")
-PY
+python -m lerobot_contrastive.benchmarking.main_job "$TIMINGS" "$OUT/eval/eval_info.json" "$decoding" "$OUT/main_job.json"

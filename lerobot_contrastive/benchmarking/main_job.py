@@ -1,0 +1,52 @@
+"""The main job's result file: stage timings and the evaluated score, as `main_job.json`.
+
+`examples/pusht_end_to_end.sh` appends one `<stage> <seconds> <ran|skipped>` line per stage to a timings file and
+calls ``python -m lerobot_contrastive.benchmarking.main_job <timings> <eval_info.json> <N> <out.json>`` at the end,
+which writes the JSON (the schema `render.main_job` reads) and prints the one-line result.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+from lerobot_contrastive.benchmarking.results import machine_info
+
+
+def read_timings(path: Path) -> tuple[dict[str, float], list[str]]:
+    """`{"<stage>_s": seconds}` in file order, and the stages that were skipped (their outputs existed)."""
+    stages, skipped = {}, []
+    for line in Path(path).read_text().splitlines():
+        name, seconds, status = line.split()
+        stages[f"{name}_s"] = round(float(seconds), 1)
+        if status == "skipped":
+            skipped.append(name)
+    return stages, skipped
+
+
+def report(timings: Path, eval_info: Path, candidates: int, out: Path, command: str = "bash scripts/main.sh") -> dict:
+    """Writes `out` (command, commit, machine, date, wall_s, stages, skipped, result) and returns it; `eval_info` is
+    lerobot-eval's eval_info.json of the policy decoded with `candidates` candidate chunks."""
+    stages, skipped = read_timings(timings)
+    overall = json.loads(Path(eval_info).read_text())["overall"]
+    payload = machine_info() | {
+        "command": command,
+        "wall_s": round(sum(stages.values()), 1),
+        "stages": stages,
+        "skipped": skipped,
+        "result": {"avg_max_reward": overall["avg_max_reward"], "pc_success": overall["pc_success"],
+                   "n_episodes": overall["n_episodes"], "num_candidates": candidates},
+    }  # fmt: skip
+    out.write_text(json.dumps(payload, indent=2) + "\n")
+    return payload
+
+
+def main(argv: list[str]) -> None:
+    timings, eval_info, candidates, out = argv
+    payload = report(Path(timings), Path(eval_info), int(candidates), Path(out))
+    result = payload["result"]
+    print(f"Push-T, {result['n_episodes']} episodes: pc_success {result['pc_success']:.1f} %, "
+          f"avg_max_reward {result['avg_max_reward']:.3f} ({payload['wall_s'] / 60:.1f} min; {out})")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
