@@ -10,15 +10,24 @@ default N on the same env seeds. Two chains of commands run at a time (--workers
 results.json and comparison.{json,md,png} (output folder and --results_dir) are rewritten after every
 evaluation, marked partial until the grid is complete. Rerunning the command resumes: finished datasets,
 stages and evaluations are kept.
+
+Setting (c), the paper's (`--setting c`, lerobot_contrastive/experiments/setting_c.py): the demos corrupted in
+place, in a folder per role (`--role dev|test`, lerobot_contrastive/experiments/protocol.py). Dev sweeps choose the
+tuned values into <output_dir>/dev/tuning.json, which a test run reads (it accepts no tuned value on the command
+line); reports: <output_dir>/<role>/setting_c.{json,md} (and setting_c_<role>.* in --results_dir).
+
+    python examples/run_pusht_comparison.py --setting c --role dev --sweep ambient_sigma_min 0.1 0.2 0.5 1.0
+    python examples/run_pusht_comparison.py --setting c --role test --train_seeds 1000 1001 1002
 """
 
 import argparse
 import os
 from pathlib import Path
 
-from lerobot_contrastive.experiments import results
+from lerobot_contrastive.experiments import protocol, report_c, results
+from lerobot_contrastive.experiments.grid_c import SettingCRunner
 from lerobot_contrastive.experiments.runner import GridRunner
-from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES
+from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, TRAIN_SEED
 
 DEFAULT_ZARR = Path(__file__).resolve().parents[1].parent / "shared/data/pusht/pusht_cchi_v7_replay.zarr"
 
@@ -34,9 +43,34 @@ def main() -> None:
                         help="contrastive mode of setting (a); default: the best of setting (b)")  # fmt: skip
     parser.add_argument("--only", nargs="+", metavar="VARIANT",
                         help="run only these variants, e.g. b_vanilla b_diffusion b_binary_critic")  # fmt: skip
-    parser.add_argument("--eval_seed", type=int, default=EVAL_SEED,
-                        help=f"first env seed of every evaluation (default {EVAL_SEED}); another value re-checks "
-                        "the trained policies on other seeds, reported as comparison_seed<k>.*")  # fmt: skip
+    parser.add_argument("--eval_seed", type=int,
+                        help=f"first env seed of every evaluation (default {EVAL_SEED}; setting c: the role's); "
+                        "another value re-checks the trained policies on other seeds, reported as "
+                        "comparison_seed<k>.*")  # fmt: skip
+    parser.add_argument(
+        "--setting",
+        choices=["ab", "c"],
+        default="ab",
+        help="ab: settings (a), (b), the peer and the ablations; c: the demos corrupted in place",
+    )
+    c = parser.add_argument_group("setting c")
+    c.add_argument("--role", choices=sorted(protocol.ROLES), help="dev (values are chosen) or test (reported)")
+    c.add_argument("--data_seed", type=int, help="the corruption seed (default: the role's)")
+    c.add_argument(
+        "--train_seeds",
+        type=int,
+        nargs="+",
+        default=[TRAIN_SEED],
+        help="lerobot-train --seed of each training of the headline recipes (others: the first)",
+    )
+    c.add_argument("--tuning", type=Path, help="the dev tuning file (default <output_dir>/dev/tuning.json)")
+    for key, (default, recipe, kind) in protocol.TUNABLE.items():
+        c.add_argument(f"--{key}", type=kind, help=f"dev only: {key} of the {recipe or 'headline'} recipe (default: "
+                       f"the dev tuning file's choice, else {default})")  # fmt: skip
+    c.add_argument("--sweep", nargs="+", metavar="KEY_THEN_VALUES",
+                   help=f"dev only: train and evaluate each candidate VALUE of KEY ({', '.join(protocol.TUNABLE)}) and "
+                   f"write the chosen one into the tuning file ({protocol.SELECTION_RULE})")  # fmt: skip
+    c.add_argument("--sweep_seeds", type=int, nargs="+", help="training seeds of a sweep (default: the first)")
     parser.add_argument("--eval_teacher", action="store_true",
                         help="also evaluate every teacher (N = 1), for student vs teacher")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="command chains run at a time (2 on 2 cores)")
@@ -47,14 +81,18 @@ def main() -> None:
     args = parser.parse_args()
     if not args.simulate and not args.report_only and not args.zarr_path.exists():
         parser.error(f"no demos at {args.zarr_path}: pass --zarr_path or --simulate")
-
     os.environ["HF_HUB_OFFLINE"] = "1"
+    if args.setting == "c":
+        setting_c(parser, args)
+        return
+    if args.role or args.sweep or args.data_seed is not None or args.tuning:
+        parser.error("--role, --sweep, --data_seed and --tuning belong to --setting c")
     runner = GridRunner(
         PROFILES[args.profile],
         args.output_dir,
         zarr_path=None if args.simulate else args.zarr_path,
         simulate=tuple(args.simulate) if args.simulate else None,
-        eval_seed=args.eval_seed,
+        eval_seed=EVAL_SEED if args.eval_seed is None else args.eval_seed,
         report_dirs=(args.results_dir,) if args.results_dir else (),
         workers=args.workers,
         eval_teacher=args.eval_teacher,
@@ -68,6 +106,40 @@ def main() -> None:
     else:
         summary = runner.run_grid(args.best_mode, set(args.only) if args.only else None)
     print(results.markdown(summary))
+
+
+def setting_c(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Setting (c): a sweep (dev), the grid or its report, of one role."""
+    if args.role is None:
+        parser.error("--setting c needs --role dev|test")
+    if args.best_mode or args.eval_teacher:
+        parser.error("--best_mode and --eval_teacher belong to --setting ab (setting c: --best_recipe)")
+    given = {key: getattr(args, key) for key in protocol.TUNABLE if getattr(args, key) is not None}
+    try:
+        sweep = None
+        if args.sweep:
+            key, *texts = args.sweep
+            sweep = key, [protocol.parse_value(key, t) for t in texts]
+        runner = SettingCRunner(
+            PROFILES[args.profile], args.output_dir, args.role, args.train_seeds,
+            args.tuning or args.output_dir / "dev" / "tuning.json", given, data_seed=args.data_seed,
+            eval_seed=args.eval_seed, zarr_path=None if args.simulate else args.zarr_path,
+            simulate=tuple(args.simulate) if args.simulate else None,
+            report_dirs=(args.results_dir,) if args.results_dir else (), workers=args.workers,
+        )  # fmt: skip
+        if sweep:
+            if args.only or args.report_only:
+                parser.error("--sweep runs its own candidates: drop --only / --report_only")
+            chosen = runner.run_sweep(*sweep, args.sweep_seeds)
+            print(f"[sweep {sweep[0]}] {'chosen ' + repr(chosen['value']) if 'value' in chosen else 'partial'}: "
+                  f"{runner.tuning_file}")  # fmt: skip
+            return
+        summary = runner.report() if args.report_only else runner.run_grid(set(args.only) if args.only else None)
+    except ValueError as e:
+        parser.error(str(e))
+    if args.report_only and not summary["rows"]:
+        parser.error(f"no finished evaluation in {runner.out}: nothing to report")
+    print(report_c.markdown(summary))
 
 
 if __name__ == "__main__":

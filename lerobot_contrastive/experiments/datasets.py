@@ -7,8 +7,14 @@ clean_flagged        the clean demos with `quality.corrupted` = false (`lerobot-
 mixed                clean_flagged + copies (`lerobot-edit-dataset merge`): setting (b), corrupted copies APPENDED
                      after the originals, so both the clean original and its corrupted copy are in the data;
 bias_copies/_mixed   the same with held-bias noise (`--kind=bias`): a second corruption recipe;
+inplace_*            setting (c), the paper's: every clean demo corrupted IN PLACE with probability p
+                     (`lerobot-contrastive-corrupt --p=...` of `clean`, no clean copy survives): p = 0.3 OU
+                     (`inplace_ou30`, the headline), p = 0.5 OU, p = 0.3 held-bias; the ground truth is their
+                     meta/corruption.json;
 *_annotated          consensus labels (`lerobot-contrastive-annotate` with the recipe's flags), read by the
                      contrastive modes and good-only; `mixed_annotated_old` pins the old label defaults.
+
+The data seed (`Datasets.seed`) seeds the simulated source, the corrupted subset and every corruption draw.
 """
 
 from __future__ import annotations
@@ -134,6 +140,12 @@ RECIPES = {
     "bias_copies": Corrupt("subset", 1.0, "bias"),
     "bias_mixed": Merge(("clean_flagged", "bias_copies")),
     "bias_annotated": Annotate("bias_mixed"),
+    "inplace_ou30": Corrupt("clean", 0.3, "ou"),
+    "inplace_ou30_annotated": Annotate("inplace_ou30"),
+    "inplace_ou50": Corrupt("clean", 0.5, "ou"),
+    "inplace_ou50_annotated": Annotate("inplace_ou50"),
+    "inplace_bias30": Corrupt("clean", 0.3, "bias"),
+    "inplace_bias30_annotated": Annotate("inplace_bias30"),
 }
 # Mixed datasets and the corrupted copies appended to them (for the ground truth of the labels).
 MIXED_COPIES = {"mixed": "copies", "bias_mixed": "bias_copies"}
@@ -190,11 +202,27 @@ class Datasets:
         return {name: ref for name, ref in self.refs.items() if ref.root.exists()}
 
 
-def label_agreement(annotated: DatasetRef, n_clean: int) -> dict:
-    """How the consensus labels of a mixed dataset match the ground truth (episodes >= n_clean are the copies)."""
+def _agreement(annotated: DatasetRef, corrupted: set[int]) -> dict:
+    """Precision and recall of the consensus label "bad" against the set of corrupted episode indices."""
     n_total = annotated.num_episodes()
     bad = set(range(n_total)) - set(annotated.good_episodes)
-    corrupted = set(range(n_clean, n_total))
     hits = len(bad & corrupted)
     return {"episodes": n_total, "corrupted": len(corrupted), "labelled_bad": len(bad),
             "bad_precision": hits / len(bad) if bad else None, "bad_recall": hits / len(corrupted) if corrupted else None}  # fmt: skip
+
+
+def label_agreement(annotated: DatasetRef, n_clean: int) -> dict:
+    """How the consensus labels of a mixed dataset match the ground truth (episodes >= n_clean are the copies)."""
+    return _agreement(annotated, set(range(n_clean, annotated.num_episodes())))
+
+
+def corrupted_episodes(corrupted: DatasetRef) -> set[int]:
+    """Indices of the episodes `lerobot-contrastive-corrupt` corrupted (its meta/corruption.json ground truth)."""
+    report = json.loads((corrupted.root / "meta" / "corruption.json").read_text())
+    return {e["episode_index"] for e in report["episodes"] if e["corrupted"]}
+
+
+def label_agreement_in_place(annotated: DatasetRef, corrupted: DatasetRef) -> dict:
+    """How the consensus labels of an in-place corrupted dataset match its ground truth (meta/corruption.json of
+    the dataset that was annotated)."""
+    return _agreement(annotated, corrupted_episodes(corrupted))

@@ -203,7 +203,8 @@ class GridRunner:
     # ------------------------------------------------------------------------------------- training
     def _recipe(self, variant: Variant) -> dict:
         """What a trained variant depends on; a marker with another recipe is a stale output folder."""
-        recipe = {"profile": results.profile_dict(self.profile), "variant": asdict(variant), "train_seed": TRAIN_SEED}
+        spec = asdict(variant)
+        recipe = {"profile": results.profile_dict(self.profile), "variant": spec, "train_seed": spec.pop("seed")}
         return json.loads(json.dumps(recipe))  # as read back from a marker (tuples as lists)
 
     def _trained(self, variant: Variant) -> dict | None:
@@ -248,7 +249,8 @@ class GridRunner:
         return info
 
     def train_peer(self, variant: Variant = PEER) -> dict:
-        """LeRobot's `diffusion` for the wall time b_vanilla's teacher + student took (its train.json).
+        """LeRobot's `diffusion` for the wall time its `budget_variant` (b_vanilla) took, teacher + student (its
+        train.json).
 
         The budget is turned into steps by a short calibration run made just before it
         (`profile.peer_calibration_steps` steps, recorded in runs/<peer>/calibration.json):
@@ -257,15 +259,17 @@ class GridRunner:
         """
         if (info := self._trained(variant)) is not None:
             return info
-        budget_of = self._trained(next(v for v in SETTING_B if v.name == PEER_BUDGET_OF))
+        budget_variant = self.budget_variant(variant)
+        budget_of = self._trained(budget_variant)
         if budget_of is None:
-            raise RuntimeError(f"{variant.name} needs {PEER_BUDGET_OF}'s training wall time: train it first")
+            raise RuntimeError(f"{variant.name} needs {budget_variant.name}'s training wall time: train it first")
         ref = self.data.get(variant.dataset)
         run_dir = self.out / "runs" / variant.name
         # Calibrated right before the training it sizes (also on a resume), so both run under the same load: a
         # calibration kept from a busier time under-trained the peer (25 of its 35 min).
         c_steps, trace = self.profile.peer_calibration_steps, []
-        cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "calibration"), c_steps)
+        cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "calibration"), c_steps,
+                           variant.seed)  # fmt: skip
         ran = self._train_stage(cmd, run_dir / "calibration", f"{variant.name}_calibration",
                                 f"{variant.name} calibration", trace)  # fmt: skip
         rate = steps_per_second(trace, c_steps, ran["wall_s"])
@@ -277,28 +281,32 @@ class GridRunner:
         steps = peer_steps(budget, cal["wall_s"], cal["steps"], cal["steps_per_s"])
         capped = self.profile.peer_max_steps is not None and steps > self.profile.peer_max_steps
         steps = min(steps, self.profile.peer_max_steps) if capped else steps
-        cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "train"), steps)
+        cmd = peer_command(self.profile, ref.repo_id, str(ref.root), str(run_dir / "train"), steps, variant.seed)
         ran = self._train_stage(cmd, run_dir / "train", f"{variant.name}_train", f"{variant.name} train")
         info = {"variant": variant.name, "recipe": self._recipe(variant), "dataset": str(ref.root),
                 "episodes": None, "episodes_trained": ref.num_episodes(), "stages": {"train": {"steps": steps, **ran}},
                 "checkpoint": str(run_dir / "train" / "checkpoints" / "last" / "pretrained_model"),
                 "train_wall_s": ran["wall_s"],
-                "budget": {"of": PEER_BUDGET_OF, "budget_s": budget, "calibration_steps": cal["steps"],
+                "budget": {"of": budget_variant.name, "budget_s": budget, "calibration_steps": cal["steps"],
                            "steps_per_s": cal["steps_per_s"], "overhead_s": cal["overhead_s"], "steps": steps,
                            "wall_s": ran["wall_s"], "sampler": self._peer_sampler(), "capped": capped}}  # fmt: skip
         results.write_json(run_dir / "train.json", info)
         return info
+
+    def budget_variant(self, peer: Variant) -> Variant:
+        """The variant whose teacher + student wall time is the peer's training budget."""
+        return next(v for v in SETTING_B if v.name == PEER_BUDGET_OF)
 
     def _peer_sampler(self) -> str:
         p = self.profile.peer_policy
         return f"{p.get('noise_scheduler_type', 'DDPM')}, {p.get('num_inference_steps', 'all')} steps"
 
     # ----------------------------------------------------------------------------------- evaluation
-    def evaluate(self, variant: Variant) -> None:
-        """lerobot-eval of the variant's student with each of its N (and of its teacher with --eval_teacher);
-        the report is rewritten after each. Latency is measured once, right after the evaluation."""
+    def evaluate(self, variant: Variant, decodings: tuple[int | None, ...] | None = None) -> None:
+        """lerobot-eval of the variant's student with each of its N, or of `decodings` (and of its teacher with
+        --eval_teacher); the report is rewritten after each. Latency is measured once, right after the evaluation."""
         info = self.train(variant)
-        runs = [(n, False, info["checkpoint"]) for n in variant.decodings]
+        runs = [(n, False, info["checkpoint"]) for n in (decodings or variant.decodings)]
         if self.eval_teacher and not variant.is_peer:
             runs.append((1, True, info["teacher_checkpoint"]))
         for n, teacher, checkpoint in runs:
@@ -448,7 +456,10 @@ class GridRunner:
 
     def run_grid(self, best_mode: str | None = None, only: set[str] | None = None) -> dict:
         """Runs the grid's jobs on `workers` threads and returns the final summary (also written to disk)."""
-        jobs = self.jobs(best_mode, only)
+        return self.run_jobs(self.jobs(best_mode, only))
+
+    def run_jobs(self, jobs: list[Job]) -> dict:
+        """Runs `jobs` on `workers` threads after checking the expected variants' folders; final summary."""
         for variant in {v.name: v for v, _, _ in self._expected()}.values():
             self._trained(variant)  # a stale output folder fails here, before anything runs
         self.out.mkdir(parents=True, exist_ok=True)

@@ -120,11 +120,12 @@ class Variant:
     """One trained policy; `decodings` are the N values its student is evaluated with (no retraining needed).
 
     `data`: key of the dataset it trains on when not the setting's (see `datasets.RECIPES`); `flags`: extra --policy.* flags of both
-    stages; `policy_type` "diffusion" is LeRobot's peer (one stage, no decoding, `decodings` = (None,)).
+    stages; `policy_type` "diffusion" is LeRobot's peer (one stage, no decoding, `decodings` = (None,)); `seed`:
+    lerobot-train's `--seed` of every stage.
     """
 
     name: str
-    setting: str  # "a" (clean demos) or "b" (demos + corrupted copies)
+    setting: str  # "a" (clean demos), "b" (demos + corrupted copies) or "c" (demos corrupted in place)
     label: str
     mode: str = "off"
     good_only: bool = False
@@ -132,6 +133,7 @@ class Variant:
     flags: tuple[str, ...] = ()
     policy_type: str = "contrastive_consistency"
     data: str | None = None
+    seed: int = TRAIN_SEED
 
     @property
     def dataset(self) -> str:
@@ -196,12 +198,13 @@ def run_name(variant: str, num_candidates: int | None, teacher: bool = False) ->
     return variant if num_candidates is None else f"{variant}_N{num_candidates}"
 
 
-def _common(profile: Profile, repo_id: str, root: str, output_dir: str, steps: int | str, log_freq: int) -> list[str]:
+def _common(profile: Profile, repo_id: str, root: str, output_dir: str, steps: int | str, log_freq: int,
+            seed: int = TRAIN_SEED) -> list[str]:  # fmt: skip
     return [
         f"--dataset.repo_id={repo_id}", f"--dataset.root={root}", f"--policy.device={profile.device}",
         "--policy.push_to_hub=false", f"--output_dir={output_dir}", f"--steps={steps}",
         f"--batch_size={profile.batch_size}", f"--num_workers={profile.num_workers}", "--wandb.enable=false",
-        f"--seed={TRAIN_SEED}", f"--log_freq={log_freq}", "--save_freq=1000000000",
+        f"--seed={seed}", f"--log_freq={log_freq}", "--save_freq=1000000000",
     ]  # fmt: skip
 
 
@@ -228,7 +231,7 @@ def train_command(
     if stage == "distill" and not teacher_path:
         raise ValueError(f"{variant.name}: the distill stage needs the teacher's checkpoint (teacher_path)")
     cmd = ["lerobot-train", "--policy.type=contrastive_consistency",
-           *_common(profile, repo_id, root, output_dir, profile.steps(stage), profile.log_freq),
+           *_common(profile, repo_id, root, output_dir, profile.steps(stage), profile.log_freq, variant.seed),
            f"--policy.stage={stage}", *profile.policy_flags(stage)]  # fmt: skip
     if variant.mode != "off":  # off is the default (and a bare `off` is YAML's false to draccus)
         cmd.append(f"--policy.contrastive.mode={variant.mode}")
@@ -238,11 +241,12 @@ def train_command(
     return cmd + _episodes_flag(episodes)
 
 
-def peer_command(profile: Profile, repo_id: str, root: str, output_dir: str, steps: int | str) -> list[str]:
+def peer_command(profile: Profile, repo_id: str, root: str, output_dir: str, steps: int | str,
+                 seed: int = TRAIN_SEED) -> list[str]:  # fmt: skip
     """The stock `lerobot-train` command line of LeRobot's `diffusion` policy (state inputs: the datasets'
     observation.state + observation.environment_state) for `steps` optimizer steps."""
     return ["lerobot-train", "--policy.type=diffusion",
-            *_common(profile, repo_id, root, output_dir, steps, profile.log_freq),
+            *_common(profile, repo_id, root, output_dir, steps, profile.log_freq, seed),
             *[f"--policy.{key}={value}" for key, value in profile.peer_policy.items()]]  # fmt: skip
 
 
