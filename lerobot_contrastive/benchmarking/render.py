@@ -150,7 +150,9 @@ def main_job(payload: dict | None) -> str:
     return (
         f"**{payload['wall_s'] / 60:.1f} min** in all; it printed avg_max_reward **{result['avg_max_reward']:.3f}**, "
         f"pc_success {result['pc_success']:.1f} % ({result['n_episodes']} episodes, N = "
-        f"{result['num_candidates']}).\n\n{stages}"
+        f"{result['num_candidates']})."
+        + (f" Skipped (their outputs existed): {', '.join(payload['skipped'])}." if payload.get("skipped") else "")
+        + f"\n\n{stages}"
     )
 
 
