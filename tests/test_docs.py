@@ -143,3 +143,10 @@ def test_the_provenance_line_names_commit_date_machine_and_command_without_the_r
     assert "commit 0123456+dirty, x86_64, Test CPU, 2026-02-03" in line
     assert "`.venv/bin/python benchmarks/latency.py --threads 2`" in line and "Idle" not in line
     assert "(commit recorded later from git)" in line
+
+
+def test_benchmarks_readme_names_every_benchmark_script():
+    text = (REPO / "benchmarks/README.md").read_text()
+    scripts = [p.name for p in sorted((REPO / "benchmarks").iterdir()) if p.suffix in (".py", ".sh")]
+    unnamed = [name for name in scripts if not re.search(rf"\b{re.escape(name)}\b", text)]
+    assert scripts and not unnamed, f"benchmarks/README.md does not name: {unnamed}"
