@@ -4,7 +4,7 @@ the same for good and bad samples, label dropout, the ambient baseline and guida
 import numpy as np
 import pytest
 import torch
-from lerobot.processor import NormalizerProcessorStep
+from lerobot.processor import NormalizerProcessorStep, PolicyProcessorPipeline
 from lerobot.processor.converters import create_transition
 from lerobot.lerobot_types import TransitionKey
 
@@ -89,6 +89,11 @@ def test_nearest_bad_chunks_are_other_episodes_bad_frames_at_the_nearest_state(t
     assert NEGATIVES_KEY not in (
         step(create_transition(action=torch.zeros(1, 2)))[TransitionKey.COMPLEMENTARY_DATA] or {}
     )
+    # saved with the preprocessor and found again by name (as --resume and lerobot-eval load it)
+    pipeline = PolicyProcessorPipeline(steps=[step], name="negatives")
+    pipeline.save_pretrained(tmp_path / "pre")
+    (loaded,) = PolicyProcessorPipeline.from_pretrained(tmp_path / "pre", "negatives.json").steps
+    assert all(torch.equal(loaded.table[k], v) for k, v in step.table.items()) and loaded.horizon == 16
 
 
 def test_neighbour_negatives_without_the_processor_step_name_it():
