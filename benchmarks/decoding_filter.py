@@ -6,11 +6,15 @@
    (bandwidth = median of all pairwise distances, the candidate's own included): how often the outlier is removed
    and how often a normal candidate is kept (alpha 0.1, the default).
 2. Score: the generator's implicit reward of N = 4 candidates of one observation averaged over K noise draws
-   (`decoding.score_draws`), on a policy (a checkpoint with --checkpoint, else random weights at the cpu U-Net
-   size): the std over repeated scorings relative to the std over the candidates, how often the picked candidate
-   is the one a 64-draw score picks, and the batch-1 latency of `generate_chunk`.
+   (`decoding.score_draws`), on a policy (a checkpoint with --checkpoint and the observations of 32 evenly spaced
+   frames of --dataset_root through its preprocessor; else random weights at the cpu U-Net size and random
+   observations): the std over repeated scorings relative to the std over the candidates, and how often the picked
+   candidate is the one a 64-draw score picks.
+3. The batch-1 latency of `generate_chunk` (N = 4) per K, on a random-weight one-step student at the cpu U-Net size
+   (latency does not depend on the weights).
 
-Run: ``.venv/bin/python benchmarks/decoding_filter.py [--checkpoint <pretrained_model>]`` (writes
+Run: ``.venv/bin/python benchmarks/decoding_filter.py [--checkpoint <pretrained_model> --dataset_root <dataset>]``
+(writes
 ``benchmarks/results/decoding_filter.{json,md}``). Seeded; 1 thread.
 """
 
@@ -22,6 +26,10 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+from lerobot.configs import PreTrainedConfig  # noqa: E402
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata  # noqa: E402
+from lerobot.processor import PolicyProcessorPipeline  # noqa: E402
+
 from lerobot_contrastive.benchmarking.policies import contrastive_policy, dummy_batch  # noqa: E402
 from lerobot_contrastive.benchmarking.results import markdown_table, write_results  # noqa: E402
 from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles  # noqa: E402
@@ -64,11 +72,23 @@ def filter_rates(n: int, spread: float, trials: int) -> dict:
     return row
 
 
-def score_noise(policy: ContrastiveConsistencyPolicy, draws: list[int], repeats: int, observations: int) -> list[dict]:
+def real_batch(checkpoint: Path, root: Path, observations: int) -> dict[str, torch.Tensor]:
+    """The observations of `observations` evenly spaced frames of the dataset at `root`, preprocessed as in training."""
+    policy_config = PreTrainedConfig.from_pretrained(checkpoint)
+    keys = [k for k in policy_config.input_features if k.startswith("observation.")]
+    fps = LeRobotDatasetMetadata("local/decoding_filter", root=root).fps
+    deltas = [i / fps for i in policy_config.observation_delta_indices]
+    dataset = LeRobotDataset("local/decoding_filter", root=root, delta_timestamps=dict.fromkeys(keys, deltas))
+    frames = [dataset[i] for i in torch.linspace(0, len(dataset) - 1, observations).long().tolist()]
+    batch = {k: torch.stack([f[k] for f in frames]) for k in keys}
+    preprocessor = PolicyProcessorPipeline.from_pretrained(checkpoint, "policy_preprocessor.json")
+    return preprocessor(batch)
+
+
+def score_noise(policy: ContrastiveConsistencyPolicy, batch: dict, draws: list[int], repeats: int) -> list[dict]:
     """Per K: the scores' std over repeated scorings / std over the N candidates (median over observations), and
     the fraction of scorings that pick the candidate a 64-draw score picks."""
     policy.eval()
-    batch = dummy_batch(observations)
     n = policy.config.decoding.num_candidates
     with torch.no_grad():
         obs = policy._observation(batch, inference=True)
@@ -106,21 +126,24 @@ def latency(policy: ContrastiveConsistencyPolicy, draws: list[int]) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", type=Path, default=None)
+    parser.add_argument("--dataset_root", type=Path, default=None)
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
     torch.set_num_threads(1)
     rates = [filter_rates(n, s, args.trials) for n in (2, 3, 4, 8, 16) for s in (0.05, 0.2, 0.3, 0.5)]
+    student = contrastive_policy("cpu", stage="distill", contrastive=ContrastiveConfig(mode="binary"))
     if args.checkpoint is None:
-        policy = contrastive_policy("cpu", stage="distill", contrastive=ContrastiveConfig(mode="binary"))
-        source = "random weights, cpu U-Net size, binary distill stage (the teacher scores)"
+        policy, batch = student, dummy_batch(32)
+        source = "random weights, cpu U-Net size, binary distill stage (the teacher scores), random observations"
     else:
-        policy = ContrastiveConsistencyPolicy.from_pretrained(args.checkpoint)
-        source = f"checkpoint {args.checkpoint}"
-    policy.config.decoding.num_candidates = 4
+        policy, batch = ContrastiveConsistencyPolicy.from_pretrained(args.checkpoint), real_batch(
+            args.checkpoint, args.dataset_root, 32)  # fmt: skip
+        source = f"{policy.config.stage} checkpoint {args.checkpoint}, observations of {args.dataset_root}"
+    policy.config.decoding.num_candidates = student.config.decoding.num_candidates = 4
     draws = [1, 2, 4, 8, 16]
-    noise = score_noise(policy, draws, repeats=16, observations=32)
-    timing = latency(policy, [1, 4, 8])
+    noise = score_noise(policy, batch, draws, repeats=16)
+    timing = latency(student, [1, 4, 8])
 
     rate_rows = [[r["N"], r["spread"], *(f"{r[f'{m}_{k}']:.3f}" for m in ("current", "former")
                   for k in ("outlier_removed", "normal_kept_with_outlier", "normal_kept"))] for r in rates]  # fmt: skip
@@ -132,7 +155,7 @@ def main() -> None:
         + f"\n## Generator score vs noise draws K ({source}; N = 4, 32 observations, 16 scorings each)\n\n"
         + markdown_table(["K", "score noise / candidate spread (median)", "pick agrees with K = 64"],
                          [[r["K"], f"{r['noise_to_spread']:.3f}", f"{r['pick_agreement_with_64']:.3f}"] for r in noise])
-        + "\n## Batch-1 latency of generate_chunk (N = 4), ms\n\n"
+        + "\n## Batch-1 latency of generate_chunk (N = 4; random-weight one-step student, cpu U-Net size), ms\n\n"
         + markdown_table(["K", "median", "p10", "p90"],
                          [[k, *(f"{1000 * q[x]:.1f}" for x in ("median", "p10", "p90"))] for k, q in timing.items()])
     )  # fmt: skip
