@@ -15,7 +15,7 @@ from lerobot_contrastive.annotation.pose_from_image import fit_block_pose
 from lerobot_contrastive.annotation.pusht import SUCCESS_COVERAGE, alignment_error_deg, goal_coverage
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import write_pusht_dataset
-from tests.test_lerobot_integration import SMALL, run
+from tests.test_lerobot_integration import SMALL, check_eval_info, run
 
 IMAGE_FLAGS = ["--policy.spatial_softmax_num_keypoints=8", "--batch_size=4", "--policy.contrastive.mode=binary",
                "--policy.push_to_hub=false"]  # fmt: skip
@@ -84,5 +84,4 @@ def test_image_dataset_trains_both_stages_and_evaluates_on_pixels(image_dataset,
     run("lerobot-eval", f"--policy.path={student}", "--env.type=pusht", "--env.episode_length=30",
         "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
         "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path / 'eval'}")  # fmt: skip
-    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
-    assert info["overall"]["n_episodes"] == 1 and 0.0 <= info["overall"]["avg_max_reward"] <= 1.0
+    check_eval_info(tmp_path / "eval" / "eval_info.json", n_episodes=1, seed=1000, max_steps=30)  # lerobot's seed

@@ -1,4 +1,5 @@
-"""The plugin through stock LeRobot console scripts: discovery, both training stages, resume, eval (hub: test_hub.py).
+"""The plugin through stock LeRobot console scripts: both training stages, resume, eval (hub: test_hub.py; discovery:
+test_clean_start.py).
 
 Runs on a tiny dataset made on the fly in gym-pusht (no ../shared data needed).
 """
@@ -10,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute  # noqa: F401  (registers pa.compute)
 import pyarrow.parquet as pq
@@ -18,6 +20,7 @@ import torch
 
 from lerobot_contrastive.annotation.annotate import data_files
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
+from lerobot_contrastive.experiments.results import episode_metrics
 from tests.conftest import annotated_simulation
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.policy_helpers import make_batch, make_policy
@@ -45,11 +48,6 @@ def annotated(tmp_path_factory) -> Path:
 def train_args(dataset: Path, out: Path, *extra: str) -> list[str]:
     return ["--policy.type=contrastive_consistency", "--dataset.repo_id=local/sim_annotated",
             f"--dataset.root={dataset}", f"--output_dir={out}", *SMALL, *extra]  # fmt: skip
-
-
-def test_stock_console_scripts_discover_the_plugin():
-    output = run("lerobot-train", "--policy.type=contrastive_consistency", "--help")
-    assert "--policy.teacher_path" in output and "--policy.decoding.num_candidates" in output
 
 
 @pytest.fixture(scope="module")
@@ -84,15 +82,30 @@ def test_resume_continues_from_the_last_checkpoint(trained):
     assert policy.ema_updates.item() == 4 + 6  # the teacher's 4 updates, then 6 distill steps
 
 
+def check_eval_info(path: Path, n_episodes: int, seed: int, max_steps: int) -> dict:
+    """lerobot-eval's eval_info.json read as the grid reads it (`results.episode_metrics` with start `seed`):
+    `n_episodes` episodes of at most `max_steps` steps, whose aggregates are the means of the per-episode values."""
+    info = json.loads(path.read_text())
+    metrics = episode_metrics(path, seed)
+    (task,) = info["per_task"]
+    rewards, sums = np.array(metrics["max_rewards"]), np.array(task["metrics"]["sum_rewards"])
+    assert metrics["n_episodes"] == info["overall"]["n_episodes"] == len(sums) == n_episodes
+    assert info["overall"]["avg_max_reward"] == pytest.approx(metrics["avg_max_reward"]) == rewards.mean()
+    assert info["overall"]["pc_success"] == pytest.approx(metrics["pc_success"])
+    # gym-pusht's reward is the goal coverage / 0.95 clipped to [0, 1]; success is coverage above 0.95.
+    assert ((0 <= rewards) & (rewards <= 1)).all() and all(
+        r == 1 for r, s in zip(rewards, metrics["successes"], strict=True) if s
+    )
+    assert (rewards <= sums + 1e-9).all() and (sums <= max_steps * rewards + 1e-9).all()  # one reward per step
+    return metrics
+
+
 def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained, tmp_path):
     run("lerobot-eval", f"--policy.path={trained / 'distill/checkpoints/last/pretrained_model'}",
         "--env.type=pusht", "--env.obs_type=environment_state_agent_pos", "--eval.n_episodes=2",
-        "--eval.batch_size=2", "--policy.device=cpu",
+        "--eval.batch_size=2", "--policy.device=cpu", "--seed=500", "--env.episode_length=60",
         "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path}")  # fmt: skip
-    info = json.loads((tmp_path / "eval_info.json").read_text())
-    assert info["overall"]["n_episodes"] == 2
-    assert 0.0 <= info["overall"]["avg_max_reward"] <= 1.0
-    assert len(info["per_task"][0]["metrics"]["max_rewards"]) == 2
+    check_eval_info(tmp_path / "eval_info.json", n_episodes=2, seed=500, max_steps=60)
 
 
 def test_a_label_flipped_in_the_dataset_changes_the_loss(annotated, tmp_path):
