@@ -127,6 +127,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", type=Path, default=None)
     parser.add_argument("--dataset_root", type=Path, default=None)
+    parser.add_argument("--note", default="", help="how the checkpoint was made (recorded in the results)")
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
@@ -143,7 +144,7 @@ def main() -> None:
     policy.config.decoding.num_candidates = student.config.decoding.num_candidates = 4
     draws = [1, 2, 4, 8, 16]
     noise = score_noise(policy, batch, draws, repeats=16)
-    timing = latency(student, [1, 4, 8])
+    timing = latency(student, [1, 2, 4, 8])
 
     rate_rows = [[r["N"], r["spread"], *(f"{r[f'{m}_{k}']:.3f}" for m in ("current", "former")
                   for k in ("outlier_removed", "normal_kept_with_outlier", "normal_kept"))] for r in rates]  # fmt: skip
@@ -161,7 +162,7 @@ def main() -> None:
     )  # fmt: skip
     write_results(args.out, "decoding_filter", {"filter": rates, "score_draws": noise, "latency_s": timing,
                                                 "score_source": source},
-                  "Contrastive decoding: filter rates and the score's noise vs draws", body)  # fmt: skip
+                  "Contrastive decoding: filter rates and the score's noise vs draws", body, args.note)  # fmt: skip
     print(body)
 
 

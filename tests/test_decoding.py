@@ -81,7 +81,8 @@ def test_n_candidates_cost_one_generator_call(score):
     # one batched pass of the student draws all 16 candidates; the generator's f adds one batched pass of the
     # expert and its reference, the amateur (the default reference of a quality-conditioned generator), made by
     # the teacher, whose f the student does not retrain by default.
-    assert calls == [16] and teacher_calls == ([] if score == "critic" else [32])
+    draws = policy.config.decoding.score_draws  # noise draws of the score, batched into the same pass
+    assert calls == [16] and teacher_calls == ([] if score == "critic" else [2 * 16 * draws])
     assert set(policy.last_decoding) == {"scores", "density", "plausible", "chosen"}
     assert policy.last_decoding["scores"].shape == (1, 16)
 
@@ -132,7 +133,8 @@ def test_generator_score_with_the_teacher_as_reference_calls_the_teacher_once():
     calls, teacher_calls = _count_generator_calls(policy), []
     policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
     policy.generate_chunk(make_batch(1))
-    assert calls == [8, 8] and teacher_calls == [8]
+    draws = policy.config.decoding.score_draws
+    assert calls == [8, 8 * draws] and teacher_calls == [8 * draws]
 
 
 def test_a_student_that_does_not_train_the_contrast_scores_with_its_teachers_f():

@@ -173,7 +173,10 @@ class DecodingConfig:
     # Noise level at which the generator's f reconstructs each candidate (one noise draw shared by the candidates).
     generator_sigma: float = 0.5
     # Noise draws the generator's score is averaged over (all in one batched pass of 2 * N * score_draws chunks).
-    score_draws: int = 1
+    # Measured (benchmarks/results/decoding_filter.md, a binary teacher on Push-T setting (c), N = 4): the pick agrees
+    # with a 64-draw score's in 84 % of scorings with 1 draw, 90 % with 2, 92 % with 4; the batch-1 CPU latency of
+    # a one-step student grows by about a fifth with 2 draws and a half with 4. 2 = the smallest with >= 90 %.
+    score_draws: int = 2
 
 
 @PreTrainedConfig.register_subclass("contrastive_consistency")
