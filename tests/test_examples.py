@@ -1,11 +1,18 @@
 """The README's main job (examples/pusht_end_to_end.sh) end to end on the real demos, with a tiny budget."""
 
+import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
+import pytest
+
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "pusht_end_to_end.sh"
+PRINTED = re.compile(r"Push-T, (\d+) episodes: pc_success ([\d.]+) %, avg_max_reward ([\d.]+)")
 
 
 def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_zarr, tmp_path):
@@ -16,10 +23,37 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
     }  # fmt: skip
     proc = subprocess.run(["bash", str(EXAMPLE)], capture_output=True, text=True, env=env, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "Push-T, 2 episodes: pc_success" in proc.stdout
     out = tmp_path / "out"
-    assert (out / "data/pusht_annotated/meta/quality/episodes.parquet").exists()
-    assert (out / "distill/checkpoints/last/pretrained_model/model.safetensors").exists()
-    # A rerun skips the finished stages and evaluates again.
+    # The printed line is lerobot-eval's result: 2 episodes, the mean of their max rewards.
+    (printed,) = PRINTED.findall(proc.stdout)
+    info = json.loads((out / "eval/eval_info.json").read_text())
+    (task,) = info["per_task"]
+    rewards, successes = task["metrics"]["max_rewards"], task["metrics"]["successes"]
+    assert int(printed[0]) == info["overall"]["n_episodes"] == len(rewards) == 2
+    assert float(printed[2]) == pytest.approx(np.mean(rewards), abs=5e-4)
+    assert float(printed[1]) == pytest.approx(100 * np.mean(successes), abs=0.05)
+    job = json.loads((out / "main_job.json").read_text())  # the result file the README's numbers come from
+    assert job["result"] == {"avg_max_reward": info["overall"]["avg_max_reward"], "pc_success": info["overall"][
+        "pc_success"], "n_episodes": 2, "num_candidates": 4}  # fmt: skip
+    assert list(job["stages"]) == ["import_s", "annotate_s", "teacher_s", "distill_s", "eval_s"] and not job["skipped"]
+    assert job["wall_s"] == pytest.approx(sum(job["stages"].values()), abs=0.1)
+    # All 206 demos imported and labelled; the good list is the label-1 rows of the quality table.
+    table = pd.read_parquet(out / "data/pusht_annotated/meta/quality/episodes.parquet")
+    assert sorted(table["episode_index"]) == list(range(206)) and set(table["label"]) <= {0, 1}
+    good = json.loads((out / "data/pusht_annotated/meta/quality/good_episodes.json").read_text())
+    assert good == table.loc[table["label"] == 1, "episode_index"].tolist() and 0 < len(good) < 206
+    # Teacher, then a student distilled from that teacher, each for the 2 steps asked, in the example's mode.
+    checkpoints = {stage: out / stage / "checkpoints/last/pretrained_model" for stage in ("teacher", "distill")}
+    configs = {stage: json.loads((path / "train_config.json").read_text()) for stage, path in checkpoints.items()}
+    for stage, config in configs.items():
+        assert config["steps"] == 2 and config["policy"]["stage"] == stage
+        assert config["policy"]["contrastive"]["mode"] == "binary"
+        assert (checkpoints[stage] / "model.safetensors").exists()
+    assert Path(configs["distill"]["policy"]["teacher_path"]) == checkpoints["teacher"]
+    # A rerun skips the finished stages and evaluates again: the same seeds give the same result.
     rerun = subprocess.run(["bash", str(EXAMPLE)], capture_output=True, text=True, env=env, timeout=600)
-    assert rerun.returncode == 0 and "Start offline training" not in rerun.stdout + rerun.stderr
+    assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
+    assert "Start offline training" not in rerun.stdout + rerun.stderr
+    assert PRINTED.findall(rerun.stdout) == [printed]
+    again = json.loads((out / "main_job.json").read_text())
+    assert again["skipped"] == ["import", "annotate", "teacher", "distill"] and again["result"] == job["result"]

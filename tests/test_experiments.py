@@ -472,7 +472,7 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     cmd = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
            f"--output_dir={tmp_path}", "--simulate", "6", "40", "--only", "b_binary", "b_diffusion",
            "--eval_teacher"]  # fmt: skip
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=2400)  # a hang, not a busy machine
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     summary = json.loads((tmp_path / "results.json").read_text())
     assert [r["run"] for r in summary["rows"]] == ["b_binary_N1", "b_binary_N4", "b_binary_teacher", "b_diffusion"]
@@ -482,8 +482,14 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
         "runs/b_binary/teacher/checkpoints/last/pretrained_model"
     )
     for row in summary["rows"]:
-        assert row["n_episodes"] == 2 and np.isfinite(row["avg_max_reward"]) and row["latency_ms_per_chunk"] > 0
+        # Each row is lerobot-eval's output on the grid's env seeds, its interval the t interval of its episodes.
+        assert row["seeds"] == [EVAL_SEED, EVAL_SEED + 1] and row["latency_ms_per_chunk"] > 0
+        on_disk = results.episode_metrics(tmp_path / "evals" / row["run"] / "eval_info.json", EVAL_SEED)
+        assert {k: row[k] for k in on_disk} == on_disk and len(row["max_rewards"]) == row["n_episodes"] == 2
+        assert row["avg_max_reward_ci95"] == pytest.approx(results.mean_ci95(row["max_rewards"])[1])
         assert f"lerobot-eval --policy.path={row['checkpoint']}" in first.stdout
+        for terms in row["final_losses"].values():
+            assert terms and all(np.isfinite(v) for v in terms.values())
     assert (
         set(binary["final_losses"]) == {"teacher", "distill"}
         and "generator_contrast_loss" in binary["final_losses"]["teacher"]
@@ -492,11 +498,19 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     assert binary["checkpoint"].endswith("runs/b_binary/distill/checkpoints/last/pretrained_model")
     assert peer["train_steps"] == {"train": summary["peer"]["steps"]} and summary["peer"]["budget_s"] > 0
     assert summary["peer"]["steps"] <= 4  # the micro profile's cap
-    assert "--policy.type=diffusion" in first.stdout and "PARTIAL" in (tmp_path / "comparison.md").read_text()
-    assert (tmp_path / "comparison.png").exists()
+    md = (tmp_path / "comparison.md").read_text()
+    assert "--policy.type=diffusion" in first.stdout and "PARTIAL" in md
+    (decoding,) = [c for c in results.claims(summary["rows"]) if c["claim"] == "(b) binary: decoding, default N vs N=1"]
+    assert_paired_t(decoding, summary["rows"][1], binary)
+    assert (
+        f"| {decoding['claim']} | b_binary_N4 | b_binary_N1 | {results.interval(decoding['diff'], decoding['ci95'], 3, True)} |"
+        in md
+    )
+    assert (tmp_path / "comparison.png").read_bytes().startswith(b"\x89PNG")
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "lerobot-train --policy" not in again.stdout and "$ " not in again.stdout
+    assert json.loads((tmp_path / "results.json").read_text())["rows"] == summary["rows"]  # read back, not rerun
 
     # --report_only re-renders the tables from the finished evaluations (after a change of the report code),
     # the teachers' rows included although the flag that evaluated them is not repeated.
@@ -511,31 +525,43 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
                            capture_output=True, text=True, timeout=300)  # fmt: skip
     assert empty.returncode == 2 and "nothing to report" in empty.stderr
 
-    # The decoding-curve benchmark on this grid: distils its b_binary teacher and evaluates N = 1 and N = 4.
+    # The decoding-curve benchmark on this grid (distils its b_binary teacher, evaluates N = 1 and N = 4) and the
+    # student-gap benchmark (b_binary's teacher with 3 Heun steps, b_binary distilled again with one more flag), side
+    # by side: each reads the grid and writes its own folders. b_vanilla (trained for the peer's budget, never
+    # evaluated) is not a row of the grid, so student_gap refuses it.
     res = tmp_path / "curve_results"
     curve = [sys.executable, str(REPO_ROOT / "benchmarks" / "decoding_curve.py"), f"--grid_dir={tmp_path}",
              f"--output_dir={tmp_path / 'decoding'}", "--profile=micro", "--distill_steps=2", "--candidates", "1", "4",
              f"--results_dir={res}"]  # fmt: skip
-    done = subprocess.run(curve, capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    payload = json.loads((res / "decoding_curve.json").read_text())
-    assert [r["N"] for r in payload["rows"]] == [1, 4]
-    assert payload["rows"][0]["difference_vs_plain"] == 0 and payload["rows"][0]["latency_ratio"] == 1
-    assert all(r["n_episodes"] == 2 and r["chunk_ms"] > 0 for r in payload["rows"])
-    assert "--policy.decoding.num_candidates=4" in payload["rows"][1]["eval_command"]
-    assert "--policy.stage=distill" in payload["student"]["command"]
-    assert (res / "decoding_curve.png").read_bytes().startswith(b"\x89PNG")
-
-    # The student-gap benchmark on this grid: b_binary's teacher with 3 Heun steps, and b_binary distilled again
-    # with one more flag; b_vanilla (trained for the peer's budget, never evaluated) is not a row and is refused.
     gap = [sys.executable, str(REPO_ROOT / "benchmarks" / "student_gap.py"), f"--grid_dir={tmp_path}",
            f"--output_dir={tmp_path / 'gap'}", "--profile=micro", "--heun_steps=3", f"--results_dir={res}"]  # fmt: skip
     refused = subprocess.run([*gap, "--distill", "b_vanilla=--policy.ctm_teacher_steps=1"],
                              capture_output=True, text=True, timeout=300)  # fmt: skip
     assert refused.returncode == 2 and "b_vanilla is not an evaluated variant" in refused.stderr
-    done = subprocess.run([*gap, "--distill", "b_binary=--policy.ctm_teacher_steps=1"],
-                          capture_output=True, text=True, timeout=600)  # fmt: skip
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    benchmarks = {"decoding_curve": curve, "student_gap": [*gap, "--distill", "b_binary=--policy.ctm_teacher_steps=1"]}
+    running = {}
+    for name, command in benchmarks.items():
+        with open(tmp_path / f"{name}.log", "w") as log:
+            running[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+    for name, proc in running.items():
+        assert proc.wait(timeout=600) == 0, (tmp_path / f"{name}.log").read_text()[-6000:]
+
+    payload = json.loads((res / "decoding_curve.json").read_text())
+    assert [r["N"] for r in payload["rows"]] == [1, 4]
+    plain, decoded = payload["rows"]
+    assert plain["difference_vs_plain"] == 0 and plain["latency_ratio"] == 1
+    for n, r in zip((1, 4), payload["rows"], strict=True):
+        on_disk = results.episode_metrics(
+            tmp_path / "decoding" / "evals" / f"student_N{n}" / "eval_info.json", EVAL_SEED
+        )
+        assert {k: r[k] for k in on_disk} == on_disk and r["n_episodes"] == 2 and r["chunk_ms"] > 0
+    diff, ci = results.paired_difference(decoded["max_rewards"], plain["max_rewards"])
+    assert decoded["difference_vs_plain"] == pytest.approx(diff) and decoded["difference_ci95"] == pytest.approx(ci)
+    assert decoded["latency_ratio"] == pytest.approx(decoded["chunk_ms"] / plain["chunk_ms"])
+    assert "--policy.decoding.num_candidates=4" in decoded["eval_command"]
+    assert "--policy.stage=distill" in payload["student"]["command"]
+    assert (res / "decoding_curve.png").read_bytes().startswith(b"\x89PNG")
+
     (row,) = json.loads((res / "student_gap.json").read_text())["rows"]
     assert row["variant"] == "b_binary" and row["teacher"]["n_episodes"] == 2
     assert "--policy.teacher_inference_steps=3" in row["teacher"]["eval_command"]
