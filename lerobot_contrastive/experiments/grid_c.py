@@ -60,7 +60,8 @@ class SettingCRunner(GridRunner):
         return [(g, v) for g, v in self._variants if self._only is None or setting_c.base_name(v) in self._only]
 
     def _expected(self) -> list[tuple[Variant, int | None, bool]]:
-        return [(v, n, False) for _, v in self.selected() for n in v.decodings]
+        """Every evaluation of the whole grid (the report is partial until each exists, whatever `only` ran)."""
+        return [(v, n, False) for _, v in self._variants for n in v.decodings]
 
     def jobs(self, only: set[str] | None = None) -> list[Job]:
         """The chains of the selected variants in grid order; the peer waits for c_vanilla's training (of its seed)."""

@@ -1,0 +1,228 @@
+"""Setting (c) of the comparison grid: in-place datasets, recipes per training seed, the dev/test protocol, the dev
+sweep and its tuning file, pooled paired claims; with fake console scripts, then end to end on the micro profile
+(scripted gym-pusht episodes, the real console scripts)."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+import threading
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from lerobot_contrastive.experiments import pooled, protocol, report_c, results, setting_c
+from lerobot_contrastive.experiments.config_files import flags_to_config
+from lerobot_contrastive.experiments.datasets import Datasets
+from lerobot_contrastive.experiments.grid_c import SettingCRunner
+from lerobot_contrastive.experiments.variants import PROFILES, train_command
+
+from .conftest import REPO_ROOT
+
+MICRO = PROFILES["micro"]
+
+
+def _rewards(mean: float, key: str, n: int) -> list[float]:
+    noise = np.random.default_rng(zlib.crc32(key.encode())).uniform(-0.1, 0.1, n)
+    return (mean + noise - noise.mean()).tolist()
+
+
+class FakeScripts:
+    """Stands in for GridRunner.run: writes what each console script would write (datasets of 10 episodes, the
+    first 3 corrupted and labelled bad; eval rewards from `reward(run name)`); records the calls."""
+
+    def __init__(self, out: Path, reward, episodes: int = 10):
+        self.out, self.reward, self.episodes, self.calls, self.lock = out, reward, episodes, [], threading.Lock()
+
+    def __call__(self, cmd, log_name=None, label="", trace=None):
+        args = dict(a[2:].split("=", 1) for a in cmd[1:] if a.startswith("--") and "=" in a)
+        with self.lock:
+            self.calls.append(cmd)
+        if cmd[0] == "lerobot-train":
+            (Path(args["output_dir"]) / "checkpoints/last/pretrained_model").mkdir(parents=True)
+            (self.out / "logs").mkdir(parents=True, exist_ok=True)
+            (self.out / "logs" / f"{log_name}.log").write_text("INFO step:2 smpl:16 loss:1.000 dsm_loss:0.500\n")
+            if trace is not None:
+                trace += [(10.0, 1), (11.0, 3)]
+        elif cmd[0] == "lerobot-eval":
+            run = args["policy.path"].split("/runs/")[1].split("/")[0]
+            n = args.get("policy.decoding.num_candidates")
+            rewards = _rewards(self.reward(run, n), f"{run}_{n}", self.episodes)
+            Path(args["output_dir"]).mkdir(parents=True)
+            (Path(args["output_dir"]) / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": {
+                "max_rewards": rewards, "successes": [r > 0.6 for r in rewards], "video_paths": []}}]}))  # fmt: skip
+        else:
+            root = Path(args.get("new_root") or args["root"])
+            (root / "meta" / "quality").mkdir(parents=True)
+            (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": 10}))
+            (root / "meta" / "quality" / "good_episodes.json").write_text(json.dumps(list(range(3, 10))))
+            flags = [{"episode_index": i, "corrupted": i < 3} for i in range(10)]
+            (root / "meta" / "corruption.json").write_text(json.dumps({"config": {}, "episodes": flags}))
+        return 60.0
+
+
+def _reward(run: str, n: str | None) -> float:
+    """Fake rewards: contrastive recipes above the baselines, decoding +0.05, seed 1001 0.02 lower."""
+    base = run.rsplit("_s", 1)[0]
+    table = {"c_vanilla": 0.4, "c_good_only": 0.5, "c_ambient": 0.52, "c_binary": 0.62, "c_guided": 0.6,
+             "c_ambient_ambient_sigma_min_0.1": 0.45, "c_ambient_ambient_sigma_min_0.5": 0.55}  # fmt: skip
+    return table.get(base, 0.3) + (0.05 if n == "4" else 0) - (0.02 if run.endswith("_s1001") else 0)
+
+
+def _runner(tmp_path, monkeypatch, role, seeds=(1000,), given=None, **kwargs):
+    monkeypatch.setattr(results, "random_floor", lambda n, seed, cache: {"avg_max_reward": 0.05})
+    monkeypatch.setattr(results, "chunk_latency_ms", lambda checkpoint, n: 1.0)
+    profile = dataclasses.replace(MICRO, eval_episodes=10, peer_max_steps=None)
+    runner = SettingCRunner(profile, tmp_path, role, list(seeds), tmp_path / "dev" / "tuning.json", given,
+                            zarr_path=Path("fake.zarr"), **kwargs)  # fmt: skip
+    fake = FakeScripts(runner.out, _reward)
+    runner.run = fake
+    runner.data = Datasets(runner.out / "data", fake, Path("fake.zarr"), seed=runner.data_seed)
+    return runner, fake
+
+
+def _train_calls(fake, name):
+    return [c for c in fake.calls if c[0] == "lerobot-train" and any(f"/runs/{name}/" in a for a in c)]
+
+
+def test_every_recipe_builds_a_valid_config():
+    """The flags of every recipe (default tuned values) are what ContrastiveConsistencyConfig accepts."""
+    t = protocol.tuning("dev", {}, Path("none.json"))
+    for _, v in setting_c.grid(t, [1000]):
+        if v.is_peer:
+            continue
+        cfg = flags_to_config(train_command(v, MICRO, "local/x", "x", "out", "teacher")[1:])["policy"]
+        contrastive = cfg.get("contrastive", {})
+        assert contrastive.get("mode", "off") == v.mode, v.name
+        if v.name.startswith("c_ambient_low"):
+            assert contrastive["ambient_sigma_max_low"] == 0.05 and contrastive["label_conditioning"] is False
+        if v.name.startswith("c_guided"):
+            assert contrastive["guidance_weight"] == 1.0
+
+
+def test_grid_headline_every_seed_others_once_and_best_recipe():
+    t = protocol.Tuning({**protocol.tuning("dev", {}, Path("none.json")).values, "best_recipe": "binary_noised"}, {})
+    names = [v.name for _, v in setting_c.grid(t, [1000, 1001, 1002])]
+    for recipe in ("vanilla", "good_only", "ambient", "guided", "binary_noised"):
+        assert [f"c_{recipe}_s{s}" in names for s in (1000, 1001, 1002)] == [True] * 3
+    assert "c_binary_s1000" in names and "c_binary_s1001" not in names
+    assert "c_bias_binary_noised_s1000" in names and "c_p50_ambient_s1000" in names and "c_p50_labels_s1000" not in names
+    assert names[0] == "c_vanilla_s1000" and names.index("c_diffusion_s1000") < names.index("c_vanilla_s1001")
+    with pytest.raises(ValueError, match="not a contrastive recipe"):
+        setting_c.grid(protocol.Tuning({**t.values, "best_recipe": "ambient"}, {}), [1000])
+
+
+def test_test_role_refuses_choice_seeds_and_given_values(tmp_path):
+    with pytest.raises(ValueError, match="data seed 0 was used to choose the label thresholds"):
+        protocol.check_test_seeds(0, (300_000, 300_099), None)
+    with pytest.raises(ValueError, match="overlap 100000..100099"):
+        protocol.check_test_seeds(7, (100_050, 100_149), None)
+    dev = {"role": "dev", "data_seed": 3, "eval_seeds": [400_000, 400_099]}
+    with pytest.raises(ValueError, match="data seed 3 was used"):
+        protocol.check_test_seeds(3, (300_000, 300_099), dev)
+    protocol.check_test_seeds(7, (300_000, 300_099), dev)  # the test role's defaults pass
+    with pytest.raises(ValueError, match="reads its tuned values from the dev tuning file"):
+        protocol.tuning("test", {"guidance_weight": 2.0}, tmp_path / "tuning.json")
+    t = protocol.tuning("test", {}, tmp_path / "tuning.json")
+    assert t["guidance_weight"] == 1.0 and t.sources["guidance_weight"] == "default (not swept)"
+    with pytest.raises(ValueError, match="guidance_weight: 'x' is not a float"):
+        protocol.parse_value("guidance_weight", "x")
+
+
+def test_selection_rule():
+    assert protocol.select([{"value": 1, "avg_max_reward": 0.5}, {"value": 2, "avg_max_reward": None}]) is None
+    pick = protocol.select([{"value": 1, "avg_max_reward": 0.5}, {"value": 2, "avg_max_reward": 0.6},
+                            {"value": 3, "avg_max_reward": 0.6}])  # fmt: skip
+    assert pick["value"] == 2  # the highest, the first of a tie
+
+
+def _row(reward, key, n=10):
+    rewards = _rewards(reward, key, n)
+    return {"max_rewards": rewards, "successes": [r > reward for r in rewards],
+            "avg_max_reward": float(np.mean(rewards)), "pc_success": 100 * float(np.mean([r > reward for r in rewards]))}  # fmt: skip
+
+
+def test_pooled_difference_is_a_paired_t_over_every_seed():
+    a = {1000: _row(0.6, "a0"), 1001: _row(0.5, "a1"), 1002: _row(0.7, "a2")}
+    b = {1000: _row(0.5, "b0"), 1001: _row(0.45, "b1")}  # b lacks seed 1002: not paired
+    d = pooled.pooled_difference(a, b)
+    x = np.concatenate([a[s]["max_rewards"] for s in (1000, 1001)])
+    y = np.concatenate([b[s]["max_rewards"] for s in (1000, 1001)])
+    ci = stats.ttest_rel(x, y).confidence_interval()
+    assert d["train_seeds"] == [1000, 1001] and d["n_pairs"] == 20
+    assert d["diff"] == pytest.approx(0.075) and d["ci95"] == pytest.approx([ci.low, ci.high])
+    assert d["per_seed_diff"] == pytest.approx({"1000": 0.1, "1001": 0.05})
+    p = pooled.pooled_run(a)
+    assert p["avg_max_reward"] == pytest.approx(0.6) and p["n_episodes"] == 30
+    assert p["per_seed"]["1002"]["avg_max_reward"] == pytest.approx(0.7)
+    assert pooled.pooled_difference(a, {1005: _row(0.5, "c")}) is None
+    assert pooled.verdict(0.06, [0.01, 0.11], 0.05) == "met"
+    assert pooled.verdict(0.04, [0.01, 0.07], 0.05).startswith("missed: above 0 but below the target")
+    assert pooled.verdict(0.04, [-0.01, 0.09], 0.0) == "missed: within the interval"
+    assert pooled.verdict(-0.04, [-0.08, -0.01], None) == "missed: a is worse"
+
+
+def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
+    dev, fake = _runner(tmp_path, monkeypatch, "dev")
+    with pytest.raises(ValueError, match="at least two distinct candidates"):
+        dev.run_sweep("ambient_sigma_min", [0.1])
+    chosen = dev.run_sweep("ambient_sigma_min", [0.1, 0.5])
+    assert chosen["value"] == 0.5 and not chosen["partial"]
+    assert [c["avg_max_reward"] for c in chosen["candidates"]] == pytest.approx([0.45, 0.55])
+    evals = [c for c in fake.calls if c[0] == "lerobot-eval"]
+    assert len(evals) == 2 and all("--seed=200000" in c for c in evals)  # dev env seeds, default N (1) only
+    assert any("--seed=1" in c for c in fake.calls if c[0] == "lerobot-contrastive-corrupt")  # dev data seed
+    assert "--policy.contrastive.ambient_sigma_min=0.1" in _train_calls(fake, "c_ambient_ambient_sigma_min_0.1_s1000")[0]
+    saved = json.loads((tmp_path / "dev" / "tuning.json").read_text())
+    assert saved["protocol"] == {"role": "dev", "data_seed": 1, "eval_seeds": [200_000, 200_009]}
+    assert saved["choices"]["ambient_sigma_min"]["value"] == 0.5 and saved["choices"]["ambient_sigma_min"]["commit"]
+    again, idle = _runner(tmp_path, monkeypatch, "dev")
+    assert again.run_sweep("ambient_sigma_min", [0.1, 0.5])["value"] == 0.5 and idle.calls == []
+    with pytest.raises(ValueError, match="with --role dev"):
+        _runner(tmp_path, monkeypatch, "test")[0].run_sweep("guidance_weight", [1.0, 2.0])
+
+    test, fake = _runner(tmp_path, monkeypatch, "test", seeds=(1000, 1001))
+    assert test.tuning.sources["ambient_sigma_min"].startswith("dev sweep")
+    summary = test.run_grid({"c_vanilla", "c_good_only", "c_ambient", "c_binary", "c_labels"})
+    assert "--policy.contrastive.ambient_sigma_min=0.5" in _train_calls(fake, "c_ambient_s1001")[0]
+    assert "--seed=1001" in _train_calls(fake, "c_vanilla_s1001")[0] and _train_calls(fake, "c_labels_s1001") == []
+    assert all("--seed=300000" in c for c in fake.calls if c[0] == "lerobot-eval")
+    assert any("--seed=7" in c for c in fake.calls if c[0] == "lerobot-contrastive-corrupt")
+    assert str(tmp_path / "test" / "data") in " ".join(fake.calls[0])  # its own folder, its own data
+    assert summary["protocol"] == {"role": "test", "data_seed": 7, "eval_seeds": [300_000, 300_009]}
+    assert summary["labels_vs_ground_truth"]["inplace_ou30_annotated"] == {
+        "episodes": 10, "corrupted": 3, "labelled_bad": 3, "bad_precision": 1.0, "bad_recall": 1.0}  # fmt: skip
+    assert summary["partial"] and summary["progress"]["done"] == 2 * 4 + 2 + 1  # binary at N = 1 and 4; labels once
+    found = {c["claim"]: c for c in summary["claims"]}
+    vs_good = found["(c) best contrastive (binary), default N vs good-only"]
+    assert vs_good["train_seeds"] == [1000, 1001] and vs_good["n_pairs"] == 20
+    assert vs_good["diff"] == pytest.approx(0.17) and vs_good["verdict"] == "met"
+    rows = {(r["base"], r["decoding_n"], r["train_seed"]): r for r in summary["rows"]}
+    x = np.concatenate([rows[("c_binary", 4, s)]["max_rewards"] for s in (1000, 1001)])
+    y = np.concatenate([rows[("c_good_only", 1, s)]["max_rewards"] for s in (1000, 1001)])
+    ci = stats.ttest_rel(x, y).confidence_interval()
+    assert vs_good["ci95"] == pytest.approx([ci.low, ci.high])
+    assert found["(c) label conditioning alone vs vanilla"]["train_seeds"] == [1000]
+    md = (tmp_path / "test" / "setting_c.md").read_text()
+    assert md.startswith("# Push-T setting (c), `micro` profile, role `test` (PARTIAL")
+    assert "env seeds 300000..300009" in md and "data seed 7" in md and "training seeds 1000, 1001" in md
+    assert "| ambient_sigma_min | 0.5 | dev sweep (" in md and "| +0.05 |" in md
+    assert f"| {vs_good['claim']} | c_binary_N4 | c_good_only_N1 | +0.05 | +0.170" in md
+    assert "1000: +0.170, 1001: +0.170 |" in md and md.count("| met |") >= 1
+
+
+def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
+    runner, fake = _runner(tmp_path, monkeypatch, "test", seeds=(1000, 1001))
+    summary = runner.run_grid()
+    assert not summary["partial"] and summary["peer"]["of"] == "c_vanilla_s1000"
+    peer = _train_calls(fake, "c_diffusion_s1000")
+    assert len(peer) == 2 and "--policy.type=diffusion" in peer[1]
+    claims = {c["claim"]: c for c in summary["claims"]}
+    targets = {c: v["target"] for c, v in claims.items() if v["target"] is not None}
+    assert len(targets) == 4 + 6 and all(claims[c]["verdict"] for c in targets)
+    assert targets["(c) guided student, N=1 vs good-only"] == 0.03
+    assert claims["(held-bias) best contrastive (binary), default N vs ambient"]["train_seeds"] == [1000]
+    assert report_c.markdown(summary).count("## Setting (c)") == 3
