@@ -109,7 +109,9 @@ def test_grid_headline_every_seed_others_once_and_best_recipe():
     for recipe in ("vanilla", "good_only", "ambient", "guided", "binary_noised"):
         assert [f"c_{recipe}_s{s}" in names for s in (1000, 1001, 1002)] == [True] * 3
     assert "c_binary_s1000" in names and "c_binary_s1001" not in names
-    assert "c_bias_binary_noised_s1000" in names and "c_p50_ambient_s1000" in names and "c_p50_labels_s1000" not in names
+    assert (
+        "c_bias_binary_noised_s1000" in names and "c_p50_ambient_s1000" in names and "c_p50_labels_s1000" not in names
+    )
     assert names[0] == "c_vanilla_s1000" and names.index("c_diffusion_s1000") < names.index("c_vanilla_s1001")
     with pytest.raises(ValueError, match="not a contrastive recipe"):
         setting_c.grid(protocol.Tuning({**t.values, "best_recipe": "ambient"}, {}), [1000])
@@ -175,7 +177,9 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
     evals = [c for c in fake.calls if c[0] == "lerobot-eval"]
     assert len(evals) == 2 and all("--seed=200000" in c for c in evals)  # dev env seeds, default N (1) only
     assert any("--seed=1" in c for c in fake.calls if c[0] == "lerobot-contrastive-corrupt")  # dev data seed
-    assert "--policy.contrastive.ambient_sigma_min=0.1" in _train_calls(fake, "c_ambient_ambient_sigma_min_0.1_s1000")[0]
+    assert (
+        "--policy.contrastive.ambient_sigma_min=0.1" in _train_calls(fake, "c_ambient_ambient_sigma_min_0.1_s1000")[0]
+    )
     saved = json.loads((tmp_path / "dev" / "tuning.json").read_text())
     assert saved["protocol"] == {"role": "dev", "data_seed": 1, "eval_seeds": [200_000, 200_009]}
     assert saved["choices"]["ambient_sigma_min"]["value"] == 0.5 and saved["choices"]["ambient_sigma_min"]["commit"]
@@ -226,3 +230,54 @@ def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
     assert targets["(c) guided student, N=1 vs good-only"] == 0.03
     assert claims["(held-bias) best contrastive (binary), default N vs ambient"]["train_seeds"] == [1000]
     assert report_c.markdown(summary).count("## Setting (c)") == 3
+
+
+@pytest.mark.slow
+def test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume(tmp_path):
+    """A dev sweep of ambient_sigma_min, then the test grid's vanilla and ambient with two training seeds, through
+    every console script on 6 scripted episodes; the test run reads the dev choice, a rerun runs nothing."""
+    base = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
+            f"--output_dir={tmp_path}", "--simulate", "6", "40", "--setting", "c"]  # fmt: skip
+    sweep = subprocess.run([*base, "--role", "dev", "--sweep", "ambient_sigma_min", "0.2", "1.0"],
+                           capture_output=True, text=True, timeout=900)  # fmt: skip
+    assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
+    choice = json.loads((tmp_path / "dev" / "tuning.json").read_text())["choices"]["ambient_sigma_min"]
+    rewards = [c["avg_max_reward"] for c in choice["candidates"]]
+    assert choice["value"] == [0.2, 1.0][int(np.argmax(rewards))] and not choice["partial"]
+    for c in choice["candidates"]:
+        on_disk = results.episode_metrics(tmp_path / "dev" / "evals" / c["runs"][0] / "eval_info.json", 200_000)
+        assert c["avg_max_reward"] == pytest.approx(on_disk["avg_max_reward"]) and on_disk["n_episodes"] == 2
+
+    refused = subprocess.run([*base, "--role", "test", "--ambient_sigma_min", "0.5"], capture_output=True, text=True,
+                             timeout=300)  # fmt: skip
+    assert refused.returncode == 2 and "reads its tuned values from the dev tuning file" in refused.stderr
+    test = [*base, "--role", "test", "--train_seeds", "1000", "1001", "--only", "c_vanilla", "c_ambient"]
+    first = subprocess.run(test, capture_output=True, text=True, timeout=900)
+    assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
+    assert f"--policy.contrastive.ambient_sigma_min={choice['value']}" in first.stdout
+    assert "--seed=1001" in first.stdout and "--seed=7" in first.stdout  # training seed, test data seed
+    summary = json.loads((tmp_path / "test" / "setting_c.json").read_text())
+    assert summary["partial"] and summary["protocol"] == {"role": "test", "data_seed": 7,
+                                                          "eval_seeds": [300_000, 300_001]}  # fmt: skip
+    assert summary["tuning"]["ambient_sigma_min"]["source"].startswith("dev sweep")
+    assert sorted(r["run"] for r in summary["rows"]) == [
+        "c_ambient_s1000_N1", "c_ambient_s1001_N1", "c_vanilla_s1000_N1", "c_vanilla_s1001_N1"]  # fmt: skip
+    for row in summary["rows"]:
+        on_disk = results.episode_metrics(tmp_path / "test" / "evals" / row["run"] / "eval_info.json", 300_000)
+        assert {k: row[k] for k in on_disk} == on_disk
+    (claim,) = [c for c in summary["claims"] if c["claim"] == "(c) ambient vs vanilla"]
+    rows = {r["run"]: r for r in summary["rows"]}
+    x = np.concatenate([rows[f"c_ambient_s{s}_N1"]["max_rewards"] for s in (1000, 1001)])
+    y = np.concatenate([rows[f"c_vanilla_s{s}_N1"]["max_rewards"] for s in (1000, 1001)])
+    assert claim["train_seeds"] == [1000, 1001] and claim["diff"] == pytest.approx(np.mean(x - y))
+    assert claim["ci95"] == pytest.approx(results.mean_ci95(x - y)[1])
+    md = (tmp_path / "test" / "setting_c.md").read_text()
+    assert "role `test` (PARTIAL" in md and "| (c) ambient vs vanilla | c_ambient_N1 | c_vanilla_N1 |" in md
+
+    again = subprocess.run(test, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "$ " not in again.stdout, again.stderr[-3000:]
+    (tmp_path / "test" / "setting_c.md").unlink()
+    report = subprocess.run([*test, "--report_only"], capture_output=True, text=True, timeout=300)
+    assert report.returncode == 0 and "$ " not in report.stdout, report.stderr[-3000:]
+    assert json.loads((tmp_path / "test" / "setting_c.json").read_text())["rows"] == summary["rows"]
+    assert (tmp_path / "test" / "setting_c.md").read_text() == md
