@@ -41,7 +41,7 @@ class ContrastiveConfig:
 
     mode:
         off         vanilla behaviour cloning on all demonstrations; labels are ignored, no contrastive loss.
-        infonce     label-free: InfoNCE over the batch's chunks (paper eq. 3.5, first form).
+        infonce     label-free: InfoNCE of the own chunk against its negatives (paper eq. 3.5, first form).
         binary      good chunks pulled up, bad chunks pushed down (log-softmax of +f / -f over the candidates);
                     the generator is conditioned on `quality.label`.
         continuous  the same two terms weighted by `score_feature` and 1 - score; the generator is
@@ -62,15 +62,16 @@ class ContrastiveConfig:
     # `quality.strength` is the trajectory-consensus strength).
     score_feature: str = "quality.score"
     contrast: str = "generator"
-    # Reference of the generator's implicit reward, always a trained network queried with its own denoiser head
-    # g(x, sigma, sigma), without gradients: "amateur" = the generator itself conditioned on "bad" quality (needs
-    # label conditioning); "unconditional" = the generator's unconditional branch (the condition dropped, trained
-    # by `label_dropout`; needs label conditioning); "frozen" = a frozen snapshot of the generator taken after
-    # `reference_warmup_steps` teacher steps (the contrast starts then), in the distill stage the teacher;
-    # "ema" = the EMA generator. None: "amateur" when the generator is quality-conditioned, else "frozen".
+    # Reference of the generator's implicit reward, a trained network queried in distribution, without gradients:
+    # "amateur" = the generator itself conditioned on "bad" quality (needs label conditioning); "unconditional" =
+    # the generator's unconditional branch (the condition dropped, trained by `label_dropout`; needs label
+    # conditioning); "frozen" = a frozen snapshot of the generator taken after `reference_warmup_steps` teacher steps
+    # (the contrast starts then), in the distill stage the teacher, both queried with their denoiser head
+    # g(x, sigma, sigma); "ema" = the EMA generator ("initial" is read as "frozen"). amateur, unconditional and ema
+    # use the scored network's head. None: "amateur" when the generator is quality-conditioned, else "frozen".
     # Measured in tests/test_losses.py and the README: a moving EMA reference lets the push drift and wrecks the
-    # denoising loss; the random initial weights of a teacher saturate f (f = +bound, df/de ~ 1e-5), which is why
-    # "frozen" waits for a trained snapshot.
+    # denoising loss; tests/test_contrast.py: against the random initial weights f sits at the bound (|df/de| <
+    # 0.1 beta), against the snapshot it starts at 0 (|df/de| = beta).
     reference: str | None = None
     # Teacher steps (optimizer updates) of denoising alone before the "frozen" reference is snapshot and the
     # generator's contrast starts. 200 = a fifth of the cpu profile's 1000 teacher steps.
@@ -175,7 +176,7 @@ class DecodingConfig:
     # Noise draws the generator's score is averaged over (all in one batched pass of 2 * N * score_draws chunks).
     # Measured (benchmarks/results/decoding_filter.md, a binary teacher on Push-T setting (c), N = 4): the pick agrees
     # with a 64-draw score's in 84 % of scorings with 1 draw, 90 % with 2, 92 % with 4; the batch-1 CPU latency of
-    # a one-step student grows by about a fifth with 2 draws and a half with 4. 2 = the smallest with >= 90 %.
+    # a one-step student grows by 1.23x with 2 draws and 1.48x with 4. 2 = the smallest number with >= 90 %.
     score_draws: int = 2
 
 
