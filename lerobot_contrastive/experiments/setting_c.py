@@ -11,10 +11,10 @@ good-only, ambient, best contrastive) train with the first training seed only.
 
 from __future__ import annotations
 
-import dataclasses
+from pathlib import Path
 
-from lerobot_contrastive.experiments.protocol import TUNABLE, Tuning
-from lerobot_contrastive.experiments.variants import DECODING_N, Variant
+from lerobot_contrastive.experiments.protocol import ROLES, TUNABLE, Tuning, tuning
+from lerobot_contrastive.experiments.variants import DECODING_N, Profile, Variant, variant_sheet
 
 # Grid prefix -> (dataset, title).
 GRIDS = {
@@ -109,5 +109,15 @@ def sweep_variants(key: str, values: list, t: Tuning, seeds: list[int]) -> list[
             for v in values for s in seeds]  # fmt: skip
 
 
-def with_seed(v: Variant, seed: int) -> Variant:
-    return dataclasses.replace(v, name=f"{base_name(v)}_s{seed}", seed=seed)
+def command_sheet(profile: Profile, out: str) -> str:
+    """Markdown: the commands of the setting-(c) test grid at training seed 1000 (`--train_seeds` repeats the
+    headline recipes with other seeds) in the runner's layout `out`/test/, with the tuned values' defaults."""
+    test, t = ROLES["test"], tuning("test", {}, Path("no-tuning-file"))
+    lines = ["", "# Setting (c): the demos corrupted in place (`--setting c --role test`)", "",
+             f"Role test: env seeds from {test.eval_seed}, data seed {test.data_seed}. The tuned values are shown at "
+             f"their defaults ({', '.join(f'{k}={v}' for k, v in t.values.items())}); the grid reads the dev "
+             "sweeps' choices from `<output_dir>/dev/tuning.json`. The peer's STEPS: c_vanilla's wall time.", ""]  # fmt: skip
+    root = f"{out}/test"
+    for _, v in grid(t, [1000]):
+        lines += variant_sheet(v, profile, f"{root}/data", f"{root}/runs/{v.name}", f"{root}/evals", test.eval_seed)
+    return "\n".join(lines)

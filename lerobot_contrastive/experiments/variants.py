@@ -279,16 +279,42 @@ def eval_command(
     return cmd + ([] if num_candidates is None else [f"--policy.decoding.num_candidates={num_candidates}"])
 
 
+def good_episodes_arg(root: str) -> str:
+    """Shell text of the `--dataset.episodes` flag holding the annotator's good-episode list of dataset `root`."""
+    path = f"{root}/meta/quality/good_episodes.json"
+    return f"--dataset.episodes=$(python -c \"import json;print(json.load(open('{path}')))\" | tr -d ' ')"
+
+
+def variant_sheet(variant: Variant, profile: Profile, data_dir: str, run_dir: str, eval_dir: str,
+                  eval_seed: int = EVAL_SEED) -> list[str]:  # fmt: skip
+    """Markdown lines (a heading and a bash block) of a variant's lerobot-train and lerobot-eval commands: runs in
+    `run_dir`/<stage>, evaluations in `eval_dir`/<run name>."""
+    root = f"{data_dir}/{variant.dataset}"
+    lines = [f"## {variant.name}: {variant.label}", "", "```bash"]
+    if variant.is_peer:
+        cmds = [peer_command(profile, f"local/cmp_{variant.dataset}", root, f"{run_dir}/train", "STEPS", variant.seed)]
+        checkpoint = f"{run_dir}/train/checkpoints/last/pretrained_model"
+    else:
+        teacher = f"{run_dir}/teacher/checkpoints/last/pretrained_model"
+        cmds = [train_command(variant, profile, f"local/cmp_{variant.dataset}", root, f"{run_dir}/{stage}", stage,
+                              None, path) for stage, path in (("teacher", None), ("distill", teacher))]  # fmt: skip
+        checkpoint = f"{run_dir}/distill/checkpoints/last/pretrained_model"
+    for cmd in cmds:
+        quoted = [shlex.quote(arg) for arg in cmd] + ([good_episodes_arg(root)] if variant.good_only else [])
+        lines.append(" \\\n    ".join(quoted))
+    for n in variant.decodings:
+        cmd = eval_command(checkpoint, profile, n, f"{eval_dir}/{run_name(variant.name, n)}", eval_seed)
+        lines.append(" \\\n    ".join(shlex.quote(arg) for arg in cmd))
+    return [*lines, "```", ""]
+
+
 def command_sheet(profile: Profile, out: str | None = None) -> str:
     """Markdown with the exact lerobot-train / lerobot-eval commands of every variant of a profile, in the
-    runner's layout under `out` (default outputs/cmp_<profile>): data/, runs/<variant>/<stage>, evals/<run>."""
+    runner's layout under `out` (default outputs/cmp_<profile>): data/, runs/<variant>/<stage>, evals/<run>;
+    then setting (c)'s (`setting_c.command_sheet`)."""
+    from lerobot_contrastive.experiments import setting_c
+
     out = out or f"outputs/cmp_{profile.name}"
-    data_dir = f"{out}/data"
-
-    def good(name: str) -> str:
-        path = f"{data_dir}/{name}/meta/quality/good_episodes.json"
-        return f"$(python -c \"import json;print(json.load(open('{path}')))\" | tr -d ' ')"
-
     lines = [f"# `{profile.name}` profile: one flag set per variant", "",
              "Datasets as made by `examples/run_pusht_comparison.py` (see `lerobot_contrastive/experiments/datasets.py`); "
              "the good-only baseline reads the annotator's good-episode list. Every variant trains the EDM teacher, "
@@ -296,25 +322,8 @@ def command_sheet(profile: Profile, out: str | None = None) -> str:
              "computed by the runner from b_vanilla's measured training wall time (`variants.peer_steps`); "
              "STEPS stands for it here.", ""]  # fmt: skip
     for variant in all_variants("binary"):
-        root, run_dir = f"{data_dir}/{variant.dataset}", f"{out}/runs/{variant.name}"
-        lines += [f"## {variant.name}: {variant.label}", "", "```bash"]
-        if variant.is_peer:
-            cmds = [peer_command(profile, f"local/cmp_{variant.dataset}", root, f"{run_dir}/train", "STEPS")]
-            checkpoint = f"{run_dir}/train/checkpoints/last/pretrained_model"
-        else:
-            teacher = f"{run_dir}/teacher/checkpoints/last/pretrained_model"
-            cmds = [train_command(variant, profile, f"local/cmp_{variant.dataset}", root, f"{run_dir}/{stage}", stage,
-                                  None, path) for stage, path in (("teacher", None), ("distill", teacher))]  # fmt: skip
-            checkpoint = f"{run_dir}/distill/checkpoints/last/pretrained_model"
-        for cmd in cmds:
-            quoted = [shlex.quote(arg) for arg in cmd] + ([f"--dataset.episodes={good(variant.dataset)}"]
-                                                          if variant.good_only else [])  # fmt: skip
-            lines.append(" \\\n    ".join(quoted))
-        for n in variant.decodings:
-            cmd = eval_command(checkpoint, profile, n, f"{out}/evals/{run_name(variant.name, n)}")
-            lines.append(" \\\n    ".join(shlex.quote(arg) for arg in cmd))
-        lines += ["```", ""]
-    return "\n".join(lines)
+        lines += variant_sheet(variant, profile, f"{out}/data", f"{out}/runs/{variant.name}", f"{out}/evals")
+    return "\n".join(lines) + "\n" + setting_c.command_sheet(profile, out)
 
 
 if __name__ == "__main__":
