@@ -17,7 +17,7 @@ tuned values into <output_dir>/dev/tuning.json, which a test run reads (it accep
 line); reports: <output_dir>/<role>/setting_c.{json,md} (and setting_c_<role>.* in --results_dir).
 
     python examples/run_pusht_comparison.py --setting c --role dev --sweep ambient_sigma_min 0.1 0.2 0.5 1.0
-    python examples/run_pusht_comparison.py --setting c --role test --train_seeds 1000 1001 1002
+    python examples/run_pusht_comparison.py --setting c --role test --train_seeds 1000 1001 1002 --only headline
 """
 
 import argparse
@@ -42,7 +42,8 @@ def main() -> None:
     parser.add_argument("--best_mode", choices=["binary", "continuous"],
                         help="contrastive mode of setting (a); default: the best of setting (b)")  # fmt: skip
     parser.add_argument("--only", nargs="+", metavar="VARIANT",
-                        help="run only these variants, e.g. b_vanilla b_diffusion b_binary_critic")  # fmt: skip
+                        help="run only these variants, e.g. b_vanilla b_diffusion b_binary_critic (setting c: base names "
+                        "such as c_vanilla c_bias_ambient, every training seed, or headline)")  # fmt: skip
     parser.add_argument("--eval_seed", type=int,
                         help=f"first env seed of every evaluation (default {EVAL_SEED}; setting c: the role's); "
                         "another value re-checks the trained policies on other seeds, reported as "

@@ -220,6 +220,9 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
 
 def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
     runner, fake = _runner(tmp_path, monkeypatch, "test", seeds=(1000, 1001))
+    headline = [j.name for j in runner.jobs({"headline"}) if j.name.startswith("train")]
+    assert headline == [f"train c_{r}_s{s}" for s in (1000, 1001) for r in ("vanilla", "good_only", "ambient", "guided",
+                                                                           "binary")]  # fmt: skip
     summary = runner.run_grid()
     assert not summary["partial"] and summary["peer"]["of"] == "c_vanilla_s1000"
     peer = _train_calls(fake, "c_diffusion_s1000")

@@ -64,8 +64,11 @@ class SettingCRunner(GridRunner):
         return [(v, n, False) for _, v in self._variants for n in v.decodings]
 
     def jobs(self, only: set[str] | None = None) -> list[Job]:
-        """The chains of the selected variants in grid order; the peer waits for c_vanilla's training (of its seed)."""
+        """The chains of the selected variants (`only`: base names, or "headline") in grid order; the peer waits for
+        c_vanilla's training (of its seed)."""
         known = {setting_c.base_name(v) for _, v in self._variants}
+        if only is not None and "headline" in only:  # the headline recipes of p = 0.3 OU, every training seed
+            only = (set(only) - {"headline"}) | {setting_c.base_name(v) for g, v in self._variants if g == "headline"}
         if only is not None and (unknown := set(only) - known):
             raise ValueError(f"unknown setting-(c) variants {sorted(unknown)}; known: {sorted(known)}")
         self._only = only
