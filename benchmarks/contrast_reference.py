@@ -2,7 +2,7 @@
 
 A tiny policy (the tests' U-Net [16, 32]) is trained with Adam for `--steps` steps on one batch of 8 chunks that are
 all labelled bad, with the DSM loss alone and with DSM + the generator's binary contrast (its push), for each
-reference (`amateur` with label conditioning; `ema` and `initial` without) and for the bounded (tanh, bound 2) and
+reference (`amateur` with label conditioning; `ema` and `frozen`, a snapshot after a third of the steps, without) and for the bounded (tanh, bound 2) and
 an effectively unbounded (bound 1e4) reward. Reported: the DSM loss and the own-chunk reward f at the end (mean of 4
 evaluations), so a reader sees whether pushing bad chunks away wrecks denoising. Seeded; CPU, seconds per run.
 
@@ -10,7 +10,6 @@ Run: ``.venv/bin/python benchmarks/contrast_reference.py`` (writes ``benchmarks/
 """
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -18,13 +17,15 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+from lerobot_contrastive.benchmarking import render  # noqa: E402
+from lerobot_contrastive.benchmarking.results import write_results  # noqa: E402
 from tests.policy_helpers import train_on_bad_chunks  # noqa: E402  (the tests' tiny policy and its training)
 
 OUT = REPO / "benchmarks" / "results"
 CASES = (  # (reference, label conditioning)
     ("amateur", True),
     ("ema", False),
-    ("initial", False),
+    ("frozen", False),
 )
 
 
@@ -38,26 +39,18 @@ def main() -> None:
     for reference, conditioned in CASES:
         for push, bound in ((False, 2.0), (True, 2.0), (True, 1e4)):
             contrastive = {"label_conditioning": conditioned, "reference": reference, "reward_bound": bound,
-                           "generator_weight": 1.0 if push else 0.0}  # fmt: skip
+                           "generator_weight": 1.0 if push else 0.0,
+                           "reference_warmup_steps": max(1, args.steps // 3)}  # fmt: skip
             rows.append({"reference": reference, "label_conditioning": conditioned, "push": push, "bound": bound,
                          **train_on_bad_chunks(contrastive, args.steps)})  # fmt: skip
             print(rows[-1], flush=True)
-    lines = [
-        "# Generator contrast: reference and bound vs the DSM loss on pushed-away bad chunks", "",
-        f"Command: `.venv/bin/python benchmarks/contrast_reference.py --steps {args.steps}` (1 thread; tiny U-Net; "
-        "one batch of 8 chunks, all labelled bad; DSM loss and own-chunk reward f after training).", "",
-        "| reference | label conditioning | loss | reward bound | DSM loss | f of the own (bad) chunk |",
-        "|---|---|---|---|---|---|",
-    ]  # fmt: skip
-    for r in rows:
-        loss = "DSM + push" if r["push"] else "DSM only"
-        bound = ("unbounded (1e4)" if r["bound"] > 100 else f"{r['bound']:g}") if r["push"] else "-"
-        lines.append(f"| {r['reference']} | {r['label_conditioning']} | {loss} | {bound} | {r['dsm_loss']:.3f} | "
-                     f"{r['reward_own']:+.3f} |")  # fmt: skip
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "contrast_reference.json").write_text(json.dumps({"steps": args.steps, "rows": rows}, indent=1))
-    (args.out / "contrast_reference.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    payload = {"steps": args.steps, "rows": rows}
+    body = render.contrast_reference(payload)
+    write_results(args.out, "contrast_reference", payload,
+                  "Generator contrast: reference and bound vs the DSM loss on pushed-away bad chunks",
+                  body, "1 thread; tiny U-Net; one batch of 8 chunks, all labelled bad; DSM loss and own-chunk reward f "
+                  "after training; the frozen reference is snapshot after a third of the steps.")  # fmt: skip
+    print(body)
 
 
 if __name__ == "__main__":
