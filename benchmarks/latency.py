@@ -3,7 +3,8 @@
 Times `predict_action_chunk` on one normalised observation (pre/post-processors excluded for every policy)
 for: the contrastive_consistency student (binary mode, the policy's defaults) at 1 and 3 steps, its EDM teacher
 (Heun), contrastive decoding with N = 2, 4 (the default N), 8 and 16 candidates scored as by default (`generator`:
-the frozen teacher's implicit reward f, one extra batched pass of expert + amateur), N = 4 and 16 scored by the
+the frozen teacher's implicit reward f, one extra batched pass of expert + amateur over `decoding.score_draws`
+noise draws), N = 4 and 16 scored by the
 separate MLP critic (`contrast=critic`), and `lerobot.policies.diffusion` with 100 DDPM and 10 DDIM steps. All
 variants run in one process, interleaved round-robin in blocks, so background load hits them alike. Weights are
 random (latency does not depend on them). The load average at the start and the end is recorded.
@@ -49,6 +50,7 @@ CRITIC = ContrastiveConfig(mode="binary", contrast="critic")
 ONE_STEP, DDPM, DDIM = "cc 1 step", "diffusion DDPM 100", "diffusion DDIM 10"
 CANDIDATES = (2, 4, 8, 16)
 CRITIC_CANDIDATES = (4, 16)
+DRAWS = DecodingConfig().score_draws  # noise draws of the default score (expert + amateur per draw)
 
 
 def decoded_name(n: int, score: str = "generator") -> str:
@@ -70,7 +72,7 @@ def variants(size: str) -> dict:
         ONE_STEP: (policy(), "1"),
         "cc 3 steps": (policy(inference_steps=3), "3"),
         "cc teacher Heun 10": (policy(stage="teacher"), "20"),
-        **{decoded_name(n): (policy(n), f"1 (batch {n}) + teacher's f (batch {2 * n})") for n in CANDIDATES},
+        **{decoded_name(n): (policy(n), f"1 (batch {n}) + teacher's f (batch {2 * n * DRAWS})") for n in CANDIDATES},
         **{decoded_name(n, "critic"): (policy(n, CRITIC), f"1 (batch {n}) + critic") for n in CRITIC_CANDIDATES},
         DDPM: (diffusion_policy(size, "DDPM", 100), "100"),
         DDIM: (diffusion_policy(size, "DDIM", 10), "10"),
@@ -227,7 +229,7 @@ def main() -> None:
     results = {size: measure(size, args.rounds, args.block, args.warmup) for size in args.sizes}
     for size, result in results.items():
         print(size, {k: f"{v:.2f}" for k, v in result["ratios"].items()}, result["targets"])
-    write_results(args.out, "latency", {"load_average_at_start": load_at_start, "threads": args.threads, "rounds": args.rounds, "block": args.block,
+    write_results(args.out, "latency", {"load_average_at_start": load_at_start, "score_draws": DRAWS, "threads": args.threads, "rounds": args.rounds, "block": args.block,
                                         "warmup": args.warmup, "results": results},
                   "Per-chunk inference latency, batch 1, CPU", markdown(results, args), args.note)  # fmt: skip
     plot(results, args.out / "latency.png")

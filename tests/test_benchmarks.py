@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_contrastive.policy.configuration_contrastive_consistency import DecodingConfig
+
 REPO = Path(__file__).resolve().parents[1]
 LATENCY_ROWS = {
     "cc 1 step", "cc 3 steps", "cc teacher Heun 10", "cc 1 step N=2 generator", "cc 1 step N=4 generator",
@@ -44,10 +46,11 @@ def test_latency_quick(tmp_path):
         "N=16 (default score) <= 2x N=1",
     }  # fmt: skip
     # The N = 1 row is one U-Net [64,128,256] pass at batch 1 (~38 MFLOP), not a contrastive mode's default N = 4;
-    # N = 16 with the default score adds the teacher's f, expert + amateur over the 16 candidates: 48 such passes.
-    bound = result["results"]["cpu"]["roofline"]
+    # N = 16 with the default score adds the teacher's f, expert + amateur over the 16 candidates per noise draw.
+    bound, draws = result["results"]["cpu"]["roofline"], result["score_draws"]
+    assert draws == DecodingConfig().score_draws
     assert 20 < bound["mflop_n1"] < 60
-    assert bound["mflop_n16"] == pytest.approx(48 * bound["mflop_n1"], rel=0.1)
+    assert bound["mflop_n16"] == pytest.approx((16 + 2 * 16 * draws) * bound["mflop_n1"], rel=0.1)
     assert bound["gemm_gflops"] > 0 and bound["least_ratio_n16"] > 1
     assert "Roofline of decoding" in (tmp_path / "latency.md").read_text()
 

@@ -89,7 +89,8 @@ def latency(payload: dict) -> str:
         )
         bound = result["roofline"]
         parts.append(
-            f"\nRoofline: N = 16 with the default score is {bound['mflop_n16']:.0f} MFLOP against "
+            f"\nRoofline: N = 16 with the default score ({payload.get('score_draws', 1)} noise draws) is "
+            f"{bound['mflop_n16']:.0f} MFLOP against "
             f"{bound['mflop_n1']:.0f} for N = 1; at this machine's {bound['gemm_gflops']:.0f} GFLOP/s fp32 GEMM rate "
             f"no implementation gets N = 16 / N = 1 below {bound['least_ratio_n16']:.2f}.\n"
         )
