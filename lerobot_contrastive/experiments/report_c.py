@@ -1,4 +1,4 @@
-"""The setting-(c) report: per-seed and pooled tables, the claims of the issue with their targets and verdicts.
+"""The setting-(c) report: per-seed and pooled tables, the claims with their targets and verdicts.
 
 Rows are the runner's evaluation rows (`GridRunner._row` plus `base`, `train_seed`, `grid`); a pooled run is a
 base name and N, e.g. `c_binary_N4` (the peer: `c_diffusion`).
@@ -29,7 +29,7 @@ def by_run(rows: list[dict]) -> dict[str, dict[int, dict]]:
 
 
 def claim_specs(best: str) -> list[tuple[str, str, str, float | None]]:
-    """(claim, run a, run b, target) read as "a beats b by at least target" (None: the sign only): the issue's
+    """(claim, run a, run b, target) read as "a beats b by at least target" (None: the sign only): the
     numbers to reach (targets) and the comparisons beside them."""
     n, b = DECODING_N, f"c_{best}_N{default_n(best)}"
     specs = [
@@ -127,7 +127,7 @@ def markdown(summary: dict) -> str:
                          f"{'-' if latency is None else f'{latency:.1f} ms'} |")  # fmt: skip
     found = summary["claims"]
     if found:
-        lines += ["", "## Claims (a beats b): pooled paired differences and the issue's targets", "",
+        lines += ["", "## Claims (a beats b): pooled paired differences and their targets", "",
                   "| claim | a | b | target | max_reward a - b [95 % CI] | per-seed mean a - b | "
                   "success a - b, points [95 % CI] | verdict |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for c in found:
