@@ -1,13 +1,17 @@
 """The cached-column dataset reader (data/fast_reader.py) against LeRobot's own reader: identical batches, byte for
-byte, on the real demos with the policy's delta timestamps; images, episode subsets, the switch and the version
-guard."""
+byte, on the real demos with the policy's delta timestamps; images, episode subsets, spawned DataLoader workers (as
+lerobot-train's), the switch and the version guard."""
 
+import functools
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
 from lerobot.datasets import resolve_delta_timestamps
+from lerobot.datasets import lerobot_dataset
 from lerobot.datasets.dataset_reader import DatasetReader
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -28,22 +32,30 @@ def annotated(pusht_zarr, tmp_path_factory):
     return root / "annotated"
 
 
-def _dataset(repo_id, root, **kwargs) -> LeRobotDataset:
+def _dataset(repo_id, root, fast: bool, **kwargs) -> LeRobotDataset:
+    """The dataset with the policy's delta timestamps, read by the cached-column reader or by LeRobot's own."""
     meta = LeRobotDataset(repo_id, root=root).meta
-    return LeRobotDataset(repo_id, root=root, delta_timestamps=resolve_delta_timestamps(
-        ContrastiveConsistencyConfig(), meta), **kwargs)  # fmt: skip
-
-
-def _batches(dataset: LeRobotDataset, fast: bool, n: int = 3, batch_size: int = 16) -> list[dict]:
-    """The first n shuffled DataLoader batches (seeded) with the fast reader on or off."""
     fast_reader.install() if fast else fast_reader.uninstall()
     try:
-        loader = torch.utils.data.DataLoader(
-            dataset, batch_size=batch_size, shuffle=True, generator=torch.Generator().manual_seed(0)
-        )
-        return [batch for _, batch in zip(range(n), loader, strict=False)]
+        dataset = LeRobotDataset(repo_id, root=root, delta_timestamps=resolve_delta_timestamps(
+            ContrastiveConsistencyConfig(), meta), **kwargs)  # fmt: skip
     finally:
         fast_reader.install()
+    assert isinstance(dataset.reader, fast_reader.CachedColumnReader) == fast
+    return dataset
+
+
+def _batches(dataset: LeRobotDataset, n: int = 3, batch_size: int = 16, **loader) -> list[dict]:
+    """The first n shuffled DataLoader batches (seeded)."""
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=batch_size, shuffle=True, generator=torch.Generator().manual_seed(0), **loader
+    )
+    return [batch for _, batch in zip(range(n), loader, strict=False)]
+
+
+def _pair(repo_id, root, n: int = 3, batch_size: int = 16, **kwargs) -> tuple[list[dict], list[dict]]:
+    """The same batches read by LeRobot's reader and by the cached-column one."""
+    return tuple(_batches(_dataset(repo_id, root, fast, **kwargs), n, batch_size) for fast in (False, True))
 
 
 def _assert_identical(stock: list[dict], fast: list[dict]) -> None:
@@ -58,8 +70,7 @@ def _assert_identical(stock: list[dict], fast: list[dict]) -> None:
 
 
 def test_batches_equal_the_stock_reader_on_the_real_demos(annotated):
-    dataset = _dataset("local/fr_annotated", annotated)
-    stock, fast = _batches(dataset, fast=False), _batches(dataset, fast=True)
+    stock, fast = _pair("local/fr_annotated", annotated)
     _assert_identical(stock, fast)
     # The windows really were read: 16 actions per sample, padding flags past the episode end.
     assert stock[0]["action"].shape == (16, 16, 2) and "action_is_pad" in stock[0]
@@ -67,23 +78,38 @@ def test_batches_equal_the_stock_reader_on_the_real_demos(annotated):
 
 
 def test_an_episode_subset_reads_through_the_relative_index(annotated):
-    dataset = _dataset("local/fr_annotated", annotated, episodes=[1, 4])
+    dataset = _dataset("local/fr_annotated", annotated, fast=True, episodes=[1, 4])
     assert dataset.reader._absolute_to_relative_idx is not None
-    _assert_identical(_batches(dataset, fast=False), _batches(dataset, fast=True))
-    assert set(_batches(dataset, fast=True, n=10)[0]["episode_index"].tolist()) <= {1, 4}
+    _assert_identical(*_pair("local/fr_annotated", annotated, episodes=[1, 4]))
+    assert set(torch.cat([b["episode_index"] for b in _batches(dataset, n=10)]).tolist()) == {1, 4}
 
 
 def test_image_columns_keep_the_stock_path_and_equal_it(pusht_zarr, tmp_path):
     import_zarr(pusht_zarr, "local/fr_img", tmp_path / "img", episodes=[3], schema="image")
-    dataset = _dataset("local/fr_img", tmp_path / "img")
-    stock, fast = _batches(dataset, fast=False, n=1, batch_size=4), _batches(dataset, fast=True, n=1, batch_size=4)
+    stock, fast = _pair("local/fr_img", tmp_path / "img", n=1, batch_size=4)
     _assert_identical(stock, fast)
     assert stock[0]["observation.image"].shape == (4, 2, 3, 96, 96)
+    dataset = _dataset("local/fr_img", tmp_path / "img", fast=True)
     assert "observation.image" not in fast_reader._columns(dataset.reader)
 
 
+def _record_reader_class(path: Path, worker_id: int) -> None:
+    path.write_text(type(torch.utils.data.get_worker_info().dataset.reader).__name__)
+
+
+def test_spawned_dataloader_workers_read_with_the_cached_reader(annotated, tmp_path):
+    """lerobot-train's workers are spawned (`dataloader_multiprocessing_context="spawn"`): they unpickle the reader
+    by its class, so they read through the cache too, with the stock reader's batches."""
+    record = tmp_path / "worker_reader.txt"
+    dataset = _dataset("local/fr_annotated", annotated, fast=True)
+    spawned = _batches(dataset, n=2, num_workers=1, multiprocessing_context="spawn",
+                       worker_init_fn=functools.partial(_record_reader_class, record))  # fmt: skip
+    assert record.read_text() == "CachedColumnReader"
+    _assert_identical(_batches(_dataset("local/fr_annotated", annotated, fast=False), n=2), spawned)
+
+
 def test_the_cache_is_rebuilt_for_a_new_hf_dataset(annotated):
-    dataset = _dataset("local/fr_annotated", annotated)
+    dataset = _dataset("local/fr_annotated", annotated, fast=True)
     dataset[0]
     first = fast_reader._columns(dataset.reader)
     assert first["action"].shape == (dataset.num_frames, 2)
@@ -94,19 +120,18 @@ def test_the_cache_is_rebuilt_for_a_new_hf_dataset(annotated):
 def test_install_is_guarded_by_version_and_switch(monkeypatch):
     monkeypatch.setenv(fast_reader.SWITCH, "0")
     fast_reader.uninstall()
-    assert not fast_reader.install() and DatasetReader.get_item is fast_reader._STOCK["get_item"]
+    assert not fast_reader.install() and lerobot_dataset.DatasetReader is DatasetReader
     monkeypatch.setenv(fast_reader.SWITCH, "1")
     monkeypatch.setattr(fast_reader.importlib.metadata, "version", lambda name: "0.7.0")
-    assert not fast_reader.install() and DatasetReader.get_item is fast_reader._STOCK["get_item"]
+    assert not fast_reader.install() and lerobot_dataset.DatasetReader is DatasetReader
     monkeypatch.undo()
-    assert fast_reader.install() and DatasetReader.get_item is fast_reader._get_item
+    assert fast_reader.install() and lerobot_dataset.DatasetReader is fast_reader.CachedColumnReader
 
 
 def test_importing_the_package_installs_it_unless_switched_off():
-    code = "import lerobot_contrastive; from lerobot.datasets.dataset_reader import DatasetReader as R; " \
-           "print(R._query_hf_dataset.__module__)"  # fmt: skip
+    code = "import lerobot_contrastive; from lerobot.datasets import lerobot_dataset as m; " \
+           "print(m.DatasetReader.__name__)"  # fmt: skip
     on = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     off = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**__import__("os").environ, fast_reader.SWITCH: "0"}).stdout.strip()  # fmt: skip
-    assert on == "lerobot_contrastive.data.fast_reader"
-    assert off == "lerobot.datasets.dataset_reader"
+                         env={**os.environ, fast_reader.SWITCH: "0"}).stdout.strip()  # fmt: skip
+    assert (on, off) == ("CachedColumnReader", "DatasetReader")

@@ -7,14 +7,16 @@ delta-timestamp key, `torch.stack(hf_dataset[key][indices])`. With `datasets` 4.
 much CPU as the training step it feeds (upstream: huggingface/lerobot#2549 and #2895, column-first
 `_query_hf_dataset` slower than row-first; the fix there is still open in 0.6.1).
 
-`install()` replaces two `DatasetReader` methods; where the stock reader would index a numeric column it indexes
-a tensor made ONCE per reader from that whole column through the stock conversion (`hf_dataset[key]`, the same
-`hf_transform_to_torch` per element), so values, dtypes and shapes are byte for byte the stock reader's
+`install()` makes `LeRobotDataset` build its readers as `CachedColumnReader`, a `DatasetReader` whose two read
+methods index tensors made ONCE per reader from each whole numeric column through the stock conversion (one
+`hf_transform_to_torch` call over all rows), so values, dtypes and shapes are byte for byte the stock reader's
 (tests/test_fast_reader.py checks whole batches against the stock reader on the real demos). Image columns (PIL
 frames in parquet) and video keys keep the stock path; so does every other step of `get_item` (padding, video
-decoding, image transforms, depth units, the task string). It is installed on import of the package (LeRobot's
-plugin discovery imports it in lerobot-train before the dataset is built), only for the LeRobot version it was
-written against, and `LEROBOT_CONTRASTIVE_FAST_READER=0` switches it off.
+decoding, image transforms, depth units, the task string). A subclass, not patched methods, because lerobot-train's
+DataLoader workers are spawned: they unpickle the reader by its class, which imports this module (and the package)
+in the worker. It is installed on import of the package (LeRobot's plugin discovery imports it in lerobot-train
+before the dataset is built), only for the LeRobot version it was written against, and
+`LEROBOT_CONTRASTIVE_FAST_READER=0` switches it off.
 """
 
 import importlib.metadata
@@ -22,12 +24,12 @@ import logging
 import os
 
 import torch
+from lerobot.datasets import lerobot_dataset
 from lerobot.datasets.dataset_reader import DatasetReader
 
-# The LeRobot release whose `DatasetReader.get_item` / `_query_hf_dataset` the replacements below reproduce.
+# The LeRobot release whose `DatasetReader.get_item` / `_query_hf_dataset` the subclass below relies on.
 PATCHED_LEROBOT = "0.6.1"
 SWITCH = "LEROBOT_CONTRASTIVE_FAST_READER"
-_STOCK = {"get_item": DatasetReader.get_item, "_query_hf_dataset": DatasetReader._query_hf_dataset}
 
 
 def enabled() -> bool:
@@ -36,22 +38,21 @@ def enabled() -> bool:
 
 
 def install() -> bool:
-    """Replaces the two reader methods (idempotent); False, with a log line, on another LeRobot version or when off."""
+    """Makes LeRobotDataset build `CachedColumnReader`s (idempotent); False, with a log line, on another LeRobot
+    version or when switched off."""
     if not enabled():
         return False
     version = importlib.metadata.version("lerobot")
     if version != PATCHED_LEROBOT:
         logging.info("fast_reader: LeRobot %s is not %s; keeping its own dataset reader", version, PATCHED_LEROBOT)
         return False
-    DatasetReader.get_item = _get_item
-    DatasetReader._query_hf_dataset = _query_hf_dataset
+    lerobot_dataset.DatasetReader = CachedColumnReader
     return True
 
 
 def uninstall() -> None:
-    """Restores LeRobot's own reader methods."""
-    for name, method in _STOCK.items():
-        setattr(DatasetReader, name, method)
+    """LeRobotDataset builds LeRobot's own readers again (readers made before keep their class)."""
+    lerobot_dataset.DatasetReader = DatasetReader
 
 
 def _columns(reader: DatasetReader) -> dict[str, torch.Tensor]:
@@ -61,7 +62,7 @@ def _columns(reader: DatasetReader) -> dict[str, torch.Tensor]:
     Image columns are not read (decoding every frame would cost what the cache saves), nor is any column whose
     stock conversion gives something other than tensors (strings, nested dicts).
     """
-    if isinstance(reader.hf_dataset, _CachedRow):  # inside `_get_item`
+    if isinstance(reader.hf_dataset, _CachedRow):  # inside `CachedColumnReader.get_item`
         return reader.hf_dataset.columns
     cache = reader.__dict__.get("_fast_columns")
     if cache is not None and cache[0] is reader.hf_dataset:
@@ -78,23 +79,6 @@ def _columns(reader: DatasetReader) -> dict[str, torch.Tensor]:
 def _relative(reader: DatasetReader, indices: list[int]) -> list[int]:
     mapping = reader._absolute_to_relative_idx
     return indices if mapping is None else [mapping[i] for i in indices]
-
-
-def _query_hf_dataset(self: DatasetReader, query_indices: dict[str, list[int]]) -> dict:
-    """`DatasetReader._query_hf_dataset`: (len(indices), ...) stacks per key, numeric keys from the cached tensors."""
-    columns = _columns(self)
-    result = {}
-    rest = {}
-    for key, indices in query_indices.items():
-        if key in self._meta.video_keys:
-            continue
-        if key in columns:
-            result[key] = columns[key][torch.tensor(_relative(self, indices), dtype=torch.long)]
-        else:
-            rest[key] = indices
-    if rest:
-        result |= _STOCK["_query_hf_dataset"](self, rest)
-    return result
 
 
 class _CachedRow:
@@ -116,12 +100,30 @@ class _CachedRow:
         return getattr(self._hf_dataset, name)
 
 
-def _get_item(self: DatasetReader, idx) -> dict:
-    """`DatasetReader.get_item` with the frame's own row read from the cached columns (same keys, order, values)."""
-    columns = _columns(self)
-    real = self.hf_dataset
-    self.hf_dataset = _CachedRow(real, columns)
-    try:
-        return _STOCK["get_item"](self, int(idx))
-    finally:
-        self.hf_dataset = real
+class CachedColumnReader(DatasetReader):
+    """`DatasetReader` with numeric columns read from tensors cached once (see the module docstring)."""
+
+    def get_item(self, idx) -> dict:
+        """The stock `get_item`, with the frame's own row read from the cached columns (same keys, order, values)."""
+        columns = _columns(self)
+        real = self.hf_dataset
+        self.hf_dataset = _CachedRow(real, columns)
+        try:
+            return super().get_item(int(idx))
+        finally:
+            self.hf_dataset = real
+
+    def _query_hf_dataset(self, query_indices: dict[str, list[int]]) -> dict:
+        """(len(indices), ...) stacks per key, as the stock method; numeric keys from the cached tensors."""
+        columns = _columns(self)
+        result, rest = {}, {}
+        for key, indices in query_indices.items():
+            if key in self._meta.video_keys:
+                continue
+            if key in columns:
+                result[key] = columns[key][torch.tensor(_relative(self, indices), dtype=torch.long)]
+            else:
+                rest[key] = indices
+        if rest:
+            result |= super()._query_hf_dataset(rest)
+        return result
