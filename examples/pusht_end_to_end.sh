@@ -6,6 +6,8 @@
 # levels per loaded sample, then 1000 CTM steps with one noise level (a student distilled 200 steps kept only 61 %
 # of its teacher's score, benchmarks/results/distillation.md); the one-step student decodes N = 4 candidates.
 # DISTILL_STEPS=0 evaluates the teacher instead (4 Heun steps, 8 network passes per chunk).
+# Data loads in the training process (--num_workers=0): with the package's cached-column reader a batch costs ~0.04 s
+# there, and a worker process would only compete with the two torch threads (benchmarks/results/loader_cpu.md).
 # Finished stages are skipped on a rerun. Override any of the variables below from the environment.
 # Writes $OUT/main_job.json: each stage's wall time (SETUP_S: the setup's, from scripts/main.sh) and the result.
 set -euo pipefail
@@ -38,7 +40,7 @@ train() {  # stage output_dir steps noise_levels_per_sample warmup_steps [extra 
   rm -rf "$dir"
   lerobot-train --policy.type=contrastive_consistency --policy.stage="$stage" --policy.contrastive.mode="$MODE" \
     --dataset.repo_id=local/pusht_annotated --dataset.root="$OUT/data/pusht_annotated" \
-    --policy.device=cpu --policy.push_to_hub=false --num_workers=1 --batch_size=64 --steps="$steps" \
+    --policy.device=cpu --policy.push_to_hub=false --num_workers=0 --batch_size=64 --steps="$steps" \
     --save_freq="$steps" --log_freq=100 --wandb.enable=false --output_dir="$dir" \
     --policy.down_dims='[32,64,128]' --policy.noise_samples_per_item="$noise" --policy.scheduler_warmup_steps="$warmup" \
     --policy.teacher_inference_steps=4 "$@"
