@@ -4,7 +4,8 @@ Runs the grid's `cpu`-profile stages (the main job's recipe: binary teacher, the
 steps on an annotated Push-T dataset with LeRobot's own dataset reader and with this package's cached-column
 reader (`LEROBOT_CONTRASTIVE_FAST_READER=0|1`), `--num_workers` 0 and 1, interleaved round-robin so background load
 hits every configuration alike. For each run it samples, with psutil, the CPU seconds of the training process and
-of its DataLoader workers, and reads the wall time of the steps between lerobot-train's first and last log lines.
+of its DataLoader workers, and takes both CPU and wall time between lerobot-train's first and last step log lines
+(steady state: start-up, the first batches and checkpointing excluded).
 
 Run: ``.venv/bin/python benchmarks/loader_cpu.py --dataset_root=<annotated dataset> [--steps 60 --rounds 2]``
 (the dataset: ``lerobot-contrastive-annotate`` output of the 206 imported demos, see README "Data"). Writes
@@ -59,16 +60,17 @@ def run_stage(cmd: list[str], reader: str, threads: int) -> dict:
     for line in proc.stdout:
         log.append(line)
         if match := _STEP_LOG.search(line):
-            stamps.append((time.perf_counter(), int(match[1]), float(match[2]), float(match[3])))
+            trainer = totals.get(proc.pid, 0.0)
+            loader = sum(v for pid, v in totals.items() if pid != proc.pid)
+            stamps.append((time.perf_counter(), int(match[1]), float(match[2]), float(match[3]), trainer, loader))
     proc.wait()
     stop.set()
     sampler.join()
     if proc.returncode != 0 or len(stamps) < 2:
         raise RuntimeError(f"lerobot-train failed ({proc.returncode}):\n{''.join(log[-30:])}")
-    trainer = totals.pop(proc.pid, 0.0)
-    (t0, s0, *_), (t1, s1, *_) = stamps[0], stamps[-1]
-    return {"wall_s": time.perf_counter() - start, "trainer_cpu_s": trainer, "loader_cpu_s": sum(totals.values()),
-            "s_per_step": (t1 - t0) / (s1 - s0), "updt_s": stamps[-1][2], "data_s": stamps[-1][3]}  # fmt: skip
+    (t0, s0, _, _, c0, l0), (t1, s1, updt, data, c1, l1) = stamps[0], stamps[-1]
+    return {"wall_s": time.perf_counter() - start, "steady_steps": s1 - s0, "trainer_cpu_s": c1 - c0,
+            "loader_cpu_s": l1 - l0, "s_per_step": (t1 - t0) / (s1 - s0), "updt_s": updt, "data_s": data}  # fmt: skip
 
 
 def main() -> None:
@@ -82,7 +84,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=OUT)
     args = parser.parse_args()
 
-    log_freq = max(1, args.steps // 6)
+    log_freq = max(1, args.steps // 5)
     runs: dict[str, list[dict]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         # A teacher checkpoint for the distill stage (its weights do not change the cost of a step).
@@ -114,11 +116,12 @@ def main() -> None:
                                "loader_share": med["loader_cpu_s"] / med["trainer_cpu_s"]}  # fmt: skip
         s = summary[name]
         rows.append([name, f"{s['s_per_step']:.3f}", f"{s['samples_per_s']:.0f}", f"{s['data_s']:.3f}",
-                     f"{s['trainer_cpu_s']:.0f}", f"{s['loader_cpu_s']:.0f}", f"{100 * s['loader_share']:.0f} %"])  # fmt: skip
-    headers = ["stage, loader", "s / step", "samples / s", "data_s (last log)", "trainer CPU-s", "worker CPU-s",
-               "worker / trainer CPU"]  # fmt: skip
+                     f"{s['trainer_cpu_s'] / s['steady_steps']:.3f}", f"{s['loader_cpu_s'] / s['steady_steps']:.3f}",
+                     f"{100 * s['loader_share']:.0f} %"])  # fmt: skip
+    headers = ["stage, loader", "s / step", "samples / s", "data_s (last log)", "trainer CPU-s / step",
+               "workers' CPU-s / step", "workers / trainer CPU"]  # fmt: skip
     note = (f"{args.steps} steps per run, batch {batch}, {args.threads} OMP threads, medians of {args.rounds} "
-            "interleaved rounds; CPU seconds include start-up (the same in every run).")  # fmt: skip
+            "interleaved rounds; times and CPU seconds between the first and last step log lines (steady state).")  # fmt: skip
     write_results(args.out, "loader_cpu", {"steps": args.steps, "rounds": args.rounds, "runs": runs,
                                            "summary": summary}, "Data loading CPU through lerobot-train",
                   markdown_table(headers, rows), note)  # fmt: skip
