@@ -310,11 +310,22 @@ def student_recipe(payload: dict) -> str:
          "of teacher"], rows)  # fmt: skip
 
 
+def loader_cpu(payload: dict) -> str:
+    """Per stage and loader: time per step, samples/s and the CPU of the DataLoader workers against the trainer's."""
+    rows = [[name, f"{r['s_per_step']:.3f}", f"{r['samples_per_s']:.0f}", f"{r['data_s']:.3f}",
+             f"{r['trainer_cpu_s'] / r['steady_steps']:.3f}", f"{r['loader_cpu_s'] / r['steady_steps']:.3f}",
+             f"{100 * r['loader_share']:.0f} %"] for name, r in payload["summary"].items()]  # fmt: skip
+    return f"{payload['note']}\n\n" + markdown_table(
+        ["stage, loader", "s / step", "samples / s", "data_s (last log)", "trainer CPU-s / step",
+         "workers' CPU-s / step", "workers / trainer CPU"], rows)  # fmt: skip
+
+
 RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "comparison_headline": comparison_headline,
     "comparison_claims": comparison_claims,
     "latency": latency,
     "train_throughput": train_throughput,
+    "loader_cpu": loader_cpu,
     "main_job": main_job,
     "test_suite": test_suite,
     "distillation": distillation,

@@ -3,9 +3,10 @@
 A Consistency Policy (Prasad et al., RSS 2024) on LeRobot: an EDM denoiser (the *teacher* stage) is
 distilled by consistency trajectory matching (CTM) into a student that maps noise to an action chunk
 in one network pass (the *distill* stage). On top of it, the contrastive objective of
-"Consensus Sampling in Contrastive Decoding for Imitation Learning" (paper sections 3.3-3.5): a critic
-f(s, a) trained to prefer good over bad demonstrations, a generator conditioned on demonstration
-quality, and contrastive decoding over N candidate chunks at inference.
+"Consensus Sampling in Contrastive Decoding for Imitation Learning" (paper sections 3.3-3.5): a contrast f(s, a)
+trained to prefer good over bad demonstrations (by default the generator's own implicit reward; optionally a
+separate MLP critic), a generator conditioned on demonstration quality, and contrastive decoding over N candidate
+chunks at inference.
 """
 
 from dataclasses import dataclass, field
@@ -69,9 +70,9 @@ class ContrastiveConfig:
     # (the contrast starts then), in the distill stage the teacher, both queried with their denoiser head
     # g(x, sigma, sigma); "ema" = the EMA generator ("initial" is read as "frozen"). amateur, unconditional and ema
     # use the scored network's head. None: "amateur" when the generator is quality-conditioned, else "frozen".
-    # Measured in tests/test_losses.py and the README: a moving EMA reference lets the push drift and wrecks the
-    # denoising loss; tests/test_contrast.py: against the random initial weights f sits at the bound (|df/de| <
-    # 0.1 beta), against the snapshot it starts at 0 (|df/de| = beta).
+    # Measured in tests/test_losses.py and docs/contrastive_objective.md: a moving EMA reference lets the push
+    # drift and wrecks the denoising loss; tests/test_contrast.py: against the random initial weights f sits at the
+    # bound (|df/de| < 0.1 beta), against the snapshot it starts at 0 (|df/de| = beta).
     reference: str | None = None
     # Teacher steps (optimizer updates) of denoising alone before the "frozen" reference is snapshot and the
     # generator's contrast starts. 200 = a fifth of the cpu profile's 1000 teacher steps.
@@ -161,9 +162,9 @@ class DecodingConfig:
     highest contrast score is executed (benchmarks/results/decoding_filter.md: the rates).
     """
 
-    # N; 1 means plain sampling. None: 4 with a contrastive mode (the largest N within 2x the batch-1 CPU latency
-    # of N = 1 at 1 and 2 threads in benchmarks/latency.py, and no worse than 8 or 16 in
-    # benchmarks/decoding_curve.py), 1 with mode=off (no contrast to decode with).
+    # N; 1 means plain sampling. None: 4 with a contrast (the N the Push-T grid measures: +0.06 to +0.12
+    # avg_max_reward over N = 1 in setting (b), docs/results.md; with the default score it costs 3.8x the batch-1
+    # CPU latency of N = 1, benchmarks/results/latency_1thread), 1 without a contrast (nothing to decode with).
     num_candidates: int | None = None
     # Plausibility threshold in (0, 1]: keep candidates with density >= alpha * max density.
     alpha: float = 0.1

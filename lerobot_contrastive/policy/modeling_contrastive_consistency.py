@@ -6,11 +6,13 @@ Stages (both through stock `lerobot-train`):
            the frozen teacher and its own EMA (the CTM target); it maps sigma_max noise to a chunk in one pass.
 Both stages keep an exponential moving average (`ema`) of the generator; inference uses it, as Diffusion
 Policy and Consistency Policy do.
-In every stage the contrastive loss of `contrastive.mode` trains f(s, a): by default the generator's own bounded
-implicit reward (how much better it denoises chunk a given s than its reference does: by default the same network
-under the "bad" condition), so that its gradients pull the policy towards good and push it away from bad
-demonstrations; optionally a separate MLP critic. The
-generator is conditioned on demonstration quality when `contrastive.label_conditioning` is on.
+The teacher stage trains the contrastive loss of `contrastive.mode` on f(s, a) (policy/contrast.py): by default the
+generator's own bounded implicit reward (how much better it denoises chunk a given s than its reference does: by
+default the same network under the "bad" condition), so that its gradients pull the policy towards good and push it
+away from bad demonstrations; optionally a separate MLP critic. The distill stage trains it only with
+`contrastive.distill_generator_weight` > 0 (by default 0: the student distils the contrastively trained teacher,
+whose f then scores the decoding candidates). The generator is conditioned on demonstration quality when
+`contrastive.label_conditioning` is on.
 
 Observations (state vectors and/or cameras) are encoded ONCE per batch by `observation_encoder`
 (policy/observation_encoder.py) and the flat features are shared by the generator, its EMA target, the
