@@ -183,17 +183,6 @@ def distillation(payload: dict) -> str:
     )
 
 
-def decoding_curve(payload: dict) -> str:
-    """avg_max_reward and latency of a one-step student against N, with the score it was measured with."""
-    rows = [[r["N"], _interval(r),
-             "" if r["N"] == 1 else interval(r["difference_vs_plain"], r["difference_ci95"], signed=True),
-             f"{r['chunk_ms']:.1f}", f"{r['latency_ratio']:.2f}"] for r in payload["rows"]]  # fmt: skip
-    score = payload.get("decoding_score", "the policy's default")
-    return f"Candidates scored by: **{score}**.\n\n" + markdown_table(
-        ["N", "avg_max_reward [95 % CI]", "N - (N = 1), paired", "ms per chunk", "x N = 1"], rows
-    )
-
-
 def checkpoint_size(payload: dict) -> str:
     """Megabytes of a local checkpoint, a pushed export and the optimizer state per stage (gpu-profile U-Net)."""
     rows = [[stage, f"{s['checkpoint_model_MB']:.0f}", f"{s['pushed_model_MB']:.0f}", f"{s['optimizer_state_MB']:.0f}"]
@@ -329,7 +318,6 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "main_job": main_job,
     "test_suite": test_suite,
     "distillation": distillation,
-    "decoding_curve": decoding_curve,
     "checkpoint_size": checkpoint_size,
     "student_gap": student_gap,
     "contrast_reference": contrast_reference,
