@@ -15,6 +15,7 @@ PUSHT_ZARR = REPO_ROOT.parent / "shared" / "data" / "pusht" / "pusht_cchi_v7_rep
 # another; then the other modules in file order. A prefix names a test or a whole module.
 START_FIRST = (
     "tests/test_experiments.py::test_micro_grid_end_to_end_and_resume",
+    "tests/test_grid_setting_c.py::test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume",
     "tests/test_benchmarks.py::test_distillation_micro",
     "tests/test_examples.py",
     "tests/test_hub.py",

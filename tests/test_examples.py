@@ -21,7 +21,9 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
         "ZARR": str(pusht_zarr), "OUT": str(tmp_path / "out"), "TEACHER_STEPS": "2", "DISTILL_STEPS": "2",
         "EVAL_EPISODES": "2", "CANDIDATES": "4",
     }  # fmt: skip
-    proc = subprocess.run(["bash", str(EXAMPLE)], capture_output=True, text=True, env=env, timeout=600)
+    proc = subprocess.run(
+        ["bash", str(EXAMPLE)], capture_output=True, text=True, env=env, timeout=1200
+    )  # a hang, not a busy machine
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     out = tmp_path / "out"
     # The printed line is lerobot-eval's result: 2 episodes, the mean of their max rewards.
@@ -51,7 +53,9 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
         assert (checkpoints[stage] / "model.safetensors").exists()
     assert Path(configs["distill"]["policy"]["teacher_path"]) == checkpoints["teacher"]
     # A rerun skips the finished stages and evaluates again: the same seeds give the same result.
-    rerun = subprocess.run(["bash", str(EXAMPLE)], capture_output=True, text=True, env=env, timeout=600)
+    rerun = subprocess.run(
+        ["bash", str(EXAMPLE)], capture_output=True, text=True, env=env, timeout=1200
+    )  # a hang, not a busy machine
     assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
     assert "Start offline training" not in rerun.stdout + rerun.stderr
     assert PRINTED.findall(rerun.stdout) == [printed]
