@@ -176,8 +176,8 @@ class DecodingConfig:
     generator_sigma: float = 0.5
     # Noise draws the generator's score is averaged over (all in one batched pass of 2 * N * score_draws chunks).
     # Measured (benchmarks/results/decoding_filter.md, a binary teacher on Push-T setting (c), N = 4): the pick agrees
-    # with a 64-draw score's in 84 % of scorings with 1 draw, 90 % with 2, 92 % with 4; the batch-1 CPU latency of
-    # a one-step student grows by 1.23x with 2 draws and 1.48x with 4. 2 = the smallest number with >= 90 %.
+    # with a 64-draw score's in 84 percent of scorings with 1 draw, 90 with 2, 92 with 4; the batch-1 CPU latency of
+    # a one-step student grows by 1.23x with 2 draws and 1.48x with 4. 2 = the smallest number with >= 90 percent.
     score_draws: int = 2
 
 
