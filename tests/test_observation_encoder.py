@@ -94,10 +94,11 @@ def test_each_observation_is_encoded_once_per_training_step_and_per_chunk(stage)
     policy.predict_action_chunk(image_batch(batch_size=2))
     assert len(at_inference) == 1  # the 4 candidates and their scoring share one encoding
     # every sampling pass draws the 4 candidates of both observations at once (a teacher's Heun steps: several);
-    # one more pass scores them with the generator's f (expert and amateur batched)
+    # one more pass scores them with the generator's f (expert and amateur, every noise draw, batched)
     if stage == "teacher":
         sizes, scoring = sizes[:-1], sizes[-1:]
-    assert set(sizes) == {2 * 4} and scoring == [2 * 2 * 4]
+    draws = policy.config.decoding.score_draws
+    assert draws == 2 and set(sizes) == {2 * 4} and scoring == [2 * 2 * 4 * draws]
 
 
 def test_random_crop_in_training_centre_crop_in_eval():
