@@ -15,8 +15,6 @@ DOCS = render.documents(REPO)
 # Markdown links and images: [text](target) / ![alt](target); the target up to a space or the closing parenthesis.
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 HISTORY = re.compile(r"\bsessions? [0-9]|\bissues? #?[0-9]+|\bissue-[0-9]", re.IGNORECASE)
-# Being rewritten by another change; its words are checked there.
-HISTORY_EXEMPT = ("lerobot_contrastive/policy/",)
 MAIN_JOB = {"command": "bash scripts/main.sh", "commit": "abc1234def", "machine": "x86_64, 2 logical CPUs, Test CPU",
             "date": "2026-01-01T00:00:00+00:00", "wall_s": 1500.0, "stages": {"setup_s": 120.0, "teacher_s": 600.0},
             "result": {"avg_max_reward": 0.7891, "pc_success": 2.0, "n_episodes": 50, "num_candidates": 4}}  # fmt: skip
@@ -98,7 +96,7 @@ def test_no_tracked_file_speaks_of_sessions_or_issue_numbers():
     found = []
     for name in tracked_files():
         path = REPO / name
-        if name.startswith(HISTORY_EXEMPT) or not path.is_file():
+        if not path.is_file():
             continue
         try:
             text = path.read_text()
