@@ -151,7 +151,8 @@ def test_a_students_frozen_reference_is_the_teacher_queried_with_its_denoiser_he
 
 def test_the_unconditional_reference_uses_the_branch_label_dropout_trains():
     conditioned = make_config(mode="binary")
-    assert conditioned.contrastive.label_dropout == 0  # the amateur reference: no branch to train
+    assert conditioned.contrastive.label_dropout == 0.2  # quality-conditioned: the unconditional branch trains
+    assert make_config(mode="binary", contrastive={"label_conditioning": False}).contrastive.label_dropout == 0
     policy = make_policy(mode="binary", contrastive={"reference": "unconditional"})
     assert policy.config.contrastive.label_dropout == 0.2
     conditions = []

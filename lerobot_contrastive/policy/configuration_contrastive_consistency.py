@@ -125,7 +125,10 @@ class ContrastiveConfig:
     # classifier-free guidance). Ignored when mode is off/infonce.
     label_conditioning: bool = True
     # Probability of dropping the quality condition during training (trains the unconditional branch). None: 0.2
-    # when the unconditional branch is used (reference=unconditional), else 0 (no sample's label is wasted).
+    # when the generator is quality-conditioned, else 0. Measured on the main job's binary teacher (the 206
+    # annotated demos, amateur reference, step 200 of lerobot-train's log): with 0 the contrast ordered good samples
+    # as asked in 0.31 of them and the denoising loss was 2.42; with 0.2, 0.93 and 2.32 (no contrast: 2.28), and the
+    # main job with 0 scored avg_max_reward 0.270 (benchmarks/results/main_job.json).
     label_dropout: float | None = None
     # Weight each sample's denoising / distillation loss by its quality, floored at `min_sample_weight`.
     quality_weighted_loss: bool = False
@@ -292,7 +295,7 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         if c.reference == "initial":
             c.reference = "frozen"
         if c.label_dropout is None:
-            c.label_dropout = 0.2 if c.reference == "unconditional" else 0.0
+            c.label_dropout = 0.2 if self.uses_quality_condition else 0.0
         if c.min_sigma is None:
             c.min_sigma = self.sigma_min
         if c.distill_generator_weight is None:
