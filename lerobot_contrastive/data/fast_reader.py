@@ -55,25 +55,33 @@ def uninstall() -> None:
     lerobot_dataset.DatasetReader = DatasetReader
 
 
-def _columns(reader: DatasetReader) -> dict[str, torch.Tensor]:
-    """Tensor columns of `reader.hf_dataset`, each stacked once into a (num_frames, ...) tensor.
+def _cache(reader: DatasetReader) -> tuple:
+    """(tensor columns, the dataset's other columns as one view or None) of `reader.hf_dataset`, built once.
 
-    Built on first use and rebuilt when the reader loads another hf_dataset; DataLoader workers build their own.
-    Image columns are not read (decoding every frame would cost what the cache saves), nor is any column whose
-    stock conversion gives something other than tensors (strings, nested dicts).
+    Tensor columns: each stacked into a (num_frames, ...) tensor; built on first use and rebuilt when the reader
+    loads another hf_dataset; DataLoader workers build their own. Image columns are not stacked (decoding every
+    frame would cost what the cache saves), nor is any column whose stock conversion gives something other than
+    tensors (strings, nested dicts); they are read per frame through the view, made once (a `select_columns` per
+    frame would cost a dataset copy per frame).
     """
-    if isinstance(reader.hf_dataset, _CachedRow):  # inside `CachedColumnReader.get_item`
-        return reader.hf_dataset.columns
     cache = reader.__dict__.get("_fast_columns")
     if cache is not None and cache[0] is reader.hf_dataset:
-        return cache[1]
-    features = reader.hf_dataset.features
-    candidates = [key for key, ft in features.items() if type(ft).__name__ not in ("Image", "Video")]
+        return cache[1:]
+    dataset = reader.hf_dataset
+    candidates = [key for key, ft in dataset.features.items() if type(ft).__name__ not in ("Image", "Video")]
     # One formatted read of all rows (the stock `hf_transform_to_torch`, batched), not one per frame.
-    table = reader.hf_dataset.select_columns(candidates)[:] if candidates and len(reader.hf_dataset) else {}
+    table = dataset.select_columns(candidates)[:] if candidates and len(dataset) else {}
     columns = {key: torch.stack(v) for key, v in table.items() if all(isinstance(x, torch.Tensor) for x in v)}
-    reader._fast_columns = (reader.hf_dataset, columns)
-    return columns
+    others = [key for key in dataset.column_names if key not in columns]
+    reader._fast_columns = (dataset, columns, dataset.select_columns(others) if others else None)
+    return reader._fast_columns[1:]
+
+
+def _columns(reader: DatasetReader) -> dict[str, torch.Tensor]:
+    """The cached tensor columns (see `_cache`), also while `CachedColumnReader.get_item` runs."""
+    if isinstance(reader.hf_dataset, _CachedRow):
+        return reader.hf_dataset.columns
+    return _cache(reader)[0]
 
 
 def _relative(reader: DatasetReader, indices: list[int]) -> list[int]:
@@ -83,17 +91,16 @@ def _relative(reader: DatasetReader, indices: list[int]) -> list[int]:
 
 class _CachedRow:
     """Stands in for `hf_dataset` inside one stock `get_item` call: its row read `hf_dataset[idx]` returns the
-    cached numeric values plus the stock row read of the remaining (image) columns only; every other attribute is
-    the real dataset's."""
+    cached tensor values plus the stock row read of the other (image) columns from their view; every other
+    attribute is the real dataset's."""
 
-    def __init__(self, hf_dataset, columns: dict[str, torch.Tensor]):
-        self._hf_dataset, self.columns = hf_dataset, columns
+    def __init__(self, hf_dataset, columns: dict[str, torch.Tensor], others):
+        self._hf_dataset, self.columns, self._others = hf_dataset, columns, others
 
     def __getitem__(self, idx):
         if not isinstance(idx, int):
             return self._hf_dataset[idx]
-        others = [key for key in self._hf_dataset.column_names if key not in self.columns]
-        row = self._hf_dataset.select_columns(others)[idx] if others else {}
+        row = self._others[idx] if self._others is not None else {}
         return {key: row[key] if key in row else self.columns[key][idx] for key in self._hf_dataset.column_names}
 
     def __getattr__(self, name):
@@ -105,9 +112,9 @@ class CachedColumnReader(DatasetReader):
 
     def get_item(self, idx) -> dict:
         """The stock `get_item`, with the frame's own row read from the cached columns (same keys, order, values)."""
-        columns = _columns(self)
+        columns, others = _cache(self)
         real = self.hf_dataset
-        self.hf_dataset = _CachedRow(real, columns)
+        self.hf_dataset = _CachedRow(real, columns, others)
         try:
             return super().get_item(int(idx))
         finally:
