@@ -6,6 +6,7 @@
 # levels per loaded sample, then 1000 CTM steps with one noise level (a student distilled 200 steps kept only 61 %
 # of its teacher's score, benchmarks/results/distillation.md); the one-step student decodes N = 4 candidates.
 # DISTILL_STEPS=0 evaluates the teacher instead (4 Heun steps, 8 network passes per chunk).
+# The evaluation's 10 videos are 96 x 96 (lerobot-eval's 384 x 384 costs ~30 s more; the policy reads the state).
 # Data loads in the training process (--num_workers=0): with the package's cached-column reader a batch costs ~0.04 s
 # there, and a worker process would only compete with the two torch threads (benchmarks/results/loader_cpu.md).
 # Finished stages are skipped on a rerun. Override any of the variables below from the environment.
@@ -60,5 +61,5 @@ rm -rf "$OUT/eval"
 stage eval "$OUT/eval/eval_info.json" lerobot-eval --policy.path="$model" --env.type=pusht \
   --env.obs_type=environment_state_agent_pos --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=50 \
   --policy.device=cpu --policy.decoding.num_candidates="$decoding" --seed=1000 \
-  --output_dir="$OUT/eval"
+  --env.visualization_width=96 --env.visualization_height=96 --output_dir="$OUT/eval"
 python -m lerobot_contrastive.benchmarking.main_job "$TIMINGS" "$OUT/eval/eval_info.json" "$decoding" "$OUT/main_job.json"

@@ -8,7 +8,7 @@ from lerobot.processor import NormalizerProcessorStep, PolicyProcessorPipeline
 from lerobot.processor.converters import create_transition
 from lerobot.lerobot_types import TransitionKey
 
-from lerobot_contrastive.annotation.annotate import read_columns
+from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.policy.contrast import (
     Head,
     ambient_weight,

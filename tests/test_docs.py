@@ -6,9 +6,12 @@ import re
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lerobot_contrastive.benchmarking import render
+from lerobot_contrastive.experiments import pooled, report_c
+from lerobot_contrastive.experiments.results import interval
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = render.documents(REPO)
@@ -85,6 +88,40 @@ def test_train_throughput_renders_whatever_rows_it_has():
     text = render.train_throughput(payload)
     assert "| cc teacher, k=4 | 129.2 | 0.496 |" in text
     assert "| before | 100 |" in text and "| after | 150 |" in text
+
+
+def _eval_row(base: str, seed: int, rewards: list[float]) -> dict:
+    return {"base": base, "decoding_n": 1, "policy_stage": "student", "train_seed": seed, "max_rewards": rewards,
+            "successes": [r > 0.95 for r in rewards], "avg_max_reward": sum(rewards) / len(rewards),
+            "pc_success": 100.0 * sum(r > 0.95 for r in rewards) / len(rewards)}  # fmt: skip
+
+
+def test_setting_c_renderers_show_the_sweep_choice_and_the_pooled_claims():
+    sweep = {"key": "guidance_weight", "eval_seeds": [200_000, 200_049], "data_seed": 1, "train_seeds": [1000],
+             "rule": "highest dev avg_max_reward", "partial": True,
+             "candidates": [{"value": 0.5, "decoding_n": 1, "avg_max_reward": 0.61, "pc_success": 4.0},
+                            {"value": 2, "decoding_n": 1, "avg_max_reward": None, "pc_success": None}]}  # fmt: skip
+    text = render.setting_c_sweep(sweep)
+    assert "PARTIAL" in text and "| `0.5` | 1 | 0.610 | 4 % |  |" in text and "| `2` | 1 | - | - |  |" in text
+    sweep.update(partial=False, value=2, candidates=[sweep["candidates"][0], {**sweep["candidates"][0], "value": 2}])
+    text = render.setting_c_sweep(sweep)
+    assert "Chosen: `2`" in text and "| `2` | 1 | 0.610 | 4 % | chosen |" in text and "PARTIAL" not in text
+
+    rng = np.random.default_rng(0)
+    rows = [_eval_row(base, seed, rng.uniform(0.3, 1.0, 6).round(3).tolist())
+            for base in ("c_good_only", "c_vanilla") for seed in (1000, 1001)]  # fmt: skip
+    found = report_c.claims(rows, "binary")
+    (claim,) = [c for c in found if c["claim"] == "(c) good-only vs vanilla"]
+    runs = report_c.by_run(rows)
+    d = pooled.pooled_difference(runs["c_good_only_N1"], runs["c_vanilla_N1"])
+    payload = {"protocol": {"role": "test", "eval_seeds": [300_000, 300_005], "data_seed": 7},
+               "train_seeds": [1000, 1001], "partial": True, "progress": {"done": 4, "total": 40}, "claims": found}  # fmt: skip
+    text = render.setting_c_claims(payload)
+    assert "PARTIAL: 4 of 40 evaluations" in text and "training seeds 1000, 1001" in text
+    assert f"| (c) good-only vs vanilla | - | {interval(d['diff'], d['ci95'], 3, True)} |" in text
+    assert text.count("\n| (c)") == len(found) == 1
+    assert "No claim" in render.setting_c_claims({**payload, "claims": []})
+    assert all(r(None).startswith("Not measured yet") for r in (render.setting_c_sweep, render.setting_c_claims))
 
 
 def test_the_readme_stays_short():

@@ -151,6 +151,7 @@ def test_decodings_and_eval_commands():
     ev = eval_command("ckpt", profile, 4, "out")
     assert f"--seed={EVAL_SEED}" in ev and "--eval.use_async_envs=false" not in ev and "--eval.n_episodes=100" in ev
     assert ev[-1] == "--policy.decoding.num_candidates=4"
+    assert "--env.visualization_width=96" in ev and "--env.visualization_height=96" in ev  # small videos
     assert "--seed=200000" in eval_command("ckpt", profile, 1, "out", seed=200_000)
     assert not any("decoding" in arg for arg in eval_command("ckpt", profile, None, "out"))
 

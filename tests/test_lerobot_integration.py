@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from lerobot_contrastive.annotation.annotate import data_files
+from lerobot_contrastive.data.parquet_columns import data_files
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.experiments.results import episode_metrics
 from tests.conftest import annotated_simulation

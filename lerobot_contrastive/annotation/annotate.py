@@ -24,8 +24,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 from lerobot.datasets.dataset_tools import add_features
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.utils.constants import HF_LEROBOT_HOME
@@ -52,6 +50,7 @@ from lerobot_contrastive.annotation.scoring import (
     score_episodes,
     threshold,
 )
+from lerobot_contrastive.data.parquet_columns import read_columns
 
 
 MODES = ("score", "consensus", "combined")
@@ -60,32 +59,6 @@ QUALITY_DIR = "meta/quality"
 QUALITY_FEATURE = {"dtype": "float32", "shape": (1,), "names": None}
 # The old label defaults (paper's mu / sigma, k = 1.6, whole trajectories, twins counted as neighbours).
 OLD_DEFAULTS = {"statistic": "mean_std", "k": 1.6, "tail": 1.0, "exclude_same_start": False}
-
-
-def data_files(root: Path | str) -> list[Path]:
-    """The dataset's data parquet files in the order LeRobot's dataset tools process them."""
-    return sorted((Path(root) / "data").glob("*/*.parquet"))
-
-
-def read_columns(root: Path | str, names: list[str]) -> dict[str, np.ndarray]:
-    """Columns of all data parquet files as numpy arrays (N,) or (N, D), in ``data_files`` order.
-
-    Names absent from the files are skipped; fixed-size list columns are stacked to 2-D.
-    """
-    files = data_files(root)
-    if not files:
-        raise FileNotFoundError(f"no data parquet files under {Path(root) / 'data'}")
-    present = [n for n in names if n in pq.read_schema(files[0]).names]
-    table = pa.concat_tables([pq.read_table(f, columns=present) for f in files])
-    out = {}
-    for name in present:
-        array = table.column(name).combine_chunks()
-        if pa.types.is_list(array.type) or pa.types.is_fixed_size_list(array.type):
-            width = len(array[0]) if len(array) else 0
-            out[name] = array.flatten().to_numpy(zero_copy_only=False).reshape(len(array), width)
-        else:
-            out[name] = array.to_numpy(zero_copy_only=False)
-    return out
 
 
 def annotate_frames(

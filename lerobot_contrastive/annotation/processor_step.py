@@ -27,7 +27,7 @@ from lerobot.lerobot_types import EnvTransition, TransitionKey
 from lerobot.processor.pipeline import ProcessorStep, ProcessorStepRegistry
 
 from lerobot_contrastive.annotation import provenance
-from lerobot_contrastive.annotation.annotate import data_files, read_columns
+from lerobot_contrastive.data.parquet_columns import data_files, read_columns
 
 QUALITY_KEYS = ("quality.label", "quality.score", "quality.strength")
 

@@ -309,6 +309,44 @@ def loader_cpu(payload: dict) -> str:
          "workers' CPU-s / step", "workers / trainer CPU"], rows)  # fmt: skip
 
 
+def setting_c_sweep(payload: dict | None) -> str:
+    """A dev sweep of setting (c): each candidate value's one-step student on the dev seeds, and the choice."""
+    if payload is None:
+        return "Not measured yet: this dev sweep has not run.\n"
+    rows = [[f"`{c['value']}`", c["decoding_n"],
+             "-" if c["avg_max_reward"] is None else f"{c['avg_max_reward']:.3f}",
+             "-" if c["pc_success"] is None else f"{c['pc_success']:.0f} %",
+             "chosen" if not payload["partial"] and c["value"] == payload.get("value") else ""]
+            for c in payload["candidates"]]  # fmt: skip
+    seeds = payload["eval_seeds"]
+    state = ("**PARTIAL: not every candidate is evaluated yet, nothing is chosen.**" if payload["partial"]
+             else f"Chosen: `{payload['value']}` ({payload['rule']}).")  # fmt: skip
+    return (
+        f"`{payload['key']}` on dev env seeds {seeds[0]}..{seeds[1]}, data seed {payload['data_seed']}, training "
+        f"seeds {', '.join(map(str, payload['train_seeds']))}. {state}\n\n"
+        + markdown_table([payload["key"], "N", "avg_max_reward", "pc_success", ""], rows)
+    )
+
+
+def setting_c_claims(payload: dict | None) -> str:
+    """The claims of a setting-(c) grid: pooled paired differences over training seeds, targets, verdicts."""
+    if payload is None:
+        return "Not measured yet: the setting-(c) grid of this role has not run.\n"
+    prot, progress = payload["protocol"], payload["progress"]
+    state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
+    rows = [[c["claim"], "sign" if c["target"] == 0 else ("-" if c["target"] is None else f"+{c['target']:.2f}"),
+             interval(c["diff"], c["ci95"], 3, True), interval(c["success_diff"], c["success_ci95"], 1, True),
+             c["verdict"]] for c in payload["claims"]]  # fmt: skip
+    table = markdown_table(["claim (a vs b)", "target", "avg_max_reward a - b [95 % CI]",
+                            "pc_success a - b, points [95 % CI]", "verdict"], rows) if rows else (
+        "No claim has both of its runs evaluated yet.\n")  # fmt: skip
+    return (
+        f"Role `{prot['role']}`: env seeds {prot['eval_seeds'][0]}..{prot['eval_seeds'][1]}, data seed "
+        f"{prot['data_seed']}, training seeds {', '.join(map(str, payload['train_seeds']))}; differences paired by "
+        f"episode and pooled over the training seeds.{state}\n\n" + table
+    )
+
+
 RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "comparison_headline": comparison_headline,
     "comparison_claims": comparison_claims,
@@ -326,9 +364,11 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "label_quality_k_sweep": label_quality_k_sweep,
     "image_annotation": image_annotation,
     "student_recipe": student_recipe,
+    "setting_c_sweep": setting_c_sweep,
+    "setting_c_claims": setting_c_claims,
 }
 # Renderers that render a "not measured yet" line where their file does not exist.
-OPTIONAL = {"main_job", "test_suite"}
+OPTIONAL = {"main_job", "test_suite", "setting_c_sweep", "setting_c_claims"}
 
 
 def _without_note(command: str) -> str:

@@ -263,6 +263,11 @@ def peer_steps(budget_s: float, calibration_wall_s: float, calibration_steps: in
     return max(1, math.floor((budget_s - overhead) * steps_per_s))
 
 
+# lerobot-eval always renders 10 episodes to mp4; at 96 x 96 instead of 384 x 384 a 50-episode evaluation of the
+# main job's student takes 69 s instead of 98 s (same scores: the policy reads the state, not the frames).
+SMALL_VIDEOS = ("--env.visualization_width=96", "--env.visualization_height=96")
+
+
 def eval_command(
     checkpoint: str, profile: Profile, num_candidates: int | None, output_dir: str, seed: int = EVAL_SEED
 ) -> list[str]:
@@ -274,7 +279,7 @@ def eval_command(
         "lerobot-eval", f"--policy.path={checkpoint}", "--env.type=pusht",
         "--env.obs_type=environment_state_agent_pos", f"--eval.n_episodes={profile.eval_episodes}",
         f"--eval.batch_size={profile.eval_batch_size}",
-        f"--policy.device={profile.device}", f"--seed={seed}", f"--output_dir={output_dir}",
+        f"--policy.device={profile.device}", f"--seed={seed}", f"--output_dir={output_dir}", *SMALL_VIDEOS,
     ]  # fmt: skip
     return cmd + ([] if num_candidates is None else [f"--policy.decoding.num_candidates={num_candidates}"])
 

@@ -21,7 +21,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from lerobot_contrastive.annotation.annotate import read_columns
+from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.annotation.noise import held_bias_noise, ou_noise
 
 NEGATIVES_KEY = "negatives.action"
