@@ -39,13 +39,19 @@ def unet_passes(policy) -> str:
 
 
 def variants(size: str) -> dict:
-    """Name -> (policy, noise levels per sample, U-Net passes per noise level)."""
+    """Name -> (policy, noise levels per sample, U-Net passes per noise level, bf16 autocast)."""
     table = {}
-    for stage, k in (("teacher", 4), ("teacher", 1), ("distill", 4)):
+    for stage, k in (("teacher", 4), ("teacher", 1), ("distill", 4), ("distill", 1)):
         policy = contrastive_policy(size, stage=stage, noise_samples_per_item=k)
-        table[f"cc {stage}, k={k}"] = (policy, k, unet_passes(policy))
+        table[f"cc {stage}, k={k}"] = (policy, k, unet_passes(policy), False)
+    # The main job's two stages (teacher k = 4 with the binary generator contrast, distill k = 1) under bf16
+    # autocast (`--policy.use_amp=true`; oneDNN runs bf16 convolutions on AMX where the CPU has it).
+    for stage, k in (("teacher", 4), ("distill", 1)):
+        policy = contrastive_policy(size, stage=stage, noise_samples_per_item=k,
+                                    contrastive=ContrastiveConfig(mode="binary"))  # fmt: skip
+        table[f"cc {stage}, k={k}, binary, bf16 autocast"] = (policy, k, unet_passes(policy), True)
     critic = contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary", contrast="critic"))
-    table["cc teacher, k=4, binary critic"] = (critic, 4, unet_passes(critic))
+    table["cc teacher, k=4, binary critic"] = (critic, 4, unet_passes(critic), False)
     # The generator's contrast adds, per loaded sample, 1 + generator_negatives passes with gradients and as many
     # reference passes (no gradients), independently of k.
     generator = contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary"))
@@ -53,8 +59,12 @@ def variants(size: str) -> dict:
         generator,
         4,
         unet_passes(generator) + " + 4 per sample (2 with grad)",
+        False,
     )
-    table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)")
+    distill = contrastive_policy(size, stage="distill", noise_samples_per_item=1,
+                                 contrastive=ContrastiveConfig(mode="binary"))  # fmt: skip
+    table["cc distill, k=1, binary"] = (distill, 1, unet_passes(distill), False)
+    table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)", False)
     return table
 
 
@@ -62,10 +72,10 @@ def measure(size: str, batch_size: int, rounds: int, block: int, warmup: int) ->
     accelerator = Accelerator(cpu=True)
     batch = dummy_batch(batch_size, with_action=True)
     policies = variants(size)
-    steps = {name: training_step(policy, batch, accelerator) for name, (policy, _, _) in policies.items()}
+    steps = {name: training_step(policy, batch, accelerator, bf16) for name, (policy, _, _, bf16) in policies.items()}
     seconds = interleaved_seconds(steps, rounds, block, warmup)
     rows = {}
-    for name, (_, k, passes) in policies.items():
+    for name, (_, k, passes, _) in policies.items():
         q = quantiles(seconds[name])
         rows[name] = {"noise_levels_per_sample": k, "unet_passes_per_noise_level": passes, "steps": len(seconds[name]),
                       "step_s": q, "samples_per_s": batch_size / q["median"],

@@ -16,8 +16,10 @@ LATENCY_ROWS = {
     "cc 1 step N=8 generator", "cc 1 step N=16 generator", "cc 1 step N=4 critic", "cc 1 step N=16 critic",
     "diffusion DDPM 100", "diffusion DDIM 10",
 }  # fmt: skip
-THROUGHPUT_ROWS = {"cc teacher, k=4", "cc teacher, k=1", "cc distill, k=4", "cc teacher, k=4, binary critic",
-                   "cc teacher, k=4, binary generator contrast", "diffusion (DDPM)"}  # fmt: skip
+THROUGHPUT_ROWS = {"cc teacher, k=4", "cc teacher, k=1", "cc distill, k=4", "cc distill, k=1",
+                   "cc teacher, k=4, binary critic", "cc teacher, k=4, binary generator contrast",
+                   "cc distill, k=1, binary", "cc teacher, k=4, binary, bf16 autocast",
+                   "cc distill, k=1, binary, bf16 autocast", "diffusion (DDPM)"}  # fmt: skip
 
 
 def _run(script: str, out: Path) -> dict:
@@ -111,3 +113,24 @@ def test_student_recipe_report_pairs_each_student_with_the_teacher(tmp_path):
     assert rows[0]["vs_teacher"] == pytest.approx(0.2) and rows[1]["vs_teacher"] == pytest.approx(0.0)
     assert rows[0]["ratio_to_teacher"] == pytest.approx(1.4)
     assert "| fast | `--policy.ema_decay=0.9` | 1 | 0.700" in (tmp_path / "student_recipe.md").read_text()
+
+
+def test_the_bf16_training_step_runs_the_network_in_bfloat16_as_use_amp_does():
+    import torch
+    from accelerate import Accelerator
+
+    from lerobot_contrastive.benchmarking.policies import contrastive_policy, dummy_batch, training_step
+
+    batch, dtypes = dummy_batch(4, with_action=True), {}
+    for bf16 in (False, True):
+        torch.manual_seed(0)
+        policy = contrastive_policy("cpu", stage="teacher", noise_samples_per_item=1)
+
+        def record(module, inputs, out, bf16=bf16):
+            dtypes.setdefault(bf16, out.dtype)
+
+        hook = policy.generator.unet.register_forward_hook(record)
+        training_step(policy, batch, Accelerator(cpu=True), bf16=bf16)()
+        hook.remove()
+        assert all(p.dtype == torch.float32 for p in policy.parameters())  # autocast, not a cast of the weights
+    assert dtypes == {False: torch.float32, True: torch.bfloat16}

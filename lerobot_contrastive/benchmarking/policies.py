@@ -87,10 +87,18 @@ def dummy_batch(batch_size: int, with_action: bool = False, images: bool = False
     return batch
 
 
-def training_step(policy, batch: dict, accelerator: Accelerator):
-    """One lerobot-train `update_policy` call on `batch` with the policy's own optimizer preset."""
+def training_step(policy, batch: dict, accelerator: Accelerator, bf16: bool = False):
+    """One lerobot-train `update_policy` call on `batch` with the policy's own optimizer preset.
+
+    bf16: inside `torch.autocast("cpu", torch.bfloat16)`, what lerobot-train's Accelerator does on CPU with
+    `--policy.use_amp=true` (Accelerate's state is one per process, so it is entered here instead)."""
     preset = policy.config.get_optimizer_preset()
     optimizer = preset.build(policy.get_optim_params())
     meters = {name: AverageMeter(name) for name in ("loss", "grad_norm", "lr", "update_s")}
     tracker = MetricsTracker(len(batch["action"]), 1, 1, meters, accelerator=accelerator)
-    return lambda: update_policy(tracker, policy, batch, optimizer, preset.grad_clip_norm, accelerator)
+
+    def step():
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            return update_policy(tracker, policy, batch, optimizer, preset.grad_clip_norm, accelerator)
+
+    return step
