@@ -153,6 +153,7 @@ def test_decodings_and_eval_commands():
     assert ev[-1] == "--policy.decoding.num_candidates=4"
     assert "--env.visualization_width=96" in ev and "--env.visualization_height=96" in ev  # small videos
     assert "--seed=200000" in eval_command("ckpt", profile, 1, "out", seed=200_000)
+    assert "--eval.use_async_envs=false" in eval_command("ckpt", PROFILES["micro"], 1, "out")
     assert not any("decoding" in arg for arg in eval_command("ckpt", profile, None, "out"))
 
 
@@ -379,6 +380,14 @@ def test_grid_refuses_a_folder_trained_with_another_recipe(tmp_path, monkeypatch
     )
     with pytest.raises(RuntimeError, match="another recipe"):
         changed.run_grid(only={"b_vanilla"})
+    # Evaluation-only fields do not make a trained folder stale, nor does a marker written before one existed.
+    marker = tmp_path / "runs" / "b_vanilla" / "train.json"
+    info = json.loads(marker.read_text())
+    del info["recipe"]["profile"]["eval_async_envs"]
+    marker.write_text(json.dumps(info))
+    evals_only, fake = _fake_grid(tmp_path, monkeypatch, profile=dataclasses.replace(
+        PROFILES["micro"], eval_episodes=3, eval_batch_size=3, eval_async_envs=True, peer_max_steps=None))  # fmt: skip
+    assert evals_only._trained(SETTING_B[0])["variant"] == "b_vanilla" and fake.calls == []
 
 
 def test_only_the_peer_brings_b_vanilla_training(tmp_path, monkeypatch):

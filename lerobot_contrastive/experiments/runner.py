@@ -76,6 +76,18 @@ def steps_per_second(trace: list[tuple[float, int]], steps: int, wall_s: float) 
     return steps / wall_s
 
 
+# Profile fields that only change how a trained policy is evaluated: a trained folder stays valid across them.
+EVAL_ONLY_PROFILE_FIELDS = ("eval_episodes", "eval_batch_size", "eval_async_envs")
+
+
+def _training_part(recipe: dict | None) -> dict | None:
+    """A recipe without the profile's evaluation-only fields (markers written before a field existed compare equal)."""
+    if recipe is None:
+        return None
+    profile = {k: v for k, v in recipe.get("profile", {}).items() if k not in EVAL_ONLY_PROFILE_FIELDS}
+    return {**recipe, "profile": profile}
+
+
 class GridRunner:
     """Trains and evaluates every variant of a profile, `workers` chains at a time; finished work is skipped.
 
@@ -212,7 +224,7 @@ class GridRunner:
         if not marker.exists():
             return None
         info = json.loads(marker.read_text())
-        if info.get("recipe") != self._recipe(variant):
+        if _training_part(info.get("recipe")) != _training_part(self._recipe(variant)):
             raise RuntimeError(f"{marker.parent} was trained with another recipe (profile or variant changed, or an "
                                "older runner); use another --output_dir or delete it")  # fmt: skip
         return info
