@@ -323,6 +323,8 @@ def test_grid_runs_pairs_writes_partial_reports_and_resumes(tmp_path, monkeypatc
     summary = runner.run_grid()
     assert fake.peak == 2  # two chains at a time
     assert not summary["partial"] and summary["progress"] == {"done": 17, "total": 17}
+    on_disk = json.loads((tmp_path / "comparison.json").read_text())
+    assert on_disk["commit"] and on_disk["machine"] and on_disk["date"] and "pytest" in on_disk["command"]
     # Rewritten after every evaluation, partial (and PARTIAL in the title) until the last one.
     assert all(p and "PARTIAL" in t for p, t in titles[:-2]) and titles[-1] == (False, titles[-1][1])
     assert "PARTIAL" not in titles[-1][1] and len(titles) >= 17

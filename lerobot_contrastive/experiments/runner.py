@@ -21,6 +21,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+from lerobot_contrastive.benchmarking.results import machine_info
 from lerobot_contrastive.experiments import results
 from lerobot_contrastive.experiments.datasets import (
     MIXED_COPIES,
@@ -399,9 +400,10 @@ class GridRunner:
         }  # fmt: skip
 
     def report(self) -> dict:
-        """Rewrites results.json and comparison.{json,md,png} (output folder and `report_dirs`) from disk."""
+        """Rewrites results.json and comparison.{json,md,png} (output folder and `report_dirs`) from disk, with the
+        command, commit, machine and date of the run that wrote them."""
         with self._report_lock:
-            summary = self.summary()
+            summary = {**machine_info(), **self.summary()}
             if summary["random_floor"] is None:  # before the floor job finished: reported once it has
                 return summary
             results.write_json(self.out / f"results{self.suffix}.json", summary)
