@@ -44,26 +44,19 @@ def variants(size: str) -> dict:
     for stage, k in (("teacher", 4), ("teacher", 1), ("distill", 4), ("distill", 1)):
         policy = contrastive_policy(size, stage=stage, noise_samples_per_item=k)
         table[f"cc {stage}, k={k}"] = (policy, k, unet_passes(policy), False)
-    # The main job's two stages (teacher k = 4 with the binary generator contrast, distill k = 1) under bf16
-    # autocast (`--policy.use_amp=true`; oneDNN runs bf16 convolutions on AMX where the CPU has it).
-    for stage, k in (("teacher", 4), ("distill", 1)):
-        policy = contrastive_policy(size, stage=stage, noise_samples_per_item=k,
-                                    contrastive=ContrastiveConfig(mode="binary"))  # fmt: skip
-        table[f"cc {stage}, k={k}, binary, bf16 autocast"] = (policy, k, unet_passes(policy), True)
     critic = contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary", contrast="critic"))
     table["cc teacher, k=4, binary critic"] = (critic, 4, unet_passes(critic), False)
-    # The generator's contrast adds, per loaded sample, 1 + generator_negatives passes with gradients and as many
-    # reference passes (no gradients), independently of k.
-    generator = contrastive_policy(size, stage="teacher", contrastive=ContrastiveConfig(mode="binary"))
-    table["cc teacher, k=4, binary generator contrast"] = (
-        generator,
-        4,
-        unet_passes(generator) + " + 4 per sample (2 with grad)",
-        False,
-    )
-    distill = contrastive_policy(size, stage="distill", noise_samples_per_item=1,
-                                 contrastive=ContrastiveConfig(mode="binary"))  # fmt: skip
-    table["cc distill, k=1, binary"] = (distill, 1, unet_passes(distill), False)
+    # The main job's two stages with the binary generator contrast, in fp32 and under bf16 autocast
+    # (`--policy.use_amp=true`; oneDNN runs bf16 convolutions on AMX where the CPU has it). In the teacher the
+    # contrast adds, per loaded sample, 1 + generator_negatives passes with gradients and as many reference passes
+    # (no gradients), independently of k; the student does not retrain it.
+    for stage, k, name in (("teacher", 4, "cc teacher, k=4, binary generator contrast"),
+                           ("distill", 1, "cc distill, k=1, binary")):  # fmt: skip
+        for bf16 in (False, True):
+            policy = contrastive_policy(size, stage=stage, noise_samples_per_item=k,
+                                        contrastive=ContrastiveConfig(mode="binary"))  # fmt: skip
+            passes = unet_passes(policy) + (" + 4 per sample (2 with grad)" if stage == "teacher" else "")
+            table[f"cc {stage}, k={k}, binary, bf16 autocast" if bf16 else name] = (policy, k, passes, bf16)
     table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)", False)
     return table
 
