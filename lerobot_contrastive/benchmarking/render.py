@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from lerobot_contrastive.benchmarking.results import markdown_table
+from lerobot_contrastive.experiments import report_c
 from lerobot_contrastive.experiments.results import claims, interval
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -334,9 +335,8 @@ def setting_c_claims(payload: dict | None) -> str:
         return "Not measured yet: the setting-(c) grid of this role has not run.\n"
     prot, progress = payload["protocol"], payload["progress"]
     state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
-    rows = [[c["claim"], "sign" if c["target"] == 0 else ("-" if c["target"] is None else f"+{c['target']:.2f}"),
-             interval(c["diff"], c["ci95"], 3, True), interval(c["success_diff"], c["success_ci95"], 1, True),
-             c["verdict"]] for c in payload["claims"]]  # fmt: skip
+    rows = [[c["claim"], report_c.target_text(c["target"]), interval(c["diff"], c["ci95"], 3, True),
+             interval(c["success_diff"], c["success_ci95"], 1, True), c["verdict"]] for c in payload["claims"]]  # fmt: skip
     table = markdown_table(["claim (a vs b)", "target", "avg_max_reward a - b [95 % CI]",
                             "pc_success a - b, points [95 % CI]", "verdict"], rows) if rows else (
         "No claim has both of its runs evaluated yet.\n")  # fmt: skip

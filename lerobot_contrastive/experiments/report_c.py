@@ -70,6 +70,11 @@ def claims(rows: list[dict], best: str) -> list[dict]:
     return out
 
 
+def target_text(target: float | None) -> str:
+    """A claim's target as the reports write it: "sign" (0), "-" (None: no target) or "+0.05"."""
+    return "sign" if target == 0 else ("-" if target is None else f"+{target:.2f}")
+
+
 def _seed_cells(p: dict, seeds: list[int]) -> str:
     cells = [f"{p['per_seed'][str(s)]['avg_max_reward']:.3f} ({p['per_seed'][str(s)]['pc_success']:.0f} %)"
              if str(s) in p["per_seed"] else "-" for s in seeds]  # fmt: skip
@@ -131,7 +136,7 @@ def markdown(summary: dict) -> str:
                   "| claim | a | b | target | max_reward a - b [95 % CI] | per-seed mean a - b | "
                   "success a - b, points [95 % CI] | verdict |", "|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for c in found:
-            target = "sign" if c["target"] == 0 else ("-" if c["target"] is None else f"+{c['target']:.2f}")
+            target = target_text(c["target"])
             per_seed = ", ".join(f"{s}: {d:+.3f}" for s, d in c["per_seed_diff"].items())
             lines.append(f"| {c['claim']} | {c['a']} | {c['b']} | {target} | {interval(c['diff'], c['ci95'], 3, True)}"
                          f" | {per_seed} | {interval(c['success_diff'], c['success_ci95'], 1, True)} | "

@@ -21,8 +21,8 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.annotation.noise import held_bias_noise, ou_noise
+from lerobot_contrastive.data.parquet_columns import read_columns
 
 NEGATIVES_KEY = "negatives.action"
 # annotation/noise.py's defaults (the paper's noise): OU mean reversion per step, and the steps a bias is held.
