@@ -22,6 +22,7 @@ from scipy import stats
 
 from lerobot_contrastive.experiments import results
 from lerobot_contrastive.experiments.datasets import OLD_LABEL_FLAGS, RECIPES, Datasets, corrupted_subset
+from lerobot_contrastive.benchmarking.results import machine_info
 from lerobot_contrastive.experiments.runner import GridRunner, steps_per_second
 from lerobot_contrastive.experiments.scheduler import Job, JobsFailed, run_jobs
 from lerobot_contrastive.experiments.variants import (
@@ -324,7 +325,8 @@ def test_grid_runs_pairs_writes_partial_reports_and_resumes(tmp_path, monkeypatc
     assert fake.peak == 2  # two chains at a time
     assert not summary["partial"] and summary["progress"] == {"done": 17, "total": 17}
     on_disk = json.loads((tmp_path / "comparison.json").read_text())
-    assert on_disk["commit"] and on_disk["machine"] and on_disk["date"] and "pytest" in on_disk["command"]
+    assert on_disk["commit"] and on_disk["machine"] and on_disk["date"]
+    assert on_disk["command"] == machine_info()["command"]  # this process's own command line (pytest or a worker)
     # Rewritten after every evaluation, partial (and PARTIAL in the title) until the last one.
     assert all(p and "PARTIAL" in t for p, t in titles[:-2]) and titles[-1] == (False, titles[-1][1])
     assert "PARTIAL" not in titles[-1][1] and len(titles) >= 17
