@@ -10,11 +10,12 @@ import threading
 import zlib
 from pathlib import Path
 
+import matplotlib.image as plt_image
 import numpy as np
 import pytest
 from scipy import stats
 
-from lerobot_contrastive.experiments import pooled, protocol, report_c, results, setting_c
+from lerobot_contrastive.experiments import chart_c, pooled, protocol, report_c, results, setting_c
 from lerobot_contrastive.experiments.config_files import flags_to_config
 from lerobot_contrastive.experiments.datasets import Datasets
 from lerobot_contrastive.experiments.grid_c import SettingCRunner
@@ -216,6 +217,31 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
     assert "| ambient_sigma_min | 0.5 | dev sweep (" in md and "| +0.05 |" in md
     assert f"| {vs_good['claim']} | c_binary_N4 | c_good_only_N1 | +0.05 | +0.170" in md
     assert "1000: +0.170, 1001: +0.170 |" in md and md.count("| met |") >= 1
+    # The chart: a panel for the headline grid, a bar per pooled run at the pooled mean, a dot per seed.
+    bars = dict(chart_c.panels(summary)["c_"])
+    assert set(bars) == {"c_vanilla_N1", "c_good_only_N1", "c_ambient_N1", "c_binary_N1", "c_binary_N4", "c_labels_N1"}
+    assert bars["c_binary_N4"]["avg_max_reward"] == pytest.approx(np.mean(x))
+    assert list(bars["c_binary_N4"]["per_seed"]) == ["1000", "1001"] and list(bars["c_labels_N1"]["per_seed"]) == ["1000"]
+    image = plt_image.imread(tmp_path / "test" / "setting_c.png")
+    assert image.shape[0] > 200 and image.shape[1] > 500 and image.std() > 0.05
+
+
+def test_a_sweep_reuses_a_finished_run_of_the_same_recipe(tmp_path, monkeypatch):
+    dev, fake = _runner(tmp_path, monkeypatch, "dev")
+    w = dev.run_sweep("guidance_weight", [1.0, 2.0])["value"]
+    assert len(_train_calls(fake, f"c_guided_guidance_weight_{w}_s1000")) == 2  # teacher, distill
+    again, fake = _runner(tmp_path, monkeypatch, "dev")
+    again.run_sweep("best_recipe", ["binary", "guided"])
+    assert _train_calls(fake, "c_guided_s1000") == [] and len(_train_calls(fake, "c_binary_s1000")) == 2
+    marker = json.loads((tmp_path / "dev" / "runs" / "c_guided_s1000" / "train.json").read_text())
+    assert marker["same_recipe_as"] == f"c_guided_guidance_weight_{w}_s1000" and marker["variant"] == "c_guided_s1000"
+    evals = [c for c in fake.calls if c[0] == "lerobot-eval"]
+    assert any(f"/runs/c_guided_guidance_weight_{w}_s1000/distill/" in a for c in evals for a in c)
+    # Another recipe (another training seed) is not reused; the reused marker itself is valid on resume.
+    other, fake = _runner(tmp_path, monkeypatch, "dev")
+    other.run_sweep("best_recipe", ["binary", "guided"], seeds=[1001])
+    assert len(_train_calls(fake, "c_guided_s1001")) == 2
+    assert again._trained(setting_c.variant("c_", "guided", again.tuning, 1000))["same_recipe_as"]
 
 
 def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):

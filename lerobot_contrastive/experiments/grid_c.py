@@ -2,7 +2,7 @@
 resumable by marker files) on the in-place datasets, once per training seed, in a folder per role.
 
 Layout under `<output_dir>/<role>/` as GridRunner's (`data/`, `logs/`, `runs/<run>/`, `evals/<run>_N<n>/`), plus
-`setting_c.{json,md}` (the grid's report, `"partial": true` until every evaluation exists) and, for dev,
+`setting_c.{json,md,png}` (the grid's report, `"partial": true` until every evaluation exists) and, for dev,
 `tuning.json` (each sweep's candidates and chosen value) and `sweep_<key>.{json,md}`.
 """
 
@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 
 from lerobot_contrastive.benchmarking.results import machine_info
-from lerobot_contrastive.experiments import protocol, report_c, results, setting_c
+from lerobot_contrastive.experiments import chart_c, protocol, report_c, results, setting_c
 from lerobot_contrastive.experiments.datasets import label_agreement_in_place
 from lerobot_contrastive.experiments.runner import GridRunner
 from lerobot_contrastive.experiments.scheduler import Job
@@ -124,9 +124,11 @@ class SettingCRunner(GridRunner):
             if self._sweep is not None:
                 return self._write_sweep()
             summary = {**machine_info(), **self.summary()}
-            report_c.write(summary, self.out, "setting_c")
-            for target in self.report_dirs:
-                report_c.write(summary, target, f"setting_c_{self.role}")
+            for target, stem in ((self.out, "setting_c"), *((d, f"setting_c_{self.role}") for d in self.report_dirs)):
+                report_c.write(summary, target, stem)
+                tmp = target / f".{stem}.tmp.png"
+                chart_c.chart(summary, tmp)
+                tmp.replace(target / f"{stem}.png")
             return summary
 
     # ------------------------------------------------------------------------------------------ sweep

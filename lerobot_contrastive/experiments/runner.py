@@ -89,6 +89,14 @@ def _training_part(recipe: dict | None) -> dict | None:
     return {**recipe, "profile": profile}
 
 
+def _unnamed(recipe: dict | None) -> dict | None:
+    """A recipe's training part without the variant's name: two runs that compare equal train the same thing."""
+    part = _training_part(recipe)
+    if part is None:
+        return None
+    return {**part, "variant": {k: v for k, v in part.get("variant", {}).items() if k != "name"}}
+
+
 class GridRunner:
     """Trains and evaluates every variant of a profile, `workers` chains at a time; finished work is skipped.
 
@@ -230,6 +238,23 @@ class GridRunner:
                                "older runner); use another --output_dir or delete it")  # fmt: skip
         return info
 
+    def _trained_under_another_name(self, variant: Variant) -> dict | None:
+        """A finished run of the same recipe under another name (a sweep's candidate that is also the next sweep's,
+        e.g. the guided recipe in the guidance-weight and best-recipe sweeps): its marker, copied to this variant's
+        folder with `same_recipe_as`; its checkpoints stay where they are."""
+        wanted = _unnamed(self._recipe(variant))
+        for marker in sorted((self.out / "runs").glob("*/train.json")):
+            info = json.loads(marker.read_text())
+            if marker.parent.name != variant.name and "same_recipe_as" not in info \
+                    and _unnamed(info.get("recipe")) == wanted:  # fmt: skip
+                reused = {**info, "variant": variant.name, "recipe": self._recipe(variant),
+                          "same_recipe_as": marker.parent.name}  # fmt: skip
+                (self.out / "runs" / variant.name).mkdir(parents=True, exist_ok=True)
+                results.write_json(self.out / "runs" / variant.name / "train.json", reused)
+                print(f"[{variant.name}] trained already as {marker.parent.name} (same recipe): reused", flush=True)
+                return reused
+        return None
+
     def train(self, variant: Variant) -> dict:
         """Teacher, then one-step student distilled from it (stock lerobot-train), unless already trained.
 
@@ -238,6 +263,8 @@ class GridRunner:
         if variant.is_peer:
             return self.train_peer(variant)
         if (info := self._trained(variant)) is not None:
+            return info
+        if (info := self._trained_under_another_name(variant)) is not None:
             return info
         ref = self.data.get(variant.dataset)
         episodes = ref.good_episodes if variant.good_only else None
