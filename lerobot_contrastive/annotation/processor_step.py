@@ -103,7 +103,7 @@ class ConsensusAnnotationStep(ProcessorStep):
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         """Loads a saved table; when a policy was just loaded for training, follows the training dataset."""
         self._set_table(state)
-        if (build := provenance.take_training_dataset()) is not None:
+        if (build := provenance.take_training_dataset("consensus_annotation")) is not None:
             self._follow(build)
 
     def _follow(self, build) -> None:

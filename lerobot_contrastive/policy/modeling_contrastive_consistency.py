@@ -59,7 +59,7 @@ from lerobot_contrastive.policy.negatives import NEGATIVES_KEY
 from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
 from lerobot_contrastive.policy.observation_encoder import ObservationEncoder
-from lerobot_contrastive.policy.processor_contrastive_consistency import make_annotation_step
+from lerobot_contrastive.policy.processor_contrastive_consistency import dataset_bound_steps
 from lerobot_contrastive.pusht_env import check_observation
 
 # The frozen teacher of a distill run is read from `teacher_path` when the policy is built for training;
@@ -121,14 +121,15 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
     @classmethod
     def from_pretrained(cls, *args, **kwargs):
         """LeRobot's loading; with a training dataset (`make_policy`'s `dataset_meta`), the preprocessor loaded
-        next rebuilds its quality table from that dataset when it holds another (annotation/provenance.py)."""
+        next rebuilds its dataset-bound tables (quality labels, negatives) from that dataset when they came from
+        another (annotation/provenance.py)."""
         token = _LOADING_CHECKPOINT.set(True)
         try:
             policy = super().from_pretrained(*args, **kwargs)
         finally:
             _LOADING_CHECKPOINT.reset(token)
         if kwargs.get("dataset_meta") is not None:
-            provenance.announce_training_dataset(lambda: make_annotation_step(policy.config))
+            provenance.announce_training_dataset(dataset_bound_steps(policy.config))
         return policy
 
     @staticmethod

@@ -21,6 +21,7 @@ from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 from scipy.spatial import cKDTree
 from torch import Tensor
 
+from lerobot_contrastive.annotation import provenance
 from lerobot_contrastive.annotation.noise import held_bias_noise, ou_noise
 from lerobot_contrastive.data.parquet_columns import read_columns
 
@@ -145,7 +146,18 @@ class NearestBadChunksStep(ProcessorStep):
         return {k: v.clone() for k, v in self.table.items()}
 
     def load_state_dict(self, state: dict[str, Tensor]) -> None:
+        """Loads a saved index; when a policy was just loaded for training, rebuilds it from the training dataset
+        if that gives another (frame indices restart at 0 in every dataset: a stale index would pass the lookup
+        and hand out another dataset's chunks)."""
         self.table = {k: torch.as_tensor(state[k]) for k in _empty_index()}
+        if (build := provenance.take_training_dataset("nearest_bad_chunks")) is None:
+            return
+        fresh = build()
+        if provenance.table_fingerprint(fresh.table) != provenance.table_fingerprint(self.table):
+            logging.warning("nearest_bad_chunks: the checkpoint's index of negatives was built from another dataset "
+                            "(or other labels); rebuilt it from the training dataset (%d frames).",
+                            fresh.table["index"].numel())  # fmt: skip
+            self.table = fresh.table
 
     def transform_features(self, features):
         # Adds complementary data only; observation and action features are unchanged.

@@ -42,6 +42,23 @@ def make_annotation_step(config: ContrastiveConsistencyConfig) -> ConsensusAnnot
     return step
 
 
+def make_negatives_step(config: ContrastiveConsistencyConfig, normalize=None) -> NearestBadChunksStep:
+    """The index of same-state negatives of the training dataset (`config._runtime_dataset_meta`), normalised by
+    `normalize` (default: LeRobot's normaliser with that dataset's stats, as lerobot-train builds it)."""
+    meta = config._runtime_dataset_meta
+    normalize = normalize or make_default_policy_processor_steps(config, meta.stats).normalize
+    return NearestBadChunksStep.from_dataset(meta.root, config, normalize)
+
+
+def dataset_bound_steps(config: ContrastiveConsistencyConfig) -> dict[str, Any]:
+    """Registry name -> builder of each preprocessor step of `config` whose table belongs to the training dataset
+    (what a checkpoint loaded for training rebuilds, annotation/provenance.py)."""
+    builders = {"consensus_annotation": lambda: make_annotation_step(config)}
+    if config.contrastive.negatives == "neighbours":
+        builders["nearest_bad_chunks"] = lambda: make_negatives_step(config)
+    return builders
+
+
 def make_contrastive_consistency_pre_post_processors(
     config: ContrastiveConsistencyConfig,
     dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
@@ -55,7 +72,5 @@ def make_contrastive_consistency_pre_post_processors(
                    steps.normalize]  # fmt: skip
     if config.contrastive.negatives == "neighbours":
         # make_annotation_step has checked that the training dataset is given and labelled.
-        input_steps.append(
-            NearestBadChunksStep.from_dataset(config._runtime_dataset_meta.root, config, steps.normalize)
-        )
+        input_steps.append(make_negatives_step(config, steps.normalize))
     return make_policy_processor_pipelines(input_steps=input_steps, output_steps=[steps.unnormalize, steps.to_cpu])
