@@ -91,9 +91,9 @@ def test_train_throughput_renders_whatever_rows_it_has():
 
 
 def _eval_row(base: str, seed: int, rewards: list[float]) -> dict:
-    return {"base": base, "decoding_n": 1, "policy_stage": "student", "train_seed": seed, "max_rewards": rewards,
-            "successes": [r > 0.95 for r in rewards], "avg_max_reward": sum(rewards) / len(rewards),
-            "pc_success": 100.0 * sum(r > 0.95 for r in rewards) / len(rewards)}  # fmt: skip
+    return {"base": base, "label": base.removeprefix("c_"), "decoding_n": 1, "policy_stage": "student",
+            "train_seed": seed, "max_rewards": rewards, "successes": [r > 0.95 for r in rewards],
+            "avg_max_reward": sum(rewards) / len(rewards), "pc_success": 100.0 * sum(r > 0.95 for r in rewards) / len(rewards)}  # fmt: skip
 
 
 def test_setting_c_renderers_show_the_sweep_choice_and_the_pooled_claims():
@@ -118,10 +118,17 @@ def test_setting_c_renderers_show_the_sweep_choice_and_the_pooled_claims():
                "train_seeds": [1000, 1001], "partial": True, "progress": {"done": 4, "total": 40}, "claims": found}  # fmt: skip
     text = render.setting_c_claims(payload)
     assert "PARTIAL: 4 of 40 evaluations" in text and "training seeds 1000, 1001" in text
-    assert f"| (c) good-only vs vanilla | - | {interval(d['diff'], d['ci95'], 3, True)} |" in text
+    per_seed = ", ".join(f"{v:+.3f}" for v in d["per_seed_diff"].values())
+    assert f"| (c) good-only vs vanilla | - | {interval(d['diff'], d['ci95'], 3, True)} | {per_seed} |" in text
     assert text.count("\n| (c)") == len(found) == 1
     assert "No claim" in render.setting_c_claims({**payload, "claims": []})
-    assert all(r(None).startswith("Not measured yet") for r in (render.setting_c_sweep, render.setting_c_claims))
+    assert all(r(None).startswith("Not measured yet")
+               for r in (render.setting_c_sweep, render.setting_c_claims, render.setting_c_runs))  # fmt: skip
+    runs_text = render.setting_c_runs({**payload, "rows": rows[:3], "eval_episodes": 6})
+    good = pooled.pooled_run(runs["c_good_only_N1"])
+    assert (f"| `c_good_only_N1` | {rows[0]['label']} | {rows[0]['avg_max_reward']:.3f} (") in runs_text
+    assert interval(good["avg_max_reward"], good["avg_max_reward_ci95"]) in runs_text
+    assert "| `c_vanilla_N1` |" in runs_text and runs_text.rstrip().endswith("|") and " | - | " in runs_text
 
 
 def test_the_readme_stays_short():

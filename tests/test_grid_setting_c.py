@@ -221,7 +221,9 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
     bars = dict(chart_c.panels(summary)["c_"])
     assert set(bars) == {"c_vanilla_N1", "c_good_only_N1", "c_ambient_N1", "c_binary_N1", "c_binary_N4", "c_labels_N1"}
     assert bars["c_binary_N4"]["avg_max_reward"] == pytest.approx(np.mean(x))
-    assert list(bars["c_binary_N4"]["per_seed"]) == ["1000", "1001"] and list(bars["c_labels_N1"]["per_seed"]) == ["1000"]
+    assert list(bars["c_binary_N4"]["per_seed"]) == ["1000", "1001"] and list(bars["c_labels_N1"]["per_seed"]) == [
+        "1000"
+    ]
     image = plt_image.imread(tmp_path / "test" / "setting_c.png")
     assert image.shape[0] > 200 and image.shape[1] > 500 and image.std() > 0.05
 

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from lerobot_contrastive.benchmarking.results import markdown_table
-from lerobot_contrastive.experiments import report_c
+from lerobot_contrastive.experiments import pooled, report_c
 from lerobot_contrastive.experiments.results import claims, interval
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -336,8 +336,9 @@ def setting_c_claims(payload: dict | None) -> str:
     prot, progress = payload["protocol"], payload["progress"]
     state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
     rows = [[c["claim"], report_c.target_text(c["target"]), interval(c["diff"], c["ci95"], 3, True),
+             ", ".join(f"{d:+.3f}" for d in c["per_seed_diff"].values()),
              interval(c["success_diff"], c["success_ci95"], 1, True), c["verdict"]] for c in payload["claims"]]  # fmt: skip
-    table = markdown_table(["claim (a vs b)", "target", "avg_max_reward a - b [95 % CI]",
+    table = markdown_table(["claim (a vs b)", "target", "avg_max_reward a - b [95 % CI]", "per seed",
                             "pc_success a - b, points [95 % CI]", "verdict"], rows) if rows else (
         "No claim has both of its runs evaluated yet.\n")  # fmt: skip
     return (
@@ -345,6 +346,25 @@ def setting_c_claims(payload: dict | None) -> str:
         f"{prot['data_seed']}, training seeds {', '.join(map(str, payload['train_seeds']))}; differences paired by "
         f"episode and pooled over the training seeds.{state}\n\n" + table
     )
+
+
+def setting_c_runs(payload: dict | None) -> str:
+    """The runs of a setting-(c) grid: per training seed avg_max_reward (pc_success), pooled over seeds with 95 %
+    intervals over every seed's episodes."""
+    if payload is None:
+        return "Not measured yet: the setting-(c) grid of this role has not run.\n"
+    seeds, runs = payload["train_seeds"], report_c.by_run(payload["rows"])
+    rows = []
+    for key, by_seed in runs.items():
+        p = pooled.pooled_run(by_seed)
+        cells = [f"{p['per_seed'][str(s)]['avg_max_reward']:.3f} ({p['per_seed'][str(s)]['pc_success']:.0f} %)"
+                 if str(s) in p["per_seed"] else "-" for s in seeds]  # fmt: skip
+        rows.append([f"`{key}`", next(iter(by_seed.values()))["label"], *cells,
+                     interval(p["avg_max_reward"], p["avg_max_reward_ci95"]),
+                     interval(p["pc_success"], p["pc_success_ci95"], 1)])  # fmt: skip
+    head = ["run", "recipe", *(f"seed {s}" for s in seeds), "pooled avg_max_reward [95 % CI]", "pooled pc_success %"]
+    return (f"{payload['eval_episodes']} episodes per evaluation; per seed: avg_max_reward (pc_success).\n\n"
+            + markdown_table(head, rows))  # fmt: skip
 
 
 RENDERERS: dict[str, Callable[[dict | None], str]] = {
@@ -366,9 +386,10 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "student_recipe": student_recipe,
     "setting_c_sweep": setting_c_sweep,
     "setting_c_claims": setting_c_claims,
+    "setting_c_runs": setting_c_runs,
 }
 # Renderers that render a "not measured yet" line where their file does not exist.
-OPTIONAL = {"main_job", "test_suite", "setting_c_sweep", "setting_c_claims"}
+OPTIONAL = {"main_job", "test_suite", "setting_c_sweep", "setting_c_claims", "setting_c_runs"}
 
 
 def _without_note(command: str) -> str:

@@ -16,7 +16,7 @@ def _grid_of(key: str) -> str:
 
 
 def _color(key: str, prefix: str) -> str:
-    recipe = key[len(prefix):].rsplit("_N", 1)[0]
+    recipe = key[len(prefix) :].rsplit("_N", 1)[0]
     if key == PEER_NAME:
         return "tab:orange"
     return "tab:blue" if recipe in CONTRASTIVE else "tab:gray"
@@ -42,11 +42,11 @@ def chart(summary: dict, path: Path) -> None:
     width = max(8.0, 0.8 * max((len(v) for v in grids.values()), default=1))
     fig, axes = plt.subplots(len(grids) or 1, 1, figsize=(width, 3.2 * max(len(grids), 1)), squeeze=False)
     floor = (summary.get("random_floor") or {}).get("avg_max_reward")
-    for ax, (prefix, runs) in zip(axes[:, 0], grids.items()):
+    for ax, (prefix, runs) in zip(axes[:, 0], grids.items(), strict=False):
         x = range(len(runs))
         means = [p["avg_max_reward"] for _, p in runs]
-        errors = [[m - p["avg_max_reward_ci95"][0] for m, (_, p) in zip(means, runs)],
-                  [p["avg_max_reward_ci95"][1] - m for m, (_, p) in zip(means, runs)]]  # fmt: skip
+        errors = [[m - p["avg_max_reward_ci95"][0] for m, (_, p) in zip(means, runs, strict=True)],
+                  [p["avg_max_reward_ci95"][1] - m for m, (_, p) in zip(means, runs, strict=True)]]  # fmt: skip
         ax.bar(x, means, yerr=errors, capsize=3, color=[_color(k, prefix) for k, _ in runs], alpha=0.8)
         for i, (_, p) in enumerate(runs):
             seeds = [v["avg_max_reward"] for v in p["per_seed"].values()]
@@ -55,7 +55,7 @@ def chart(summary: dict, path: Path) -> None:
         if floor is not None:
             ax.axhline(floor, ls="--", color="gray", label="random policy")
             ax.legend(fontsize=7, loc="upper left")
-        ax.set_xticks(list(x), [k[len(prefix):].replace("_N", "\nN=") for k, _ in runs], fontsize=7)
+        ax.set_xticks(list(x), [k[len(prefix) :].replace("_N", "\nN=") for k, _ in runs], fontsize=7)
         ax.set_ylim(0, 1)
         ax.set_ylabel("avg_max_reward")
         ax.set_title(GRIDS[prefix][1], fontsize=8)
