@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from lerobot_contrastive.benchmarking import render
+from lerobot_contrastive.benchmarking.results import git_commit
 from lerobot_contrastive.experiments import pooled, report_c
 from lerobot_contrastive.experiments.results import interval
 
@@ -192,3 +193,19 @@ def test_benchmarks_readme_names_every_benchmark_script():
     scripts = [p.name for p in sorted((REPO / "benchmarks").iterdir()) if p.suffix in (".py", ".sh")]
     unnamed = [name for name in scripts if not re.search(rf"\b{re.escape(name)}\b", text)]
     assert scripts and not unnamed, f"benchmarks/README.md does not name: {unnamed}"
+
+
+def test_a_run_that_rewrites_its_result_files_is_not_dirty(tmp_path, monkeypatch):
+    """git_commit: a changed tracked file under benchmarks/results/ (written by the measuring run) is not "+dirty";
+    a changed code file is, from any folder of the checkout."""
+    git = ["git", "-c", "user.email=t@t", "-c", "user.name=t"]
+    (tmp_path / "benchmarks" / "results").mkdir(parents=True)
+    (tmp_path / "benchmarks" / "results" / "x.json").write_text("{}")
+    (tmp_path / "code.py").write_text("a = 1\n")
+    for cmd in (["init", "-q"], ["add", "."], ["commit", "-qm", "init"]):
+        subprocess.run([*git, *cmd], cwd=tmp_path, check=True)
+    monkeypatch.chdir(tmp_path / "benchmarks")
+    (tmp_path / "benchmarks" / "results" / "x.json").write_text('{"new": 1}')
+    assert not git_commit().endswith("+dirty") and len(git_commit()) == 40
+    (tmp_path / "code.py").write_text("a = 2\n")
+    assert git_commit().endswith("+dirty")

@@ -26,11 +26,15 @@ def machine_info() -> dict:
 
 
 def git_commit() -> str:
-    """The checkout's HEAD commit, with "+dirty" when tracked files differ from it; "unknown" outside git."""
+    """The checkout's HEAD commit, with "+dirty" when tracked files differ from it; "unknown" outside git.
+
+    benchmarks/results/ is left out: a measuring run rewrites its own tracked result files there as it goes
+    (`--results_dir=benchmarks/results`), which changes no code."""
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, check=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ":(top)",
+                                ":(top,exclude)benchmarks/results"], capture_output=True, text=True,
+                               check=True).stdout.strip()  # fmt: skip
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return head + ("+dirty" if dirty else "")
