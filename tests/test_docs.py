@@ -124,12 +124,22 @@ def test_setting_c_renderers_show_the_sweep_choice_and_the_pooled_claims():
     assert text.count("\n| (c)") == len(found) == 1
     assert "No claim" in render.setting_c_claims({**payload, "claims": []})
     assert all(r(None).startswith("Not measured yet")
-               for r in (render.setting_c_sweep, render.setting_c_claims, render.setting_c_runs))  # fmt: skip
+               for r in (render.setting_c_sweep, render.setting_c_claims, render.setting_c_runs,
+                         render.setting_c_headline))  # fmt: skip
     runs_text = render.setting_c_runs({**payload, "rows": rows[:3], "eval_episodes": 6})
     good = pooled.pooled_run(runs["c_good_only_N1"])
     assert (f"| `c_good_only_N1` | {rows[0]['label']} | {rows[0]['avg_max_reward']:.3f} (") in runs_text
     assert interval(good["avg_max_reward"], good["avg_max_reward_ci95"]) in runs_text
     assert "| `c_vanilla_N1` |" in runs_text and runs_text.rstrip().endswith("|") and " | - | " in runs_text
+    headline = {**payload, "rows": [{**r, "grid": "headline"} for r in rows], "eval_episodes": 6, "profile": "cpu"}
+    text = render.setting_c_headline(headline)
+    assert "Role `test`: env seeds 300000..300005" in text and "nothing was chosen" in text and "PARTIAL" in text
+    assert text.count("| `c_good_only_N1` |") == 1 and "| `c_vanilla_N1` |" in text
+    assert "| claim" not in text  # the one claim has no target: the README lists only the numbers to reach
+    (target,) = [c for c in found if c["claim"] == "(c) good-only vs vanilla"]
+    text = render.setting_c_headline({**headline, "claims": [{**target, "target": 0.05}]})
+    assert f"| (c) good-only vs vanilla | +0.05 | {interval(d['diff'], d['ci95'], 3, True)} | {target['verdict']} |" in text
+    assert "No headline run" in render.setting_c_headline({**headline, "rows": []})
 
 
 def test_the_readme_stays_short():

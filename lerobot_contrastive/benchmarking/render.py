@@ -348,23 +348,55 @@ def setting_c_claims(payload: dict | None) -> str:
     )
 
 
+def _pooled_rows(payload: dict, keys: list[str]) -> list[list]:
+    """Table rows of pooled runs `keys`: per-seed avg_max_reward (pc_success), pooled interval, pooled pc_success."""
+    seeds, runs, rows = payload["train_seeds"], report_c.by_run(payload["rows"]), []
+    for key in keys:
+        p = pooled.pooled_run(runs[key])
+        cells = [f"{p['per_seed'][str(s)]['avg_max_reward']:.3f} ({p['per_seed'][str(s)]['pc_success']:.0f} %)"
+                 if str(s) in p["per_seed"] else "-" for s in seeds]  # fmt: skip
+        rows.append([f"`{key}`", next(iter(runs[key].values()))["label"], *cells,
+                     interval(p["avg_max_reward"], p["avg_max_reward_ci95"]),
+                     interval(p["pc_success"], p["pc_success_ci95"], 1)])  # fmt: skip
+    return rows
+
+
+def _pooled_head(payload: dict) -> list[str]:
+    return ["run", "recipe", *(f"seed {s}" for s in payload["train_seeds"]), "pooled avg_max_reward [95 % CI]",
+            "pooled pc_success %"]  # fmt: skip
+
+
 def setting_c_runs(payload: dict | None) -> str:
     """The runs of a setting-(c) grid: per training seed avg_max_reward (pc_success), pooled over seeds with 95 %
     intervals over every seed's episodes."""
     if payload is None:
         return "Not measured yet: the setting-(c) grid of this role has not run.\n"
-    seeds, runs = payload["train_seeds"], report_c.by_run(payload["rows"])
-    rows = []
-    for key, by_seed in runs.items():
-        p = pooled.pooled_run(by_seed)
-        cells = [f"{p['per_seed'][str(s)]['avg_max_reward']:.3f} ({p['per_seed'][str(s)]['pc_success']:.0f} %)"
-                 if str(s) in p["per_seed"] else "-" for s in seeds]  # fmt: skip
-        rows.append([f"`{key}`", next(iter(by_seed.values()))["label"], *cells,
-                     interval(p["avg_max_reward"], p["avg_max_reward_ci95"]),
-                     interval(p["pc_success"], p["pc_success_ci95"], 1)])  # fmt: skip
-    head = ["run", "recipe", *(f"seed {s}" for s in seeds), "pooled avg_max_reward [95 % CI]", "pooled pc_success %"]
+    keys = list(report_c.by_run(payload["rows"]))
     return (f"{payload['eval_episodes']} episodes per evaluation; per seed: avg_max_reward (pc_success).\n\n"
-            + markdown_table(head, rows))  # fmt: skip
+            + markdown_table(_pooled_head(payload), _pooled_rows(payload, keys)))  # fmt: skip
+
+
+def setting_c_headline(payload: dict | None) -> str:
+    """The README's setting-(c) summary: the headline grid's runs pooled over training seeds and the claims that
+    have a target, with their verdicts."""
+    if payload is None:
+        return "Not measured yet: the setting-(c) test grid has not run.\n"
+    prot, progress = payload["protocol"], payload["progress"]
+    keys = [report_c.run_key(r) for r in payload["rows"] if r.get("grid") == "headline" and
+            r["policy_stage"] != "teacher"]  # fmt: skip
+    state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
+    claims_ = [[c["claim"], report_c.target_text(c["target"]), interval(c["diff"], c["ci95"], 3, True),
+                c["verdict"]] for c in payload["claims"] if c["target"]]  # fmt: skip
+    chosen = " nothing was chosen on these seeds." if prot["role"] == "test" else " the values were chosen here."
+    text = (f"Role `{prot['role']}`: env seeds {prot['eval_seeds'][0]}..{prot['eval_seeds'][1]} "
+            f"({payload['eval_episodes']} episodes), data seed {prot['data_seed']}, `{payload['profile']}` profile;"
+            f"{chosen}{state}\n\n")  # fmt: skip
+    rows = _pooled_rows(payload, list(dict.fromkeys(keys)))
+    text += markdown_table(_pooled_head(payload), rows) if rows else "No headline run is evaluated yet.\n"
+    if claims_:
+        text += "\n" + markdown_table(["claim (a vs b), paired, pooled over seeds", "target",
+                                       "avg_max_reward a - b [95 % CI]", "verdict"], claims_)  # fmt: skip
+    return text
 
 
 RENDERERS: dict[str, Callable[[dict | None], str]] = {
@@ -387,9 +419,10 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "setting_c_sweep": setting_c_sweep,
     "setting_c_claims": setting_c_claims,
     "setting_c_runs": setting_c_runs,
+    "setting_c_headline": setting_c_headline,
 }
 # Renderers that render a "not measured yet" line where their file does not exist.
-OPTIONAL = {"main_job", "test_suite", "setting_c_sweep", "setting_c_claims", "setting_c_runs"}
+OPTIONAL = {"main_job", "test_suite", "setting_c_sweep", "setting_c_claims", "setting_c_runs", "setting_c_headline"}
 
 
 def _without_note(command: str) -> str:
