@@ -35,7 +35,7 @@ def tracked_files() -> list[str]:
 def test_the_docs_have_results_blocks():
     names = {doc.relative_to(REPO).as_posix() for doc in DOCS}
     assert {"README.md", "benchmarks/README.md", "docs/results.md"} <= names
-    assert "<!-- results:comparison_headline benchmarks/results/comparison.json -->" in (REPO / "README.md").read_text()
+    assert "<!-- results:setting_c_headline benchmarks/results/setting_c_test.json -->" in (REPO / "README.md").read_text()
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.relative_to(REPO).as_posix())
