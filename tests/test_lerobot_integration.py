@@ -7,8 +7,10 @@ Runs on a tiny dataset made on the fly in gym-pusht (no ../shared data needed).
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,13 +33,33 @@ SMALL = ["--policy.down_dims=[16,32]", "--policy.diffusion_step_embed_dim=16", "
          "--wandb.enable=false", "--log_freq=1"]  # fmt: skip
 
 
-def run(script: str, *args: str, env: dict | None = None) -> str:
-    """Runs an installed console script; returns its combined output, failing the test with it on error."""
+def run(script: str, *args: str, env: dict | None = None, timeout: float = 300) -> str:
+    """Runs an installed console script; returns its combined output, failing the test with it on error. Past
+    `timeout` seconds (a hang, not a busy machine) the script's whole process group is killed (`accelerate launch`
+    workers included, which would otherwise keep the cores) and the test fails with the output so far."""
     full_env = os.environ | {"HF_HUB_OFFLINE": "1"} | (env or {})
-    proc = subprocess.run([str(BIN / script), *args], capture_output=True, text=True, env=full_env, timeout=300)
-    output = proc.stdout + proc.stderr
+    proc = subprocess.Popen([str(BIN / script), *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=full_env, start_new_session=True)  # fmt: skip
+    try:
+        output, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        output, _ = proc.communicate()
+        pytest.fail(f"{script} hung past {timeout:.0f} s (process group killed); its output:\n{output[-6000:]}")
     assert proc.returncode == 0, f"{script} failed:\n{output[-4000:]}"
     return output
+
+
+def test_a_hung_script_fails_with_its_output_and_leaves_no_process(tmp_path):
+    pid_file = tmp_path / "child.pid"
+    code = (f"import subprocess, time; p = subprocess.Popen(['sleep', '120']); open({str(pid_file)!r}, 'w')"
+            ".write(str(p.pid)); print('started', flush=True); time.sleep(120)")  # fmt: skip
+    with pytest.raises(pytest.fail.Exception, match=r"(?s)hung past 3 s.*started"):
+        run("python", "-c", code, timeout=3)
+    child = int(pid_file.read_text())
+    time.sleep(0.2)
+    status = Path(f"/proc/{child}/status")
+    assert not status.exists() or "zombie" in status.read_text()  # the grandchild went with its group
 
 
 @pytest.fixture(scope="module")
