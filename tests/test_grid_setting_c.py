@@ -110,6 +110,14 @@ def test_grid_headline_every_seed_others_once_and_best_recipe():
     for recipe in ("vanilla", "good_only", "ambient", "guided", "binary_noised"):
         assert [f"c_{recipe}_s{s}" in names for s in (1000, 1001, 1002)] == [True] * 3
     assert "c_binary_s1000" in names and "c_binary_s1001" not in names
+    ceiling = next(v for _, v in setting_c.grid(t, [1000, 1001]) if v.name == "c_clean_ceiling_s1000")
+    assert (
+        ceiling.data == "clean"
+        and ceiling.mode == "off"
+        and not ceiling.good_only
+        and "c_clean_ceiling_s1001" not in names
+    )
+    assert "c_bias_clean_ceiling_s1000" not in names  # one ceiling: the clean demos are the same for every grid
     assert (
         "c_bias_binary_noised_s1000" in names and "c_p50_ambient_s1000" in names and "c_p50_labels_s1000" not in names
     )
@@ -261,6 +269,10 @@ def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
     assert targets["(c) guided student, N=1 vs good-only"] == 0.03
     assert claims["(held-bias) best contrastive (binary), default N vs ambient"]["train_seeds"] == [1000]
     assert report_c.markdown(summary).count("## Setting (c)") == 3
+    ceiling = _train_calls(fake, "c_clean_ceiling_s1000")[0]  # its teacher
+    assert f"--dataset.root={tmp_path / 'test' / 'data' / 'clean'}" in ceiling and not any(
+        a.startswith("--dataset.episodes") for a in ceiling)  # fmt: skip
+    assert claims["(c) clean-data ceiling vs good-only (the most the bad demos can add)"]["train_seeds"] == [1000]
 
 
 @pytest.mark.slow

@@ -7,6 +7,7 @@ base name and N, e.g. `c_binary_N4` (the peer: `c_diffusion`).
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from lerobot_contrastive.experiments import pooled
@@ -41,6 +42,9 @@ def claim_specs(best: str) -> list[tuple[str, str, str, float | None]]:
         (f"(c) best contrastive ({best}), N=1 vs vanilla", f"c_{best}_N1", "c_vanilla_N1", None),
         (f"(c) best contrastive ({best}): decoding, default N vs N=1", f"c_{best}_N{n}", f"c_{best}_N1", None),
         ("(c) good-only vs vanilla", "c_good_only_N1", "c_vanilla_N1", None),
+        ("(c) clean-data ceiling vs good-only (the most the bad demos can add)", "c_clean_ceiling_N1",
+         "c_good_only_N1", None),
+        (f"(c) best contrastive ({best}), default N vs the clean-data ceiling", b, "c_clean_ceiling_N1", None),
         ("(c) ambient vs good-only", "c_ambient_N1", "c_good_only_N1", None),
         ("(c) ambient vs vanilla", "c_ambient_N1", "c_vanilla_N1", None),
         ("(c) ambient + low-noise band vs ambient", "c_ambient_low_N1", "c_ambient_N1", None),
@@ -152,7 +156,7 @@ def write(summary: dict, out_dir: Path, stem: str) -> None:
     """`<stem>.json` and `<stem>.md` in `out_dir`."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / f"{stem}.json", summary)
-    tmp = out_dir / f".{stem}.tmp.md"
+    tmp = out_dir / f".{stem}.{os.getpid()}.tmp.md"  # two runners of one folder (--only) never share it
     tmp.write_text(markdown(summary))
     tmp.replace(out_dir / f"{stem}.md")
 

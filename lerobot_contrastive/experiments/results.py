@@ -5,7 +5,9 @@ and the markdown table / bar chart of a results.json.
 from __future__ import annotations
 
 import json
+import os
 import re
+import threading
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -23,8 +25,9 @@ PAPER_PUSHT = {"vanilla": 88.32, "contrastive": 92.46, "good-only": 85.74}
 
 
 def write_json(path: Path, obj) -> None:
-    """Writes `obj` as JSON to `path` atomically (a reader in another thread sees the old file or the new one)."""
-    tmp = path.with_name(f".{path.name}.tmp")
+    """Writes `obj` as JSON to `path` atomically (a reader in another thread or process sees the old file or the
+    new one; two writers never share a temporary file)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
     tmp.write_text(json.dumps(obj, indent=2))
     tmp.replace(path)
 

@@ -5,7 +5,8 @@ recipe trains teacher + one-step student at the profile's budget (as settings (a
 chooses (`protocol.TUNABLE`) enter its flags. Run names: `<grid prefix><recipe>_s<training seed>`.
 
 Headline recipes (every training seed): vanilla, good-only, ambient, the guided student and the best contrastive
-recipe; the other recipes of p = 0.3 OU, the LeRobot `diffusion` peer and the held-bias / p = 0.5 grids (vanilla,
+recipe; the other recipes of p = 0.3 OU (with the ceiling: vanilla on the demos before their corruption), the LeRobot
+`diffusion` peer and the held-bias / p = 0.5 grids (vanilla,
 good-only, ambient, best contrastive) train with the first training seed only.
 """
 
@@ -48,7 +49,11 @@ RECIPES = {
                           lambda t: (*_BINARY, "--policy.contrastive.negatives=neighbours"), False),
     "guided": ("binary, guided student (amateur branch)",
                lambda t: (*_BINARY, f"--policy.contrastive.guidance_weight={t['guidance_weight']}"), False),
+    "clean_ceiling": ("vanilla BC on the uncorrupted demos (ceiling)", lambda t: (), False),
 }  # fmt: skip
+# Recipes trained on another dataset than their grid's: the ceiling learns from the same 206 demos before the
+# corruption, i.e. what any use of the bad demos could at best give back (no label, no noise).
+RECIPE_DATA = {"clean_ceiling": "clean"}
 CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided")
 PEER_NAME = "c_diffusion"
 
@@ -66,7 +71,7 @@ def variant(prefix: str, recipe: str, t: Tuning, seed: int, name: str | None = N
     decodings = (1, DECODING_N) if recipe in CONTRASTIVE else (1,)
     return Variant(f"{name or prefix + recipe}_s{seed}", "c", label, mode="binary" if flags(t) else "off",
                    good_only=good_only, decodings=decodings, flags=tuple(f for f in flags(t) if f not in _BINARY),
-                   data=GRIDS[prefix][0], seed=seed)  # fmt: skip
+                   data=RECIPE_DATA.get(recipe, GRIDS[prefix][0]), seed=seed)  # fmt: skip
 
 
 def peer(seed: int) -> Variant:
