@@ -35,7 +35,9 @@ def tracked_files() -> list[str]:
 def test_the_docs_have_results_blocks():
     names = {doc.relative_to(REPO).as_posix() for doc in DOCS}
     assert {"README.md", "benchmarks/README.md", "docs/results.md"} <= names
-    assert "<!-- results:setting_c_headline benchmarks/results/setting_c_test.json -->" in (REPO / "README.md").read_text()
+    assert (
+        "<!-- results:setting_c_headline benchmarks/results/setting_c_test.json -->" in (REPO / "README.md").read_text()
+    )
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.relative_to(REPO).as_posix())
@@ -94,7 +96,8 @@ def test_train_throughput_renders_whatever_rows_it_has():
 def _eval_row(base: str, seed: int, rewards: list[float]) -> dict:
     return {"base": base, "label": base.removeprefix("c_"), "decoding_n": 1, "policy_stage": "student",
             "train_seed": seed, "max_rewards": rewards, "successes": [r > 0.95 for r in rewards],
-            "avg_max_reward": sum(rewards) / len(rewards), "pc_success": 100.0 * sum(r > 0.95 for r in rewards) / len(rewards)}  # fmt: skip
+            "avg_max_reward": sum(rewards) / len(rewards),
+            "pc_success": 100.0 * sum(r > 0.95 for r in rewards) / len(rewards)}  # fmt: skip
 
 
 def test_setting_c_renderers_show_the_sweep_choice_and_the_pooled_claims():
@@ -138,7 +141,10 @@ def test_setting_c_renderers_show_the_sweep_choice_and_the_pooled_claims():
     assert "| claim" not in text  # the one claim has no target: the README lists only the numbers to reach
     (target,) = [c for c in found if c["claim"] == "(c) good-only vs vanilla"]
     text = render.setting_c_headline({**headline, "claims": [{**target, "target": 0.05}]})
-    assert f"| (c) good-only vs vanilla | +0.05 | {interval(d['diff'], d['ci95'], 3, True)} | {target['verdict']} |" in text
+    assert (
+        f"| (c) good-only vs vanilla | +0.05 | {interval(d['diff'], d['ci95'], 3, True)} | {target['verdict']} |"
+        in text
+    )
     assert "No headline run" in render.setting_c_headline({**headline, "rows": []})
 
 

@@ -353,9 +353,7 @@ def _pooled_rows(payload: dict, keys: list[str]) -> list[list]:
     seeds, runs, rows = payload["train_seeds"], report_c.by_run(payload["rows"]), []
     for key in keys:
         p = pooled.pooled_run(runs[key])
-        cells = [f"{p['per_seed'][str(s)]['avg_max_reward']:.3f} ({p['per_seed'][str(s)]['pc_success']:.0f} %)"
-                 if str(s) in p["per_seed"] else "-" for s in seeds]  # fmt: skip
-        rows.append([f"`{key}`", next(iter(runs[key].values()))["label"], *cells,
+        rows.append([f"`{key}`", next(iter(runs[key].values()))["label"], *report_c.seed_cells(p, seeds),
                      interval(p["avg_max_reward"], p["avg_max_reward_ci95"]),
                      interval(p["pc_success"], p["pc_success_ci95"], 1)])  # fmt: skip
     return rows

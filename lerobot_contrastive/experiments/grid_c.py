@@ -9,7 +9,6 @@ Layout under `<output_dir>/<role>/` as GridRunner's (`data/`, `logs/`, `runs/<ru
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from lerobot_contrastive.benchmarking.results import machine_info
@@ -127,9 +126,7 @@ class SettingCRunner(GridRunner):
             summary = {**machine_info(), **self.summary()}
             for target, stem in ((self.out, "setting_c"), *((d, f"setting_c_{self.role}") for d in self.report_dirs)):
                 report_c.write(summary, target, stem)
-                tmp = target / f".{stem}.{os.getpid()}.tmp.png"
-                chart_c.chart(summary, tmp)
-                tmp.replace(target / f"{stem}.png")
+                results.write_atomic(target / f"{stem}.png", lambda tmp: chart_c.chart(summary, tmp))
             return summary
 
     # ------------------------------------------------------------------------------------------ sweep

@@ -7,11 +7,10 @@ base name and N, e.g. `c_binary_N4` (the peer: `c_diffusion`).
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 from lerobot_contrastive.experiments import pooled
-from lerobot_contrastive.experiments.results import interval, write_json
+from lerobot_contrastive.experiments.results import interval, write_atomic, write_json
 from lerobot_contrastive.experiments.setting_c import GRIDS, PEER_NAME, default_n
 from lerobot_contrastive.experiments.variants import DECODING_N
 
@@ -79,10 +78,10 @@ def target_text(target: float | None) -> str:
     return "sign" if target == 0 else ("-" if target is None else f"+{target:.2f}")
 
 
-def _seed_cells(p: dict, seeds: list[int]) -> str:
-    cells = [f"{p['per_seed'][str(s)]['avg_max_reward']:.3f} ({p['per_seed'][str(s)]['pc_success']:.0f} %)"
-             if str(s) in p["per_seed"] else "-" for s in seeds]  # fmt: skip
-    return " | ".join(cells)
+def seed_cells(p: dict, seeds: list[int]) -> list[str]:
+    """Table cells of a pooled run (`pooled.pooled_run`): "avg_max_reward (pc_success %)" per seed, "-" if absent."""
+    return [f"{p['per_seed'][str(s)]['avg_max_reward']:.3f} ({p['per_seed'][str(s)]['pc_success']:.0f} %)"
+            if str(s) in p["per_seed"] else "-" for s in seeds]  # fmt: skip
 
 
 def markdown(summary: dict) -> str:
@@ -129,7 +128,7 @@ def markdown(summary: dict) -> str:
             any_row = next(iter(runs[key].values()))
             walls = [r["train_wall_s"] for r in runs[key].values()]
             latency = any_row.get("latency_ms_per_chunk")
-            lines.append(f"| {key} | {any_row['label']} | {_seed_cells(p_, seeds)} | "
+            lines.append(f"| {key} | {any_row['label']} | {" | ".join(seed_cells(p_, seeds))} | "
                          f"{interval(p_['avg_max_reward'], p_['avg_max_reward_ci95'])} | "
                          f"{interval(p_['pc_success'], p_['pc_success_ci95'], 1)} | "
                          f"{sum(walls) / len(walls) / 60:.1f} min | "
@@ -156,9 +155,7 @@ def write(summary: dict, out_dir: Path, stem: str) -> None:
     """`<stem>.json` and `<stem>.md` in `out_dir`."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / f"{stem}.json", summary)
-    tmp = out_dir / f".{stem}.{os.getpid()}.tmp.md"  # two runners of one folder (--only) never share it
-    tmp.write_text(markdown(summary))
-    tmp.replace(out_dir / f"{stem}.md")
+    write_atomic(out_dir / f"{stem}.md", lambda tmp: tmp.write_text(markdown(summary)))
 
 
 def read(path: Path) -> dict:

@@ -9,6 +9,7 @@ import os
 import re
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
@@ -24,12 +25,18 @@ _LOSS_TERM = re.compile(r"loss|accuracy|reward")
 PAPER_PUSHT = {"vanilla": 88.32, "contrastive": 92.46, "good-only": 85.74}
 
 
-def write_json(path: Path, obj) -> None:
-    """Writes `obj` as JSON to `path` atomically (a reader in another thread or process sees the old file or the
-    new one; two writers never share a temporary file)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
+def write_atomic(path: Path, write: Callable[[Path], object]) -> None:
+    """`write(tmp)` to a temporary file beside `path` (same suffix, so writers that read it, e.g. matplotlib, keep
+    the format), then renamed: a reader in another thread or process sees the old file or the new one, and two
+    writers never share a temporary file."""
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{threading.get_ident()}.tmp{path.suffix}")
+    write(tmp)
     tmp.replace(path)
+
+
+def write_json(path: Path, obj) -> None:
+    """Writes `obj` as JSON to `path` atomically (`write_atomic`)."""
+    write_atomic(path, lambda tmp: tmp.write_text(json.dumps(obj, indent=2)))
 
 
 def mean_ci95(values) -> tuple[float, list[float]]:
@@ -362,10 +369,7 @@ def bar_chart(summary: dict, path: Path) -> None:
 def write_report(summary: dict, out_dir: Path, stem: str = "comparison") -> None:
     """`<stem>.json`, `<stem>.md` and `<stem>.png` in `out_dir` (each written whole, then renamed)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    for suffix, write in ((".json", lambda p: p.write_text(json.dumps(summary, indent=2))),  # renamed below
+    for suffix, write in ((".json", lambda p: p.write_text(json.dumps(summary, indent=2))),
                           (".md", lambda p: p.write_text(markdown(summary))),
                           (".png", lambda p: bar_chart(summary, p))):  # fmt: skip
-        target = out_dir / f"{stem}{suffix}"
-        tmp = target.with_name(f".{target.stem}.tmp{suffix}")
-        write(tmp)
-        tmp.replace(target)
+        write_atomic(out_dir / f"{stem}{suffix}", write)

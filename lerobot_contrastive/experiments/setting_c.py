@@ -5,9 +5,9 @@ recipe trains teacher + one-step student at the profile's budget (as settings (a
 chooses (`protocol.TUNABLE`) enter its flags. Run names: `<grid prefix><recipe>_s<training seed>`.
 
 Headline recipes (every training seed): vanilla, good-only, ambient, the guided student and the best contrastive
-recipe; the other recipes of p = 0.3 OU (with the ceiling: vanilla on the demos before their corruption), the LeRobot
-`diffusion` peer and the held-bias / p = 0.5 grids (vanilla,
-good-only, ambient, best contrastive) train with the first training seed only.
+recipe; the other recipes of p = 0.3 OU (with the ceiling: vanilla on the demos before their corruption), the
+LeRobot `diffusion` peer and the held-bias / p = 0.5 grids (vanilla, good-only, ambient, best contrastive) train
+with the first training seed only.
 """
 
 from __future__ import annotations
