@@ -2,13 +2,13 @@
 
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
 from lerobot_contrastive.policy.configuration_contrastive_consistency import DecodingConfig
+from tests.processes import check_run
 
 REPO = Path(__file__).resolve().parents[1]
 LATENCY_ROWS = {
@@ -26,7 +26,7 @@ def _run(script: str, out: Path) -> dict:
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     # One thread: a smoke run on a busy CI box, not a measurement.
     cmd = [sys.executable, str(REPO / "benchmarks" / script), "--quick", "--threads", "1", "--out", str(out)]
-    subprocess.run(cmd, check=True, cwd=REPO, env=env, timeout=120)
+    check_run(cmd, 120, cwd=REPO, env=env)
     return json.loads((out / script.replace(".py", ".json")).read_text())
 
 
@@ -69,7 +69,7 @@ def test_distillation_micro(tmp_path, pusht_zarr):
     cmd = [sys.executable, str(REPO / "benchmarks" / "distillation.py"), "--profile=micro", "--distill_steps=2",
            f"--zarr_path={pusht_zarr}", f"--output_dir={tmp_path / 'out'}", f"--results_dir={results}",
            "--targets", "neighbour:1", "uniform:3"]  # fmt: skip
-    subprocess.run(cmd, check=True, cwd=REPO, env={**os.environ, "HF_HUB_OFFLINE": "1"}, timeout=600)
+    check_run(cmd, 600, cwd=REPO, env={**os.environ, "HF_HUB_OFFLINE": "1"})
     payload = json.loads((results / "distillation.json").read_text())
     rows = {row["name"]: row for row in payload["rows"]}
     assert set(rows) == {"teacher, 1 Heun steps", "teacher, 4 Heun steps", "student_neighbour_1", "student_uniform_3"}
@@ -107,7 +107,7 @@ def test_student_recipe_report_pairs_each_student_with_the_teacher(tmp_path):
     eval_info(runs / "fast" / "eval_N4", [0.5, 0.5, 0.5])
     (runs / "fast" / "flags.txt").write_text("--policy.ema_decay=0.9")
     cmd = [sys.executable, str(REPO / "benchmarks" / "student_recipe_report.py"), f"--runs={runs}", f"--out={tmp_path}"]
-    subprocess.run(cmd, check=True, cwd=REPO, timeout=120)
+    check_run(cmd, 120, cwd=REPO)
     rows = json.loads((tmp_path / "student_recipe.json").read_text())["rows"]
     assert [(r["name"], r["N"]) for r in rows] == [("fast", 1), ("fast", 4)]
     assert rows[0]["vs_teacher"] == pytest.approx(0.2) and rows[1]["vs_teacher"] == pytest.approx(0.0)

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from tests.processes import run_command
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -23,7 +24,7 @@ def torchcodec_loads() -> bool:
 
 def help_of(script: str, *args: str) -> subprocess.CompletedProcess:
     env = os.environ | {"PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
-    proc = subprocess.run([str(BIN / script), *args, "--help"], capture_output=True, text=True, env=env, timeout=120)
+    proc = run_command([str(BIN / script), *args, "--help"], 120, env=env)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return proc
 

@@ -2,7 +2,6 @@
 
 import json
 import os
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +12,7 @@ from lerobot_contrastive.annotation.noise import corrupt_episodes
 from lerobot_contrastive.annotation.pusht import goal_coverage, replay
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes
+from tests.processes import run_command
 
 BIN = Path(__file__).resolve().parents[1] / ".venv" / "bin"
 
@@ -66,7 +66,7 @@ def test_corrupted_real_demos_score_worse(pusht_zarr):
 
 def run_cli(name, *args):
     env = dict(os.environ, HF_HUB_OFFLINE="1")
-    proc = subprocess.run([str(BIN / name), *args], capture_output=True, text=True, env=env, timeout=120)
+    proc = run_command([str(BIN / name), *args], 120, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
 
 

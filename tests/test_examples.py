@@ -3,13 +3,13 @@
 import json
 import os
 import re
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from tests.processes import run_command
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "pusht_end_to_end.sh"
 PRINTED = re.compile(r"Push-T, (\d+) episodes: pc_success ([\d.]+) %, avg_max_reward ([\d.]+)")
@@ -21,9 +21,7 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
         "ZARR": str(pusht_zarr), "OUT": str(tmp_path / "out"), "TEACHER_STEPS": "2", "DISTILL_STEPS": "2",
         "EVAL_EPISODES": "2", "CANDIDATES": "4",
     }  # fmt: skip
-    proc = subprocess.run(
-        ["bash", str(EXAMPLE)], capture_output=True, text=True, env=env, timeout=1200
-    )  # a hang, not a busy machine
+    proc = run_command(["bash", str(EXAMPLE)], 1200, env=env)  # a hang, not a busy machine
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     out = tmp_path / "out"
     # The printed line is lerobot-eval's result: 2 episodes, the mean of their max rewards.
@@ -53,9 +51,7 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
         assert (checkpoints[stage] / "model.safetensors").exists()
     assert Path(configs["distill"]["policy"]["teacher_path"]) == checkpoints["teacher"]
     # A rerun skips the finished stages and evaluates again: the same seeds give the same result.
-    rerun = subprocess.run(
-        ["bash", str(EXAMPLE)], capture_output=True, text=True, env=env, timeout=1200
-    )  # a hang, not a busy machine
+    rerun = run_command(["bash", str(EXAMPLE)], 1200, env=env)  # a hang, not a busy machine
     assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
     assert "Start offline training" not in rerun.stdout + rerun.stderr
     assert PRINTED.findall(rerun.stdout) == [printed]

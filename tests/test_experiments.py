@@ -41,6 +41,7 @@ from lerobot_contrastive.experiments.variants import (
 )
 
 from .conftest import REPO_ROOT
+from tests.processes import finish, run_command, start
 
 
 def _wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
@@ -486,7 +487,7 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     cmd = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
            f"--output_dir={tmp_path}", "--simulate", "6", "40", "--only", "b_binary", "b_diffusion",
            "--eval_teacher"]  # fmt: skip
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=2400)  # a hang, not a busy machine
+    first = run_command(cmd, 2400)  # a hang, not a busy machine
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     summary = json.loads((tmp_path / "results.json").read_text())
     assert [r["run"] for r in summary["rows"]] == ["b_binary_N1", "b_binary_N4", "b_binary_teacher", "b_diffusion"]
@@ -521,7 +522,7 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
         in md
     )
     assert (tmp_path / "comparison.png").read_bytes().startswith(b"\x89PNG")
-    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    again = run_command(cmd, 600)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "lerobot-train --policy" not in again.stdout and "$ " not in again.stdout
     assert json.loads((tmp_path / "results.json").read_text())["rows"] == summary["rows"]  # read back, not rerun
@@ -530,13 +531,12 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     # the teachers' rows included although the flag that evaluated them is not repeated.
     (tmp_path / "comparison.md").unlink()
     without_flag = [c for c in cmd if c != "--eval_teacher"]
-    report = subprocess.run([*without_flag, "--report_only"], capture_output=True, text=True, timeout=300)
+    report = run_command([*without_flag, "--report_only"], 300)
     assert report.returncode == 0, report.stderr[-3000:]
     md = (tmp_path / "comparison.md").read_text()
     assert "$ " not in report.stdout and "b_binary_N4" in md and "## Teachers" in md
     assert json.loads((tmp_path / "results.json").read_text())["progress"] == summary["progress"]
-    empty = subprocess.run([*cmd[:3], f"--output_dir={tmp_path / 'none'}", "--report_only"],
-                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    empty = run_command([*cmd[:3], f"--output_dir={tmp_path / 'none'}", "--report_only"], 300)
     assert empty.returncode == 2 and "nothing to report" in empty.stderr
 
     # The decoding-curve benchmark on this grid (distils its b_binary teacher, evaluates N = 1 and N = 4) and the
@@ -549,16 +549,14 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
              f"--results_dir={res}"]  # fmt: skip
     gap = [sys.executable, str(REPO_ROOT / "benchmarks" / "student_gap.py"), f"--grid_dir={tmp_path}",
            f"--output_dir={tmp_path / 'gap'}", "--profile=micro", "--heun_steps=3", f"--results_dir={res}"]  # fmt: skip
-    refused = subprocess.run([*gap, "--distill", "b_vanilla=--policy.ctm_teacher_steps=1"],
-                             capture_output=True, text=True, timeout=300)  # fmt: skip
+    refused = run_command([*gap, "--distill", "b_vanilla=--policy.ctm_teacher_steps=1"], 300)
     assert refused.returncode == 2 and "b_vanilla is not an evaluated variant" in refused.stderr
     benchmarks = {"decoding_curve": curve, "student_gap": [*gap, "--distill", "b_binary=--policy.ctm_teacher_steps=1"]}
-    running = {}
-    for name, command in benchmarks.items():
-        with open(tmp_path / f"{name}.log", "w") as log:
-            running[name] = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+    running = {name: start(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+               for name, command in benchmarks.items()}  # fmt: skip
     for name, proc in running.items():
-        assert proc.wait(timeout=600) == 0, (tmp_path / f"{name}.log").read_text()[-6000:]
+        done = finish(proc, 600)
+        assert done.returncode == 0, f"{name}:\n{done.stdout[-6000:]}"
 
     payload = json.loads((res / "decoding_curve.json").read_text())
     assert [r["N"] for r in payload["rows"]] == [1, 4]

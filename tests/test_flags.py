@@ -6,7 +6,6 @@ parser prints the DecodingError as `error: <message>`. Through the real console 
 """
 
 import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -23,6 +22,7 @@ from lerobot_contrastive.cli.import_zarr import ImportZarrConfig
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from tests.policy_helpers import make_config
+from tests.processes import run_command
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parents[1]
@@ -248,7 +248,7 @@ def run_last_line(script: str, *args: str) -> str:
         "HF_HUB_OFFLINE": "1",
         "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
     }
-    proc = subprocess.run([str(BIN / script), *args], capture_output=True, text=True, env=env, timeout=120)
+    proc = run_command([str(BIN / script), *args], 120, env=env)
     assert proc.returncode != 0
     return (proc.stdout + proc.stderr).strip().splitlines()[-1]
 

@@ -4,7 +4,6 @@ sweep and its tuning file, pooled paired claims; with fake console scripts, then
 
 import dataclasses
 import json
-import subprocess
 import sys
 import threading
 import zlib
@@ -22,6 +21,7 @@ from lerobot_contrastive.experiments.grid_c import SettingCRunner
 from lerobot_contrastive.experiments.variants import PROFILES, train_command
 
 from .conftest import REPO_ROOT
+from tests.processes import run_command
 
 MICRO = PROFILES["micro"]
 
@@ -173,7 +173,9 @@ def test_pooled_difference_is_a_paired_t_over_every_seed():
     assert pooled.verdict(0.06, [0.01, 0.11], 0.05) == "met"
     assert pooled.verdict(0.04, [0.01, 0.07], 0.05).startswith("missed: above 0 but below the target")
     assert pooled.verdict(0.04, [-0.01, 0.09], 0.0) == "missed: within the interval"
-    assert pooled.verdict(-0.04, [-0.08, -0.01], None) == "missed: a is worse"
+    assert pooled.verdict(-0.04, [-0.08, -0.01], 0.05) == "missed: a is worse"
+    assert pooled.verdict(-0.04, [-0.08, -0.01], None) == "no: a is worse"  # no target: only the sign is read
+    assert pooled.verdict(0.02, [0.01, 0.03], None) == "yes"
 
 
 def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
@@ -281,8 +283,7 @@ def test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume(tmp_path):
     every console script on 6 scripted episodes; the test run reads the dev choice, a rerun runs nothing."""
     base = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
             f"--output_dir={tmp_path}", "--simulate", "6", "40", "--setting", "c"]  # fmt: skip
-    sweep = subprocess.run([*base, "--role", "dev", "--sweep", "ambient_sigma_min", "0.2", "1.0"],
-                           capture_output=True, text=True, timeout=900)  # fmt: skip
+    sweep = run_command([*base, "--role", "dev", "--sweep", "ambient_sigma_min", "0.2", "1.0"], 900)
     assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]
     choice = json.loads((tmp_path / "dev" / "tuning.json").read_text())["choices"]["ambient_sigma_min"]
     rewards = [c["avg_max_reward"] for c in choice["candidates"]]
@@ -291,11 +292,10 @@ def test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume(tmp_path):
         on_disk = results.episode_metrics(tmp_path / "dev" / "evals" / c["runs"][0] / "eval_info.json", 200_000)
         assert c["avg_max_reward"] == pytest.approx(on_disk["avg_max_reward"]) and on_disk["n_episodes"] == 2
 
-    refused = subprocess.run([*base, "--role", "test", "--ambient_sigma_min", "0.5"], capture_output=True, text=True,
-                             timeout=300)  # fmt: skip
+    refused = run_command([*base, "--role", "test", "--ambient_sigma_min", "0.5"], 300)
     assert refused.returncode == 2 and "reads its tuned values from the dev tuning file" in refused.stderr
     test = [*base, "--role", "test", "--train_seeds", "1000", "1001", "--only", "c_vanilla", "c_ambient"]
-    first = subprocess.run(test, capture_output=True, text=True, timeout=900)
+    first = run_command(test, 900)
     assert first.returncode == 0, first.stdout[-3000:] + first.stderr[-3000:]
     assert f"--policy.contrastive.ambient_sigma_min={choice['value']}" in first.stdout
     assert "--seed=1001" in first.stdout and "--seed=7" in first.stdout  # training seed, test data seed
@@ -317,10 +317,10 @@ def test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume(tmp_path):
     md = (tmp_path / "test" / "setting_c.md").read_text()
     assert "role `test` (PARTIAL" in md and "| (c) ambient vs vanilla | c_ambient_N1 | c_vanilla_N1 |" in md
 
-    again = subprocess.run(test, capture_output=True, text=True, timeout=600)
+    again = run_command(test, 600)
     assert again.returncode == 0 and "$ " not in again.stdout, again.stderr[-3000:]
     (tmp_path / "test" / "setting_c.md").unlink()
-    report = subprocess.run([*test, "--report_only"], capture_output=True, text=True, timeout=300)
+    report = run_command([*test, "--report_only"], 300)
     assert report.returncode == 0 and "$ " not in report.stdout, report.stderr[-3000:]
     assert json.loads((tmp_path / "test" / "setting_c.json").read_text())["rows"] == summary["rows"]
     assert (tmp_path / "test" / "setting_c.md").read_text() == md

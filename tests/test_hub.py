@@ -5,7 +5,6 @@ policies are pushed by `lerobot-train --policy.push_to_hub=true`, loaded by repo
 """
 
 import os
-import subprocess
 from pathlib import Path
 
 import pytest
@@ -21,6 +20,7 @@ from lerobot_contrastive.policy.modeling_contrastive_consistency import Contrast
 from tests.fake_hub.server import FakeHub, install_client
 from tests.policy_helpers import make_batch, make_config
 from tests.test_lerobot_integration import BIN, SMALL
+from tests.processes import run_command
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 FAKE_HUB = Path(__file__).parent / "fake_hub"  # its sitecustomize.py points a subprocess's client at the fake
@@ -54,7 +54,7 @@ def run(script: str, *args: str, hub: FakeHub, home: Path, check: bool = True) -
     env = (
         os.environ | hub.env() | {"PYTHONPATH": path, "HF_HOME": str(home / "hf"), "HF_LEROBOT_HOME": str(home / "lr")}
     )
-    proc = subprocess.run([str(BIN / script), *args], capture_output=True, text=True, env=env, timeout=300)
+    proc = run_command([str(BIN / script), *args], 300, env=env)
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0 or not check, f"{script} failed:\n{output[-4000:]}"
     return output

@@ -7,8 +7,6 @@ Runs on a tiny dataset made on the fly in gym-pusht (no ../shared data needed).
 import json
 import os
 import shutil
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -26,6 +24,7 @@ from lerobot_contrastive.experiments.results import episode_metrics
 from tests.conftest import annotated_simulation
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.policy_helpers import make_batch, make_policy
+from tests.processes import check_run
 
 BIN = Path(sys.executable).parent
 SMALL = ["--policy.down_dims=[16,32]", "--policy.diffusion_step_embed_dim=16", "--policy.n_groups=4",
@@ -38,16 +37,7 @@ def run(script: str, *args: str, env: dict | None = None, timeout: float = 300) 
     `timeout` seconds (a hang, not a busy machine) the script's whole process group is killed (`accelerate launch`
     workers included, which would otherwise keep the cores) and the test fails with the output so far."""
     full_env = os.environ | {"HF_HUB_OFFLINE": "1"} | (env or {})
-    proc = subprocess.Popen([str(BIN / script), *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env=full_env, start_new_session=True)  # fmt: skip
-    try:
-        output, _ = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        output, _ = proc.communicate()
-        pytest.fail(f"{script} hung past {timeout:.0f} s (process group killed); its output:\n{output[-6000:]}")
-    assert proc.returncode == 0, f"{script} failed:\n{output[-4000:]}"
-    return output
+    return check_run([str(BIN / script), *args], timeout, env=full_env).stdout
 
 
 def test_a_hung_script_fails_with_its_output_and_leaves_no_process(tmp_path):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from lerobot_contrastive.benchmarking.results import markdown_table
 from lerobot_contrastive.experiments import pooled, report_c
-from lerobot_contrastive.experiments.results import claims, interval
+from lerobot_contrastive.experiments.results import claims, interval, sign_verdict
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCUMENTS = ("README.md", "docs/*.md", "benchmarks/README.md")
@@ -67,7 +67,7 @@ def comparison_headline(payload: dict) -> str:
 def comparison_claims(payload: dict) -> str:
     """The grid's paired differences (same episodes) with 95 % intervals."""
     rows = [[c["claim"], interval(c["diff"], c["ci95"], signed=True),
-             "yes" if c["ci95"][0] > 0 else ("no: worse" if c["ci95"][1] < 0 else "no: within the interval")]
+             sign_verdict(c["ci95"])]
             for c in claims(payload["rows"])]  # fmt: skip
     return markdown_table(["claim (a vs b)", "avg_max_reward a - b [95 % CI]", "a beats b beyond the interval"], rows)
 

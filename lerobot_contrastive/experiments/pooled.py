@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lerobot_contrastive.experiments.results import mean_ci95, success_ci95
+from lerobot_contrastive.experiments.results import mean_ci95, sign_verdict, success_ci95
 
 
 def pooled_run(by_seed: dict[int, dict]) -> dict:
@@ -43,12 +43,14 @@ def pooled_difference(a: dict[int, dict], b: dict[int, dict]) -> dict | None:
 
 
 def verdict(diff: float, ci: list[float], target: float | None) -> str:
-    """ "met" when the pooled difference reaches `target` (None: no target, only its sign is read) and the paired
-    95 % interval lies above 0; otherwise why not."""
+    """ "met" when the pooled difference reaches `target` and the paired 95 % interval lies above 0; otherwise why
+    not. No target (None): only the sign is read, as `results.sign_verdict` words it."""
+    if target is None:
+        return sign_verdict(ci)
     if ci[1] < 0:
         return "missed: a is worse"
     if ci[0] <= 0:
         return "missed: within the interval"
-    if target is not None and diff < target:
+    if diff < target:
         return f"missed: above 0 but below the target +{target:.2f}"
-    return "met" if target is not None else "yes"
+    return "met"

@@ -229,7 +229,8 @@ def claims(rows: list[dict]) -> list[dict]:
     return out
 
 
-def _verdict(ci: list[float]) -> str:
+def sign_verdict(ci: list[float]) -> str:
+    """Whether a beats b beyond the paired 95 % interval `ci` of a - b: "yes", or why not."""
     return "yes" if ci[0] > 0 else ("no: a is worse" if ci[1] < 0 else "no: within the interval")
 
 
@@ -329,7 +330,7 @@ def markdown(summary: dict) -> str:
         for c in found:
             lines.append(f"| {c['claim']} | {c['a']} | {c['b']} | {interval(c['diff'], c['ci95'], 3, True)} | "
                          f"{_ratio(c['ratio'])} | {interval(c['success_diff'], c['success_ci95'], 1, True)} | "
-                         f"{_verdict(c['ci95'])} |")  # fmt: skip
+                         f"{sign_verdict(c['ci95'])} |")  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
