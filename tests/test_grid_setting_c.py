@@ -199,7 +199,7 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="with --role dev"):
         _runner(tmp_path, monkeypatch, "test")[0].run_sweep("guidance_weight", [1.0, 2.0])
 
-    test, fake = _runner(tmp_path, monkeypatch, "test", seeds=(1000, 1001))
+    test, fake = _runner(tmp_path, monkeypatch, "test", seeds=(1000, 1001), report_dirs=[tmp_path / "published"])
     assert test.tuning.sources["ambient_sigma_min"].startswith("dev sweep")
     summary = test.run_grid({"c_vanilla", "c_good_only", "c_ambient", "c_binary", "c_labels"})
     assert "--policy.contrastive.ambient_sigma_min=0.5" in _train_calls(fake, "c_ambient_s1001")[0]
@@ -236,6 +236,9 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
     ]
     image = plt_image.imread(tmp_path / "test" / "setting_c.png")
     assert image.shape[0] > 200 and image.shape[1] > 500 and image.std() > 0.05
+    published = tmp_path / "published"  # --results_dir: the same report under the role's name
+    assert (published / "setting_c_test.md").read_text() == md
+    assert (published / "setting_c_test.png").read_bytes() == (tmp_path / "test" / "setting_c.png").read_bytes()
 
 
 def test_a_sweep_reuses_a_finished_run_of_the_same_recipe(tmp_path, monkeypatch):
