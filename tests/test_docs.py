@@ -146,6 +146,9 @@ def test_setting_c_renderers_show_the_sweep_choice_and_the_pooled_claims():
         in text
     )
     assert "No headline run" in render.setting_c_headline({**headline, "rows": []})
+    for grid, shown in (("ceiling", True), ("other", False)):  # the ceiling beside the headline, not other recipes
+        regrouped = [{**r, "grid": grid} if r["base"] == "c_vanilla" else r for r in headline["rows"]]
+        assert ("| `c_vanilla_N1` |" in render.setting_c_headline({**headline, "rows": regrouped})) == shown
 
 
 def test_the_readme_stays_short():

@@ -115,7 +115,7 @@ def test_grid_headline_every_seed_others_once_and_best_recipe():
         ceiling.data == "clean"
         and ceiling.mode == "off"
         and not ceiling.good_only
-        and "c_clean_ceiling_s1001" not in names
+        and [f"c_clean_ceiling_s{s}" in names for s in (1000, 1001, 1002)] == [True] * 3  # the reference, every seed
     )
     assert "c_bias_clean_ceiling_s1000" not in names  # one ceiling: the clean demos are the same for every grid
     assert (
@@ -277,7 +277,8 @@ def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
     ceiling = _train_calls(fake, "c_clean_ceiling_s1000")[0]  # its teacher
     assert f"--dataset.root={tmp_path / 'test' / 'data' / 'clean'}" in ceiling and not any(
         a.startswith("--dataset.episodes") for a in ceiling)  # fmt: skip
-    assert claims["(c) clean-data ceiling vs good-only (the most the bad demos can add)"]["train_seeds"] == [1000]
+    assert claims["(c) clean-data ceiling vs good-only (the most the bad demos can add)"]["train_seeds"] == [1000, 1001]
+    assert claims["(p = 0.5) clean-data ceiling vs good-only (the most the bad demos can add)"]["train_seeds"] == [1000]
 
 
 @pytest.mark.slow

@@ -375,12 +375,12 @@ def setting_c_runs(payload: dict | None) -> str:
 
 
 def setting_c_headline(payload: dict | None) -> str:
-    """The README's setting-(c) summary: the headline grid's runs pooled over training seeds and the claims that
-    have a target, with their verdicts."""
+    """The README's setting-(c) summary: the headline grid's runs and the clean-data ceiling pooled over training
+    seeds, and the claims that have a target, with their verdicts."""
     if payload is None:
         return "Not measured yet: the setting-(c) test grid has not run.\n"
     prot, progress = payload["protocol"], payload["progress"]
-    keys = [report_c.run_key(r) for r in payload["rows"] if r.get("grid") == "headline" and
+    keys = [report_c.run_key(r) for r in payload["rows"] if r.get("grid") in ("headline", "ceiling") and
             r["policy_stage"] != "teacher"]  # fmt: skip
     state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
     claims_ = [[c["claim"], report_c.target_text(c["target"]), interval(c["diff"], c["ci95"], 3, True),

@@ -5,9 +5,10 @@ recipe trains teacher + one-step student at the profile's budget (as settings (a
 chooses (`protocol.TUNABLE`) enter its flags. Run names: `<grid prefix><recipe>_s<training seed>`.
 
 Headline recipes (every training seed): vanilla, good-only, ambient, the guided student and the best contrastive
-recipe; the other recipes of p = 0.3 OU (with the ceiling: vanilla on the demos before their corruption), the
-LeRobot `diffusion` peer and the held-bias / p = 0.5 grids (vanilla, good-only, ambient, best contrastive) train
-with the first training seed only.
+recipe; so does the clean-data ceiling (vanilla on the demos before their corruption), the reference that tells
+whether filtering left anything for the bad demos to add. The other recipes of p = 0.3 OU, the LeRobot `diffusion`
+peer and the held-bias / p = 0.5 grids (vanilla, good-only, ambient, best contrastive) train with the first
+training seed only.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ RECIPES = {
 # Recipes trained on another dataset than their grid's: the ceiling learns from the same 206 demos before the
 # corruption, i.e. what any use of the bad demos could at best give back (no label, no noise).
 RECIPE_DATA = {"clean_ceiling": "clean"}
+CEILING = "clean_ceiling"
 CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided")
 PEER_NAME = "c_diffusion"
 
@@ -90,15 +92,16 @@ def headline(best: str) -> tuple[str, ...]:
 
 def grid(t: Tuning, seeds: list[int]) -> list[tuple[str, Variant]]:
     """(group, variant) of the whole setting-(c) grid in the runner's priority order: the headline at the first
-    seed (vanilla first: the peer needs its wall time), the peer, the headline at the other seeds, the other
-    recipes of p = 0.3 OU, then held-bias and p = 0.5."""
+    seed (vanilla first: the peer needs its wall time), the peer, the headline at the other seeds, the ceiling at
+    every seed, the other recipes of p = 0.3 OU, then held-bias and p = 0.5."""
     best, first = t["best_recipe"], seeds[0]
     if best not in CONTRASTIVE:
         raise ValueError(f"best_recipe {best!r} is not a contrastive recipe of setting (c): {list(CONTRASTIVE)}")
     top = headline(best)
     out = [("headline", variant("c_", r, t, first)) for r in top] + [("peer", peer(first))]
     out += [("headline", variant("c_", r, t, s)) for s in seeds[1:] for r in top]
-    out += [("other", variant("c_", r, t, first)) for r in RECIPES if r not in top]
+    out += [("ceiling", variant("c_", CEILING, t, s)) for s in seeds]
+    out += [("other", variant("c_", r, t, first)) for r in RECIPES if r not in (*top, CEILING)]
     for prefix in ("c_bias_", "c_p50_"):
         out += [(prefix.strip("_"), variant(prefix, r, t, first)) for r in ("vanilla", "good_only", "ambient", best)]
     return out
