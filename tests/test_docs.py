@@ -146,6 +146,8 @@ def test_setting_c_renderers_show_the_sweep_choice_and_the_pooled_claims():
         in text
     )
     assert "No headline run" in render.setting_c_headline({**headline, "rows": []})
+    sign = render.setting_c_headline({**headline, "claims": [{**target, "target": 0.0}]})  # "same sign" is a target
+    assert f"| (c) good-only vs vanilla | sign | {interval(d['diff'], d['ci95'], 3, True)} |" in sign
     for grid, shown in (("ceiling", True), ("other", False)):  # the ceiling beside the headline, not other recipes
         regrouped = [{**r, "grid": grid} if r["base"] == "c_vanilla" else r for r in headline["rows"]]
         assert ("| `c_vanilla_N1` |" in render.setting_c_headline({**headline, "rows": regrouped})) == shown

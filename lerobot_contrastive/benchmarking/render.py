@@ -384,7 +384,7 @@ def setting_c_headline(payload: dict | None) -> str:
             r["policy_stage"] != "teacher"]  # fmt: skip
     state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
     claims_ = [[c["claim"], report_c.target_text(c["target"]), interval(c["diff"], c["ci95"], 3, True),
-                c["verdict"]] for c in payload["claims"] if c["target"]]  # fmt: skip
+                c["verdict"]] for c in payload["claims"] if c["target"] is not None]  # fmt: skip
     chosen = " nothing was chosen on these seeds." if prot["role"] == "test" else " the values were chosen here."
     text = (f"Role `{prot['role']}`: env seeds {prot['eval_seeds'][0]}..{prot['eval_seeds'][1]} "
             f"({payload['eval_episodes']} episodes), data seed {prot['data_seed']}, `{payload['profile']}` profile;"

@@ -58,8 +58,9 @@ def claim_specs(best: str) -> list[tuple[str, str, str, float | None]]:
         ("(c) vanilla one-step student vs LeRobot diffusion, same wall clock", "c_vanilla_N1", PEER_NAME, None),
     ]  # fmt: skip
     for prefix, name in (("c_bias_", "held-bias"), ("c_p50_", "p = 0.5")):
-        specs += [(f"({name}) best contrastive ({best}), default N vs {other}", f"{prefix}{best}_N{default_n(best)}",
-                   f"{prefix}{other}_N1", 0.0) for other in ("good_only", "ambient", "vanilla")]  # fmt: skip
+        specs += [(f"({name}) best contrastive ({best}), default N vs {other.replace('_', '-')}",
+                   f"{prefix}{best}_N{default_n(best)}", f"{prefix}{other}_N1", 0.0)
+                  for other in ("good_only", "ambient", "vanilla")]  # fmt: skip
         # The ceiling is the same for every grid: the same clean demos, before any corruption.
         specs.append((f"({name}) clean-data ceiling vs good-only (the most the bad demos can add)",
                       "c_clean_ceiling_N1", f"{prefix}good_only_N1", None))  # fmt: skip
