@@ -456,7 +456,10 @@ def test_report_paired_differences_and_partial_title(tmp_path):
     by = {r["run"]: r for r in rows}
     for claim in found.values():
         assert_paired_t(claim, by[claim["a"]], by[claim["b"]])
-    results.write_report(_summary(rows, partial=True), tmp_path)
+    results.write_report(_summary(rows, partial=True), [tmp_path, tmp_path / "published"])
+    for suffix in (".json", ".md", ".png"):  # rendered once, the same bytes in every folder (--results_dir)
+        name = f"comparison{suffix}"
+        assert (tmp_path / "published" / name).read_bytes() == (tmp_path / name).read_bytes()
     md = (tmp_path / "comparison.md").read_text()
     assert md.startswith("# Push-T comparison, `cpu` profile (PARTIAL: 10 of 17 evaluations)")
     good = stats.ttest_rel(by["b_good_only_N1"]["max_rewards"], by["b_vanilla_N1"]["max_rewards"]).confidence_interval()

@@ -9,7 +9,6 @@ Layout under `<output_dir>/<role>/` as GridRunner's (`data/`, `logs/`, `runs/<ru
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 from lerobot_contrastive.benchmarking.results import machine_info
@@ -125,15 +124,10 @@ class SettingCRunner(GridRunner):
             if self._sweep is not None:
                 return self._write_sweep()
             summary = {**machine_info(), **self.summary()}
-            chart = None
-            for target, stem in ((self.out, "setting_c"), *((d, f"setting_c_{self.role}") for d in self.report_dirs)):
+            targets = [(self.out, "setting_c"), *((d, f"setting_c_{self.role}") for d in self.report_dirs)]
+            for target, stem in targets:
                 report_c.write(summary, target, stem)
-                png = target / f"{stem}.png"
-                if chart is None:
-                    results.write_atomic(png, lambda tmp: chart_c.chart(summary, tmp))
-                    chart = png
-                else:  # drawn once, copied to the other targets
-                    results.write_atomic(png, lambda tmp, src=chart: shutil.copyfile(src, tmp))
+            results.write_copies([t / f"{stem}.png" for t, stem in targets], lambda tmp: chart_c.chart(summary, tmp))
             return summary
 
     # ------------------------------------------------------------------------------------------ sweep

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import threading
 import time
 from collections.abc import Callable
@@ -32,6 +33,16 @@ def write_atomic(path: Path, write: Callable[[Path], object]) -> None:
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.{threading.get_ident()}.tmp{path.suffix}")
     write(tmp)
     tmp.replace(path)
+
+
+def write_copies(paths: list[Path], write: Callable[[Path], object]) -> None:
+    """`write` to `paths[0]` (`write_atomic`), then the same bytes copied to the other paths: a report published
+    in several folders is rendered once."""
+    for path in paths:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(paths[0], write)
+    for path in paths[1:]:
+        write_atomic(path, lambda tmp: shutil.copyfile(paths[0], tmp))
 
 
 def write_json(path: Path, obj) -> None:
@@ -367,10 +378,10 @@ def bar_chart(summary: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def write_report(summary: dict, out_dir: Path, stem: str = "comparison") -> None:
-    """`<stem>.json`, `<stem>.md` and `<stem>.png` in `out_dir` (each written whole, then renamed)."""
-    out_dir.mkdir(parents=True, exist_ok=True)
+def write_report(summary: dict, out_dirs: list[Path], stem: str = "comparison") -> None:
+    """`<stem>.json`, `<stem>.md` and `<stem>.png` in each of `out_dirs` (each rendered once, written whole, then
+    renamed; `write_copies`)."""
     for suffix, write in ((".json", lambda p: p.write_text(json.dumps(summary, indent=2))),
                           (".md", lambda p: p.write_text(markdown(summary))),
                           (".png", lambda p: bar_chart(summary, p))):  # fmt: skip
-        write_atomic(out_dir / f"{stem}{suffix}", write)
+        write_copies([d / f"{stem}{suffix}" for d in out_dirs], write)

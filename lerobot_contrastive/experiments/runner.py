@@ -434,8 +434,7 @@ class GridRunner:
             if summary["random_floor"] is None:  # before the floor job finished: reported once it has
                 return summary
             results.write_json(self.out / f"results{self.suffix}.json", summary)
-            for target in (self.out, *self.report_dirs):
-                results.write_report(summary, target, f"comparison{self.suffix}")
+            results.write_report(summary, [self.out, *self.report_dirs], f"comparison{self.suffix}")
             return summary
 
     def _floor(self) -> None:
