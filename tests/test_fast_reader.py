@@ -128,8 +128,8 @@ def test_install_is_guarded_by_version_and_switch(monkeypatch):
     assert fast_reader.install() and lerobot_dataset.DatasetReader is fast_reader.CachedColumnReader
 
 
-def test_importing_the_package_installs_it_unless_switched_off():
-    code = "import lerobot_contrastive; from lerobot.datasets import lerobot_dataset as m; " \
+def test_the_plugin_entry_module_installs_it_unless_switched_off():
+    code = "import lerobot_policy_contrastive; from lerobot.datasets import lerobot_dataset as m; " \
            "print(m.DatasetReader.__name__)"  # fmt: skip
     on = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     off = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,

@@ -1,5 +1,6 @@
 """Result files of the benchmarks: machine info, `<name>.json` + `<name>.md`, Markdown tables."""
 
+import importlib.metadata
 import json
 import os
 import platform
@@ -9,18 +10,20 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
-import torch
-
 
 def machine_info() -> dict:
-    """Command, commit, date (UTC), machine, torch version, threads and load average, for the result files."""
+    """Command, commit, date (UTC), machine, torch version, threads and load average, for the result files.
+
+    torch_threads is None in a process that has not imported torch (a runner whose children train: their threads
+    are in their commands); importing torch here would cost such a process seconds."""
+    torch = sys.modules.get("torch")
     return {
         "command": shlex.join([".venv/bin/python", _relative(sys.argv[0]), *sys.argv[1:]]),
         "commit": git_commit(),
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, {_cpu_model()}",
-        "torch": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
+        "torch": importlib.metadata.version("torch"),
+        "torch_threads": torch.get_num_threads() if torch else None,
         "load_average_at_end": os.getloadavg(),
     }
 

@@ -21,7 +21,7 @@ import yaml
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig  # noqa: F401  (registers "diffusion")
 
-import lerobot_contrastive  # noqa: F401  (registers the contrastive_consistency policy type with draccus)
+import lerobot_contrastive.plugin  # noqa: F401  (registers the contrastive_consistency policy type with draccus)
 from lerobot_contrastive.experiments.variants import (
     PEER,
     PEER_BUDGET_OF,
