@@ -103,10 +103,11 @@ def chunk_latency_ms(checkpoint: str, num_candidates: int | None, repeats: int =
     full reverse diffusion (the checkpoint's sampler and steps).
     """
     import torch
-    from lerobot.configs.policies import PreTrainedConfig
 
     torch.set_num_threads(1)
-    if PreTrainedConfig.from_pretrained(checkpoint).type == "diffusion":
+    # The type field of the saved config, as PreTrainedConfig.from_pretrained reads it; that would need both policy
+    # types registered in this process, which imports neither until it measures.
+    if json.loads((Path(checkpoint) / "config.json").read_text())["type"] == "diffusion":
         from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
 
         policy = DiffusionPolicy.from_pretrained(checkpoint)
