@@ -149,8 +149,8 @@ def write(rows: list[dict], args: argparse.Namespace, profile) -> None:
     if distilled:
         lines += ["", "## Students distilled again: the grid's distill command plus the flags", "",
                   "Distill wall: lerobot-train's, under whatever ran beside it (the grid: two processes), so compare "
-                  "the cost by U-Net passes: a distillation step makes 5 + 2 x ctm_teacher_steps passes at batch "
-                  "64, 3 of them with gradients.", "",
+                  "the cost by U-Net passes: a distillation step makes 4 + 2 x ctm_teacher_steps passes at batch "
+                  "64, 2 of them with gradients, one of those at twice the batch (DSM and the CTM jump).", "",
                   "| variant | added flags | student, N = 1 | vs the grid's student [95 % CI] | vs its teacher "
                   f"({k} Heun) [95 % CI] | of teacher | distill wall (grid's) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
         for r, flags, n in distilled:

@@ -31,11 +31,25 @@ DIFFUSION = "diffusion (DDPM)"
 
 
 def unet_passes(policy) -> str:
-    """U-Net forward passes per noise level: teacher DSM 1 (with grad); distill DSM 1 + CTM student 1 + EMA map
-    of the student's jump 1 (with grad) + teacher Heun 2 per `ctm_teacher_steps` + EMA target 2 (no grad)."""
+    """U-Net forward passes per noise level: teacher DSM 1 (with grad); distill DSM + CTM student jump in 1 pass of
+    twice the batch and the EMA map of the student's jump 1 (with grad) + teacher Heun 2 per `ctm_teacher_steps`
+    + EMA target 2 (no grad)."""
     if policy.config.stage == "teacher":
         return "1 (1 with grad)"
-    return f"{5 + 2 * policy.config.ctm_teacher_steps} (3 with grad)"
+    return f"{4 + 2 * policy.config.ctm_teacher_steps} (2 with grad, one at 2x batch)"
+
+
+class SeparatePasses(torch.nn.Module):
+    """The generator called once per half of its batch: the distillation step as it ran before its DSM pass and
+    CTM jump were batched (the same computation at two passes' cost), the "before" row of the table."""
+
+    def __init__(self, generator: torch.nn.Module):
+        super().__init__()
+        self.generator = generator
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        halves = zip(*(x.chunk(2) for x in inputs), strict=True)
+        return torch.cat([self.generator(*half) for half in halves])
 
 
 def variants(size: str) -> dict:
@@ -57,6 +71,12 @@ def variants(size: str) -> dict:
                                         contrastive=ContrastiveConfig(mode="binary"))  # fmt: skip
             passes = unet_passes(policy) + (" + 4 per sample (2 with grad)" if stage == "teacher" else "")
             table[f"cc {stage}, k={k}, binary, bf16 autocast" if bf16 else name] = (policy, k, passes, bf16)
+    before = contrastive_policy(size, stage="distill", noise_samples_per_item=1,
+                                contrastive=ContrastiveConfig(mode="binary"))  # fmt: skip
+    before.generator = SeparatePasses(before.generator)
+    steps = before.config.ctm_teacher_steps
+    table["cc distill, k=1, binary, DSM and CTM jump as two passes (before)"] = (
+        before, 1, f"{5 + 2 * steps} (3 with grad)", False)  # fmt: skip
     table[DIFFUSION] = (diffusion_policy(size), 1, "1 (1 with grad)", False)
     return table
 
@@ -85,9 +105,9 @@ def markdown(results: dict, args) -> str:
         f"{args.rounds} rounds x {args.block} steps per variant, round-robin, after {args.warmup} warm-up steps each. "
         "k = noise levels per loaded sample (`noise_samples_per_item`: the batch is repeated k times; LeRobot "
         "diffusion draws 1). samples/s counts loaded samples (what lerobot-train's `smp/s` counts); noised "
-        "samples/s counts sample x noise level. `cc` = contrastive_consistency, mode=off unless noted. The machine "
-        "was shared with another engineer's training runs (see the load average above): absolute numbers are "
-        "deflated and noisy, ratios within one table are side by side.\n"
+        "samples/s counts sample x noise level. `cc` = contrastive_consistency, mode=off unless noted. Where the "
+        "load average above exceeds the threads, the machine was shared: absolute numbers are deflated, ratios "
+        "within one table are side by side.\n"
     ]
     for size, result in results.items():
         unet = result["unet"]

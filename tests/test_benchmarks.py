@@ -19,7 +19,8 @@ LATENCY_ROWS = {
 THROUGHPUT_ROWS = {"cc teacher, k=4", "cc teacher, k=1", "cc distill, k=4", "cc distill, k=1",
                    "cc teacher, k=4, binary critic", "cc teacher, k=4, binary generator contrast",
                    "cc distill, k=1, binary", "cc teacher, k=4, binary, bf16 autocast",
-                   "cc distill, k=1, binary, bf16 autocast", "diffusion (DDPM)"}  # fmt: skip
+                   "cc distill, k=1, binary, bf16 autocast", "diffusion (DDPM)",
+                   "cc distill, k=1, binary, DSM and CTM jump as two passes (before)"}  # fmt: skip
 
 
 def _run(script: str, out: Path) -> dict:

@@ -17,7 +17,13 @@ from lerobot_contrastive.policy.contrast import (
     reward_logs,
     training_condition,
 )
-from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss, quality_contrastive_loss, same_state_contrastive_loss
+from lerobot_contrastive.policy.losses import (
+    ctm_loss,
+    dsm_loss,
+    noised,
+    quality_contrastive_loss,
+    same_state_contrastive_loss,
+)
 from lerobot_contrastive.policy.negatives import NEGATIVES_KEY, NearestBadChunksStep, noised_chunks
 from tests.conftest import annotated_simulation
 from tests.policy_helpers import make_batch, make_config, make_policy
@@ -249,26 +255,34 @@ def test_the_guided_denoiser_is_good_plus_w_times_good_minus_bad():
     assert torch.equal(guided_denoiser(config, _Affine(), obs, 0.0)(x, sigma), good)
 
 
-def test_without_guidance_the_ctm_target_is_todays():
-    """w = 0: the distill loss equals the CTM term computed as before (student, EMA target and teacher all under the
-    samples' own conditions), draw for draw."""
+def test_without_guidance_both_distill_terms_equal_separate_passes_draw_for_draw():
+    """w = 0: the distill terms, whose DSM pass and student jump are one batched generator pass, equal DSM and CTM
+    computed with a pass each (student, EMA target and teacher all under the samples' own conditions)."""
     policy = make_policy(stage="distill", mode="binary")
     policy.eval()  # no label dropout draw
     batch = make_batch(4)
     obs, x0, k = policy._observation(batch), batch["action"], policy.config.noise_samples_per_item
+    passes = []
+    hook = policy.generator.register_forward_hook(lambda module, args, out: passes.append(args[0].shape[0]))
     torch.manual_seed(3)
     terms = policy._imitation_terms(obs, x0, batch["quality.label"])
+    hook.remove()
+    assert passes == [2 * 4 * k]  # one pass with gradients, over both inputs
     cond = torch.stack([batch["quality.label"], torch.ones(4)], dim=-1).repeat_interleave(k, 0)
     obs_k, x0_k = obs.repeat_interleave(k, 0), x0.repeat_interleave(k, 0)
     torch.manual_seed(3)
     sigma = policy.schedule.sample_training_sigmas(4 * k, policy.config.p_mean, policy.config.p_std)
-    dsm_loss(lambda x, t, s: policy.generator(x, t, s, obs_k, cond), x0_k, sigma, policy.huber_c, policy.schedule)
-    expected = ctm_loss(
-        lambda x, t, s: policy.generator(x, t, s, obs_k, cond), lambda x, t, s: policy.ema(x, t, s, obs_k, cond),
-        lambda x, s: policy.teacher(x, s, s, obs_k, cond), x0_k, policy.schedule.sample_ctm_triplet(4 * k, "uniform"),
-        policy.schedule, policy.huber_c, policy.config.ctm_teacher_steps,
+    x_sigma = noised(x0_k, sigma)
+    times = policy.schedule.sample_ctm_triplet(4 * k, "uniform")
+    x_t = noised(x0_k, times[0])
+    dsm = dsm_loss(policy.generator(x_sigma, sigma, sigma, obs_k, cond), x0_k, sigma, policy.huber_c, policy.schedule)
+    ctm = ctm_loss(
+        policy.generator(x_t, times[0], times[2], obs_k, cond), x_t, lambda x, t, s: policy.ema(x, t, s, obs_k, cond),
+        lambda x, s: policy.teacher(x, s, s, obs_k, cond), times, policy.schedule, policy.huber_c,
+        policy.config.ctm_teacher_steps,
     )  # fmt: skip
-    assert torch.equal(terms["ctm_loss"], expected.reshape(4, k).mean(1))
+    assert torch.allclose(terms["dsm_loss"], dsm.reshape(4, k).mean(1), rtol=1e-5, atol=1e-7)
+    assert torch.allclose(terms["ctm_loss"], ctm.reshape(4, k).mean(1), rtol=1e-5, atol=1e-7)
 
 
 def test_the_ctm_target_solves_the_guided_teacher_ode():

@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from lerobot_contrastive.policy.losses import ctm_loss, implicit_reward, infonce_loss, quality_contrastive_loss
+from lerobot_contrastive.policy.losses import ctm_loss, implicit_reward, infonce_loss, noised, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import Critic
 from tests.policy_helpers import make_batch, make_policy, train_on_bad_chunks
 
@@ -76,11 +76,13 @@ def test_ctm_term_changes_the_student_weights():
     policy = make_policy(stage="distill")
     batch = make_batch(4)
     obs, x0, cond = policy._observation(batch), batch["action"], torch.zeros(4, 2)
+    times = policy.schedule.sample_ctm_triplet(4, "uniform")
+    x_t = noised(x0, times[0])
     loss = ctm_loss(
-        lambda x, t, s: policy.generator(x, t, s, obs, cond),
+        policy.generator(x_t, times[0], times[2], obs, cond), x_t,
         lambda x, t, s: policy.ema(x, t, s, obs, cond),
         lambda x, sigma: policy.teacher(x, sigma, sigma, obs, cond),
-        x0, policy.schedule.sample_ctm_triplet(4, "uniform"), policy.schedule, policy.huber_c, 2,
+        times, policy.schedule, policy.huber_c, 2,
     ).mean()  # fmt: skip
     loss.backward()
     grads = [p.grad for p in policy.generator.parameters() if p.grad is not None]

@@ -16,22 +16,27 @@ XPredictor = Callable[[Tensor, Tensor, Tensor], Tensor]
 """g(x_t, t, s) -> x_0 estimate; x_t: (B, H, A), t, s: (B,)."""
 
 
-def dsm_loss(g: XPredictor, x0: Tensor, sigma: Tensor, huber_c: float, schedule: KarrasSchedule) -> Tensor:
+def noised(x0: Tensor, sigma: Tensor) -> Tensor:
+    """x0 + sigma * epsilon, epsilon ~ N(0, I): x0 (B, H, A), sigma (B,)."""
+    return x0 + sigma.reshape(-1, 1, 1) * torch.randn_like(x0)
+
+
+def dsm_loss(prediction: Tensor, x0: Tensor, sigma: Tensor, huber_c: float, schedule: KarrasSchedule) -> Tensor:
     """EDM denoising loss with Karras weights: pseudo-Huber of sqrt(lambda(sigma)) (g(x_sigma, sigma, sigma) - x0).
 
-    x0: (B, H, A) clean normalised chunks; sigma: (B,). Scaling the residual by sqrt(lambda) = 1 / c_out makes
-    this the pseudo-Huber distance of the network output to its effective target, as in EDM. Returns (B,).
+    prediction: g(x_sigma, sigma, sigma) (B, H, A) at x_sigma = `noised(x0, sigma)`; x0: (B, H, A) clean normalised
+    chunks; sigma: (B,). Scaling the residual by sqrt(lambda) = 1 / c_out makes this the pseudo-Huber distance of the
+    network output to its effective target, as in EDM. Returns (B,).
     """
-    x_sigma = x0 + sigma.reshape(-1, 1, 1) * torch.randn_like(x0)
-    residual = (g(x_sigma, sigma, sigma) - x0) * schedule.loss_weight(sigma).sqrt().reshape(-1, 1, 1)
+    residual = (prediction - x0) * schedule.loss_weight(sigma).sqrt().reshape(-1, 1, 1)
     return pseudo_huber(residual, huber_c)
 
 
 def ctm_loss(
-    student: XPredictor,
+    jump: Tensor,
+    x_t: Tensor,
     target: XPredictor,
     teacher: Callable[[Tensor, Tensor], Tensor],
-    x0: Tensor,
     times: tuple[Tensor, Tensor, Tensor],
     schedule: KarrasSchedule,
     huber_c: float,
@@ -39,17 +44,17 @@ def ctm_loss(
 ) -> Tensor:
     """Consistency trajectory matching (Kim et al. 2024; Consistency Policy's distillation). Returns (B,).
 
-    With times t > u >= s (B,) each on the Karras grid (`KarrasSchedule.sample_ctm_triplet`): the student jumps
-    G_theta(x_t, t, s); the target first solves the teacher ODE t -> u with `teacher_steps` Heun steps, then
-    jumps with the EMA network G_ema(x_u, u, s). Both are mapped to sigma_min with the EMA network and compared. Gradients flow through the student jump AND through the EMA
-    network's map of it (its parameters are frozen, its input is not): the public Consistency Policy code ran
-    this whole computation under no_grad until July 2024, which silently made the CTM term a no-op.
+    With times t > u >= s (B,) each on the Karras grid (`KarrasSchedule.sample_ctm_triplet`) and x_t = `noised(x0,
+    t)`: `jump` is the student's g_theta(x_t, t, s) (B, H, A), with gradients (the caller makes that pass, batched
+    with the DSM pass of the same network); the target first solves the teacher ODE t -> u with `teacher_steps` Heun
+    steps, then jumps with the EMA network G_ema(x_u, u, s). Both are mapped to sigma_min with the EMA network and
+    compared. Gradients flow through the student jump AND through the EMA network's map of it (its parameters are
+    frozen, its input is not): the public Consistency Policy code ran this whole computation under no_grad until
+    July 2024, which silently made the CTM term a no-op.
     """
     t, u, s = times
     s_min = torch.full_like(s, schedule.sigma_min)
-    x_t = x0 + t.reshape(-1, 1, 1) * torch.randn_like(x0)
-
-    x_s_student = ctm_transition(x_t, student(x_t, t, s), t, s)
+    x_s_student = ctm_transition(x_t, jump, t, s)
     prediction = ctm_transition(x_s_student, target(x_s_student, s, s_min), s, s_min)
     with torch.no_grad():
         x_u = heun_solve(teacher, x_t, t, u, teacher_steps, schedule.rho)

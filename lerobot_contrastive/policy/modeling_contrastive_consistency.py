@@ -56,7 +56,7 @@ from lerobot_contrastive.policy.contrast import (
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
 from lerobot_contrastive.policy.negatives import NEGATIVES_KEY
-from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss
+from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss, noised
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
 from lerobot_contrastive.policy.observation_encoder import ObservationEncoder
 from lerobot_contrastive.policy.processor_contrastive_consistency import dataset_bound_steps
@@ -312,26 +312,29 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         """The DSM loss and, in distillation, the CTM loss, (B,) each, averaged over `noise_samples_per_item` noise
         levels per loaded sample (the batch is repeated); the ambient baseline drops a bad sample's levels outside
         its range. With `guidance_weight` > 0 the CTM target solves the guided teacher ODE and the student and its
-        EMA target are conditioned on "good"."""
+        EMA target are conditioned on "good". In distillation the DSM pass and the student's CTM jump are one
+        generator pass over both inputs (batch 2 B k)."""
         config = self.config
         b, k = x0.shape[0], config.noise_samples_per_item
         cond = training_condition(config, quality, b, x0.device, self.training)
         obs_k, x0_k, cond_k = (v.repeat_interleave(k, dim=0) for v in (obs, x0, cond))
         quality_k = None if quality is None else quality.repeat_interleave(k)
 
-        def g(x, t, s):
-            return self.generator(x, t, s, obs_k, cond_k)
-
         sigma = self.schedule.sample_training_sigmas(b * k, config.p_mean, config.p_std, x0.device)
-        dsm = dsm_loss(g, x0_k, sigma, self.huber_c, self.schedule) * ambient_weight(config, sigma, quality_k)
-        terms = {"dsm_loss": dsm.reshape(b, k).mean(1)}
+        x_sigma = noised(x0_k, sigma)
         if config.stage != "distill":
-            return terms
+            denoised = self.generator(x_sigma, sigma, sigma, obs_k, cond_k)
+            return {"dsm_loss": self._dsm_term(denoised, x0_k, sigma, quality_k).reshape(b, k).mean(1)}
         guidance = config.contrastive.guidance_weight
         cond_ctm = cond_k if guidance == 0 else fixed_condition(config, 1.0, b * k, x0.device)
-
-        def student(x, t, s):
-            return self.generator(x, t, s, obs_k, cond_ctm)
+        times = self.schedule.sample_ctm_triplet(b * k, config.ctm_jump, device=x0.device)
+        t, _, s = times
+        x_t = noised(x0_k, t)
+        # The same network on two inputs: one pass of batch 2 B k costs less than two of B k on CPU (per-op overhead).
+        denoised, jump = self.generator(
+            torch.cat([x_sigma, x_t]), torch.cat([sigma, t]), torch.cat([sigma, s]), obs_k.repeat(2, 1),
+            torch.cat([cond_k, cond_ctm]),
+        ).chunk(2)  # fmt: skip
 
         def target(x, t, s):
             return self.ema(x, t, s, obs_k, cond_ctm)
@@ -343,10 +346,13 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
         else:
             teacher = guided_denoiser(config, self.teacher, obs_k, guidance)
-        times = self.schedule.sample_ctm_triplet(b * k, config.ctm_jump, device=x0.device)
-        ctm = ctm_loss(student, target, teacher, x0_k, times, self.schedule, self.huber_c, config.ctm_teacher_steps)
-        terms["ctm_loss"] = (ctm * ambient_weight(config, times[0], quality_k)).reshape(b, k).mean(1)
-        return terms
+        ctm = ctm_loss(jump, x_t, target, teacher, times, self.schedule, self.huber_c, config.ctm_teacher_steps)
+        return {"dsm_loss": self._dsm_term(denoised, x0_k, sigma, quality_k).reshape(b, k).mean(1),
+                "ctm_loss": (ctm * ambient_weight(config, t, quality_k)).reshape(b, k).mean(1)}  # fmt: skip
+
+    def _dsm_term(self, denoised: Tensor, x0: Tensor, sigma: Tensor, quality: Tensor | None) -> Tensor:
+        """The DSM loss of g(x_sigma, sigma, sigma) = `denoised`, (B k,), with the ambient baseline's mask."""
+        return dsm_loss(denoised, x0, sigma, self.huber_c, self.schedule) * ambient_weight(self.config, sigma, quality)
 
     def _trains_generator_contrast(self) -> bool:
         """True when this stage trains the generator's contrast and, with a "frozen" teacher-stage reference, its
