@@ -4,7 +4,9 @@
 #   distill (one-step student) -> lerobot-eval of the student with contrastive decoding -> print.
 # The budget is the measured CPU recipe of configs/README.md: 1000 teacher steps of a light U-Net with 4 noise
 # levels per loaded sample, then 1000 CTM steps with one noise level (a student distilled 200 steps kept only 61 %
-# of its teacher's score, benchmarks/results/distillation.md); the one-step student decodes N = 4 candidates.
+# of its teacher's score, benchmarks/results/distillation.md). The one-step student samples one chunk (N = 1) and
+# executes 4 of its actions before it replans: on the dev env seeds both beat contrastive decoding at N = 4 and 8
+# actions per chunk on these real demos (benchmarks/README.md, "The main job's decoding").
 # DISTILL_STEPS=0 evaluates the teacher instead (4 Heun steps, 8 network passes per chunk).
 # The evaluation's 10 videos are 96 x 96 (lerobot-eval's 384 x 384 costs ~30 s more; the policy reads the state).
 # Data loads in the training process (--num_workers=0): with the package's cached-column reader a batch costs ~0.04 s
@@ -14,11 +16,17 @@
 set -euo pipefail
 ZARR="${ZARR:-../shared/data/pusht/pusht_cchi_v7_replay.zarr}"
 OUT="${OUT:-outputs/pusht_end_to_end}"
+DATA="${DATA:-$OUT/data}"               # the imported and the annotated dataset
+TEACHER="${TEACHER:-$OUT/teacher}"      # a finished teacher run here is reused (benchmarks/main_job_dev.py)
+EVAL="${EVAL:-$OUT/eval}"
 MODE="${MODE:-binary}"                 # off | infonce | binary | continuous
 TEACHER_STEPS="${TEACHER_STEPS:-1000}"
 DISTILL_STEPS="${DISTILL_STEPS:-1000}"
 EVAL_EPISODES="${EVAL_EPISODES:-50}"
-CANDIDATES="${CANDIDATES:-4}"
+CANDIDATES="${CANDIDATES:-1}"              # N candidate chunks (contrastive decoding when > 1)
+ACTION_STEPS="${ACTION_STEPS:-4}"          # actions executed per chunk (n_action_steps)
+SEED="${SEED:-1000}"                       # training seed of both stages (LeRobot's default)
+EVAL_SEED="${EVAL_SEED:-1000}"             # env seeds EVAL_SEED..EVAL_SEED+EVAL_EPISODES-1
 export HF_HUB_OFFLINE=1
 
 [ -e "$ZARR" ] || { echo "Push-T demonstrations not found at $ZARR (set ZARR=...)" >&2; exit 1; }
@@ -31,24 +39,24 @@ stage() {  # name done_marker command...: runs the command unless done_marker ex
   "$@"
   echo "$name $((SECONDS - start)) ran" >> "$TIMINGS"
 }
-stage import "$OUT/data/pusht" \
-  lerobot-contrastive-import --zarr_path="$ZARR" --repo_id=local/pusht --root="$OUT/data/pusht"
-stage annotate "$OUT/data/pusht_annotated" lerobot-contrastive-annotate --repo_id=local/pusht \
-  --root="$OUT/data/pusht" --new_repo_id=local/pusht_annotated --new_root="$OUT/data/pusht_annotated"
+stage import "$DATA/pusht" \
+  lerobot-contrastive-import --zarr_path="$ZARR" --repo_id=local/pusht --root="$DATA/pusht"
+stage annotate "$DATA/pusht_annotated" lerobot-contrastive-annotate --repo_id=local/pusht \
+  --root="$DATA/pusht" --new_repo_id=local/pusht_annotated --new_root="$DATA/pusht_annotated"
 
 train() {  # stage output_dir steps noise_levels_per_sample warmup_steps [extra flags]
   local stage=$1 dir=$2 steps=$3 noise=$4 warmup=$5; shift 5
   rm -rf "$dir"
   lerobot-train --policy.type=contrastive_consistency --policy.stage="$stage" --policy.contrastive.mode="$MODE" \
-    --dataset.repo_id=local/pusht_annotated --dataset.root="$OUT/data/pusht_annotated" \
+    --dataset.repo_id=local/pusht_annotated --dataset.root="$DATA/pusht_annotated" --seed="$SEED" \
     --policy.device=cpu --policy.push_to_hub=false --num_workers=0 --batch_size=64 --steps="$steps" \
     --save_freq="$steps" --log_freq=100 --wandb.enable=false --output_dir="$dir" \
     --policy.down_dims='[32,64,128]' --policy.noise_samples_per_item="$noise" --policy.scheduler_warmup_steps="$warmup" \
-    --policy.teacher_inference_steps=4 "$@"
+    --policy.teacher_inference_steps=4 --policy.n_action_steps="$ACTION_STEPS" "$@"
 }
 checkpoint="checkpoints/last/pretrained_model"
-stage teacher "$OUT/teacher/$checkpoint/model.safetensors" train teacher "$OUT/teacher" "$TEACHER_STEPS" 4 100
-model="$OUT/teacher/$checkpoint"
+stage teacher "$TEACHER/$checkpoint/model.safetensors" train teacher "$TEACHER" "$TEACHER_STEPS" 4 100
+model="$TEACHER/$checkpoint"
 if [ "$DISTILL_STEPS" -gt 0 ]; then
   # A fast EMA: on 1000 steps the default 0.999 lags the student (0.505 vs 0.730 avg_max_reward, variants.py).
   stage distill "$OUT/distill/$checkpoint/model.safetensors" \
@@ -57,9 +65,10 @@ if [ "$DISTILL_STEPS" -gt 0 ]; then
 fi
 
 decoding=1; [ "$MODE" = off ] || decoding="$CANDIDATES"
-rm -rf "$OUT/eval"
-stage eval "$OUT/eval/eval_info.json" lerobot-eval --policy.path="$model" --env.type=pusht \
+rm -rf "$EVAL"
+stage eval "$EVAL/eval_info.json" lerobot-eval --policy.path="$model" --env.type=pusht \
   --env.obs_type=environment_state_agent_pos --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=50 \
-  --policy.device=cpu --policy.decoding.num_candidates="$decoding" --seed=1000 \
-  --env.visualization_width=96 --env.visualization_height=96 --output_dir="$OUT/eval"
-python -m lerobot_contrastive.benchmarking.main_job "$TIMINGS" "$OUT/eval/eval_info.json" "$decoding" "$OUT/main_job.json"
+  --policy.device=cpu --policy.decoding.num_candidates="$decoding" --policy.n_action_steps="$ACTION_STEPS" \
+  --seed="$EVAL_SEED" --env.visualization_width=96 --env.visualization_height=96 --output_dir="$EVAL"
+python -m lerobot_contrastive.benchmarking.main_job "$TIMINGS" "$EVAL/eval_info.json" "$decoding" "$ACTION_STEPS" \
+  "$OUT/main_job.json"

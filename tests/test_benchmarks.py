@@ -2,6 +2,7 @@
 
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -135,3 +136,33 @@ def test_the_bf16_training_step_runs_the_network_in_bfloat16_as_use_amp_does():
         hook.remove()
         assert all(p.dtype == torch.float32 for p in policy.parameters())  # autocast, not a cast of the weights
     assert dtypes == {False: torch.float32, True: torch.bfloat16}
+
+
+def test_main_job_dev_pairs_each_config_with_the_reference_and_chooses_among_complete_ones(tmp_path):
+    def eval_info(folder: Path, rewards: list[float]) -> None:
+        folder.mkdir(parents=True)
+        metrics = {"max_rewards": rewards, "successes": [r > 0.95 for r in rewards], "video_paths": []}
+        (folder / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+
+    runs = tmp_path / "runs"
+    for seed, shift in ((1000, 0.0), (1001, 0.1)):
+        eval_info(runs / "10x10" / f"s{seed}" / "eval_N4_na8", [0.4 + shift, 0.5 + shift])
+        eval_info(runs / "10x10" / f"s{seed}" / "eval_N1_na4", [0.6 + shift, 0.6 + shift])
+    eval_info(runs / "15x5" / "s1000" / "eval_N1_na4", [1.0, 1.0])  # the best mean, but one seed of two
+    cmd = [sys.executable, str(REPO / "benchmarks" / "main_job_dev.py"), f"--output_dir={runs}",
+           f"--results_dir={tmp_path}", "--seeds", "1000", "1001", "--splits", "10x10", "15x5", "--name", "dev",
+           "--report_only", "--decodings", "4:8", "1:4"]  # fmt: skip
+    bad = subprocess.run([*cmd, "4-8"], capture_output=True, text=True, cwd=REPO)
+    assert bad.returncode == 2 and "'4-8': splits are TEACHERxDISTILL and decodings N:n_action_steps" in bad.stderr
+    check_run(cmd, 120, cwd=REPO)
+    payload = json.loads((tmp_path / "dev.json").read_text())
+    assert payload["partial"] and payload["dev_env_seeds"] == [200_000, 200_001]
+    configs = {(c["split"], c["decoding"]): c for c in payload["configs"]}
+    assert set(configs) == {("10x10", "4:8"), ("10x10", "1:4"), ("15x5", "1:4")}
+    assert "vs_reference" not in configs[("10x10", "4:8")]  # the reference: the first split and decoding
+    assert configs[("10x10", "1:4")]["vs_reference"] == pytest.approx(0.15)  # pooled over both seeds' episodes
+    assert configs[("15x5", "1:4")]["vs_reference"] == pytest.approx(0.55) and configs[("15x5", "1:4")][
+        "paired_seeds"] == [1000]  # fmt: skip
+    assert payload["chosen"] == {"split": "10x10", "decoding": "1:4"}
+    text = (tmp_path / "dev.md").read_text()
+    assert "(PARTIAL)" in text and "| 10 + 10 (chosen) | 1 | 4 | 0.600, 0.700 | 0.650 |" in text

@@ -19,7 +19,7 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
     env = os.environ | {
         "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
         "ZARR": str(pusht_zarr), "OUT": str(tmp_path / "out"), "TEACHER_STEPS": "2", "DISTILL_STEPS": "2",
-        "EVAL_EPISODES": "2", "CANDIDATES": "4",
+        "EVAL_EPISODES": "2", "CANDIDATES": "4", "ACTION_STEPS": "2", "SEED": "7",
     }  # fmt: skip
     proc = run_command(["bash", str(EXAMPLE)], 1200, env=env)  # a hang, not a busy machine
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -34,7 +34,7 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
     assert float(printed[1]) == pytest.approx(100 * np.mean(successes), abs=0.05)
     job = json.loads((out / "main_job.json").read_text())  # the result file the README's numbers come from
     assert job["result"] == {"avg_max_reward": info["overall"]["avg_max_reward"], "pc_success": info["overall"][
-        "pc_success"], "n_episodes": 2, "num_candidates": 4}  # fmt: skip
+        "pc_success"], "n_episodes": 2, "num_candidates": 4, "n_action_steps": 2}  # fmt: skip
     assert list(job["stages"]) == ["import_s", "annotate_s", "teacher_s", "distill_s", "eval_s"] and not job["skipped"]
     assert job["wall_s"] == pytest.approx(sum(job["stages"].values()), abs=0.1)
     # All 206 demos imported and labelled; the good list is the label-1 rows of the quality table.
@@ -46,14 +46,23 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
     checkpoints = {stage: out / stage / "checkpoints/last/pretrained_model" for stage in ("teacher", "distill")}
     configs = {stage: json.loads((path / "train_config.json").read_text()) for stage, path in checkpoints.items()}
     for stage, config in configs.items():
-        assert config["steps"] == 2 and config["policy"]["stage"] == stage
-        assert config["policy"]["contrastive"]["mode"] == "binary"
+        assert config["steps"] == 2 and config["policy"]["stage"] == stage and config["seed"] == 7
+        assert config["policy"]["contrastive"]["mode"] == "binary" and config["policy"]["n_action_steps"] == 2
         assert (checkpoints[stage] / "model.safetensors").exists()
     assert Path(configs["distill"]["policy"]["teacher_path"]) == checkpoints["teacher"]
     # A rerun skips the finished stages and evaluates again: the same seeds give the same result.
-    rerun = run_command(["bash", str(EXAMPLE)], 1200, env=env)  # a hang, not a busy machine
+    rerun = run_command(["bash", str(EXAMPLE)], 1200, env=env | {"EVAL": str(out / "eval_again")})
     assert rerun.returncode == 0, rerun.stdout[-3000:] + rerun.stderr[-3000:]
     assert "Start offline training" not in rerun.stdout + rerun.stderr
-    assert PRINTED.findall(rerun.stdout) == [printed]
+    assert PRINTED.findall(rerun.stdout) == [printed] and (out / "eval_again" / "eval_info.json").exists()
     again = json.loads((out / "main_job.json").read_text())
     assert again["skipped"] == ["import", "annotate", "teacher", "distill"] and again["result"] == job["result"]
+    # Another run folder reuses the demos and the teacher (as benchmarks/main_job_dev.py does) and evaluates the
+    # teacher itself (DISTILL_STEPS=0) on other env seeds: nothing is imported or trained.
+    other = tmp_path / "other"
+    reuse = run_command(["bash", str(EXAMPLE)], 1200, env=env | {
+        "OUT": str(other), "DATA": str(out / "data"), "TEACHER": str(out / "teacher"), "DISTILL_STEPS": "0",
+        "EVAL_SEED": "5000"})  # fmt: skip
+    assert reuse.returncode == 0, reuse.stdout[-3000:] + reuse.stderr[-3000:]
+    assert "Start offline training" not in reuse.stdout + reuse.stderr and "'seed': 5000" in reuse.stderr
+    assert sorted(p.name for p in other.iterdir()) == ["eval", "main_job.json", "stage_times.txt"]

@@ -1,8 +1,8 @@
 """The main job's result file: stage timings and the evaluated score, as `main_job.json`.
 
 `examples/pusht_end_to_end.sh` appends one `<stage> <seconds> <ran|skipped>` line per stage to a timings file and
-calls ``python -m lerobot_contrastive.benchmarking.main_job <timings> <eval_info.json> <N> <out.json>`` at the end,
-which writes the JSON (the schema `render.main_job` reads) and prints the one-line result.
+calls ``python -m lerobot_contrastive.benchmarking.main_job <timings> <eval_info.json> <N> <n_action_steps>
+<out.json>`` at the end, which writes the JSON (the schema `render.main_job` reads) and prints the one-line result.
 """
 
 import json
@@ -23,9 +23,11 @@ def read_timings(path: Path) -> tuple[dict[str, float], list[str]]:
     return stages, skipped
 
 
-def report(timings: Path, eval_info: Path, candidates: int, out: Path, command: str = "bash scripts/main.sh") -> dict:
+def report(timings: Path, eval_info: Path, candidates: int, action_steps: int, out: Path,
+           command: str = "bash scripts/main.sh") -> dict:  # fmt: skip
     """Writes `out` (command, commit, machine, date, wall_s, stages, skipped, result) and returns it; `eval_info` is
-    lerobot-eval's eval_info.json of the policy decoded with `candidates` candidate chunks."""
+    lerobot-eval's eval_info.json of the policy decoded with `candidates` candidate chunks, executing `action_steps`
+    actions of each."""
     stages, skipped = read_timings(timings)
     overall = json.loads(Path(eval_info).read_text())["overall"]
     payload = machine_info() | {
@@ -34,15 +36,15 @@ def report(timings: Path, eval_info: Path, candidates: int, out: Path, command: 
         "stages": stages,
         "skipped": skipped,
         "result": {"avg_max_reward": overall["avg_max_reward"], "pc_success": overall["pc_success"],
-                   "n_episodes": overall["n_episodes"], "num_candidates": candidates},
+                   "n_episodes": overall["n_episodes"], "num_candidates": candidates, "n_action_steps": action_steps},
     }  # fmt: skip
     out.write_text(json.dumps(payload, indent=2) + "\n")
     return payload
 
 
 def main(argv: list[str]) -> None:
-    timings, eval_info, candidates, out = argv
-    payload = report(Path(timings), Path(eval_info), int(candidates), Path(out))
+    timings, eval_info, candidates, action_steps, out = argv
+    payload = report(Path(timings), Path(eval_info), int(candidates), int(action_steps), Path(out))
     result = payload["result"]
     print(f"Push-T, {result['n_episodes']} episodes: pc_success {result['pc_success']:.1f} %, "
           f"avg_max_reward {result['avg_max_reward']:.3f} ({payload['wall_s'] / 60:.1f} min; {out})")  # fmt: skip

@@ -151,8 +151,9 @@ def main_job(payload: dict | None) -> str:
                                                    for name, s in payload["stages"].items()])  # fmt: skip
     return (
         f"**{payload['wall_s'] / 60:.1f} min** in all; it printed avg_max_reward **{result['avg_max_reward']:.3f}**, "
-        f"pc_success {result['pc_success']:.1f} % ({result['n_episodes']} episodes, N = "
-        f"{result['num_candidates']})."
+        f"pc_success {result['pc_success']:.1f} % ({result['n_episodes']} episodes, N = {result['num_candidates']}"
+        + (f", {result['n_action_steps']} actions per chunk" if "n_action_steps" in result else "")
+        + ")."
         + (f" Skipped (their outputs existed): {', '.join(payload['skipped'])}." if payload.get("skipped") else "")
         + f"\n\n{stages}"
     )
@@ -300,6 +301,29 @@ def student_recipe(payload: dict) -> str:
          "of teacher"], rows)  # fmt: skip
 
 
+def main_job_dev(payload: dict) -> str:
+    """The main job's split and decoding on dev env seeds: per config the mean over seeds, against the reference."""
+    ref = payload["reference"]
+    rows = []
+    for c in sorted(payload["configs"], key=lambda c: -c["avg_max_reward"]):
+        n, action_steps = c["decoding"].split(":")
+        versus = ("0 (reference)" if "vs_reference" not in c else
+                  interval(c["vs_reference"], c["vs_reference_ci95"], signed=True))  # fmt: skip
+        chosen = " (chosen)" if payload["chosen"] == {"split": c["split"], "decoding": c["decoding"]} else ""
+        rows.append([c["split"].replace("x", " + ") + chosen, n, action_steps,
+                     ", ".join(f"{r['avg_max_reward']:.3f}" for r in payload["runs"]
+                               if (r["split"], r["decoding"]) == (c["split"], c["decoding"])),
+                     f"{c['avg_max_reward']:.3f}", f"{c['pc_success']:.1f} %", versus])  # fmt: skip
+    low, high = payload["dev_env_seeds"]
+    headers = ["teacher + distill steps", "N", "actions per chunk", "avg_max_reward per distill seed", "mean",
+               "pc_success", "vs reference [95 % CI]"]  # fmt: skip
+    return (
+        f"Dev env seeds {low}..{high}; reference: {ref['split'].replace('x', ' + ')} steps, N:n_action_steps "
+        f"{ref['decoding']}; differences pooled over the seeds both have, paired by episode.\n\n"
+        + markdown_table(headers, rows)
+    )
+
+
 def loader_cpu(payload: dict) -> str:
     """Per stage and loader: time per step, samples/s and the CPU of the DataLoader workers against the trainer's."""
     rows = [[name, f"{r['s_per_step']:.3f}", f"{r['samples_per_s']:.0f}", f"{r['data_s']:.3f}",
@@ -414,6 +438,7 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "label_quality_k_sweep": label_quality_k_sweep,
     "image_annotation": image_annotation,
     "student_recipe": student_recipe,
+    "main_job_dev": main_job_dev,
     "setting_c_sweep": setting_c_sweep,
     "setting_c_claims": setting_c_claims,
     "setting_c_runs": setting_c_runs,
