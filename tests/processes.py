@@ -1,11 +1,14 @@
 """Console scripts run by the end-to-end tests, each in its own process group: past its timeout (a hang, not a busy
-machine) the whole group is killed (`accelerate launch` workers and a runner's lerobot-train children included,
-which would otherwise keep the cores) and the test fails with the output so far."""
+machine) the whole group and every descendant are killed (`accelerate launch` workers, which torch's elastic agent
+starts in sessions of their own, and a runner's lerobot-train children included, which would otherwise keep the
+cores and the output pipes) and the test fails with the output so far."""
 
+import contextlib
 import os
 import signal
 import subprocess
 
+import psutil
 import pytest
 
 
@@ -14,12 +17,25 @@ def start(cmd: list[str], **popen) -> subprocess.Popen:
     return subprocess.Popen(cmd, text=True, start_new_session=True, **popen)
 
 
+def kill_tree(pid: int) -> None:
+    """SIGKILL to the process group `pid` leads and to every descendant of `pid`, also those in a session of their own
+    (a descendant left alive would hold the output pipes open, and reading them would never end)."""
+    try:
+        descendants = psutil.Process(pid).children(recursive=True)
+    except psutil.NoSuchProcess:
+        descendants = []
+    os.killpg(pid, signal.SIGKILL)
+    for child in descendants:
+        with contextlib.suppress(psutil.NoSuchProcess):
+            child.kill()
+
+
 def finish(proc: subprocess.Popen, timeout: float) -> subprocess.CompletedProcess:
     """Waits for `proc` (from `start`); past `timeout` seconds kills its process group and fails the test."""
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
+        kill_tree(proc.pid)
         out, err = proc.communicate()
         shown = "".join(s[-6000:] for s in (out, err) if s)
         pytest.fail(f"{proc.args[:3]} hung past {timeout:.0f} s (process group killed); its output:\n{shown}")

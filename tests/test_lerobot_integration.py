@@ -40,16 +40,19 @@ def run(script: str, *args: str, env: dict | None = None, timeout: float = 300) 
     return check_run([str(BIN / script), *args], timeout, env=full_env).stdout
 
 
-def test_a_hung_script_fails_with_its_output_and_leaves_no_process(tmp_path):
+@pytest.mark.parametrize("own_session", [False, True], ids=["in_its_group", "in_a_session_of_its_own"])
+def test_a_hung_script_fails_with_its_output_and_leaves_no_process(tmp_path, own_session):
+    """A grandchild in a session of its own (as torch's elastic agent starts each rank) holds the output pipe: it is
+    killed too, or reading the output would never end."""
     pid_file = tmp_path / "child.pid"
-    code = (f"import subprocess, time; p = subprocess.Popen(['sleep', '120']); open({str(pid_file)!r}, 'w')"
-            ".write(str(p.pid)); print('started', flush=True); time.sleep(120)")  # fmt: skip
+    code = (f"import subprocess, time; p = subprocess.Popen(['sleep', '120'], start_new_session={own_session}); "
+            f"open({str(pid_file)!r}, 'w').write(str(p.pid)); print('started', flush=True); time.sleep(120)")  # fmt: skip
     with pytest.raises(pytest.fail.Exception, match=r"(?s)hung past 3 s.*started"):
         run("python", "-c", code, timeout=3)
     child = int(pid_file.read_text())
     time.sleep(0.2)
     status = Path(f"/proc/{child}/status")
-    assert not status.exists() or "zombie" in status.read_text()  # the grandchild went with its group
+    assert not status.exists() or "zombie" in status.read_text()
 
 
 @pytest.fixture(scope="module")
