@@ -4,8 +4,9 @@ Each split `TEACHERxDISTILL` (steps) trains one teacher (training seed 1000, as 
 distillation seed, all through `examples/pusht_end_to_end.sh` (the main job's own commands) on the main job's
 annotated demos. Each student is evaluated with each decoding `N:n_action_steps` on 50 episodes of the dev env seeds
 200000..200049, never the main job's 1000..1049. Runs one at a time and resumes: finished trainings and evaluations
-are kept. Writes `<name>.{json,md}` (default `main_job_dev`): every run, and per config the mean over the seeds and the difference
-against the first config (the main job before the choice), pooled over the seeds and paired by episode.
+are kept. Writes `<name>.{json,md}` (default `main_job_dev`): every run, and per config the mean over the seeds and
+the difference against the first config (the main job before the choice), pooled over the seeds and paired by
+episode.
 
     bash scripts/main.sh   # once: the annotated demos under outputs/pusht_end_to_end/data
     .venv/bin/python benchmarks/main_job_dev.py --name main_job_dev_decoding --decodings 4:8 4:4 1:8 1:4 1:2
@@ -110,8 +111,10 @@ def main() -> None:
         parts = value.replace(":", "x").split("x")
         if len(parts) != 2 or not all(p.isdigit() for p in parts):
             parser.error(f"{value!r}: splits are TEACHERxDISTILL and decodings N:n_action_steps, in integers")
-    todo = [(split, seed, decoding) for split in args.splits for seed in args.seeds for decoding in args.decodings
-            if not args.report_only and not (eval_dir(args.output_dir, split, seed, decoding) / "eval_info.json").exists()]  # fmt: skip
+    todo = [] if args.report_only else [
+        (split, seed, decoding) for split in args.splits for seed in args.seeds for decoding in args.decodings
+        if not (eval_dir(args.output_dir, split, seed, decoding) / "eval_info.json").exists()
+    ]  # fmt: skip
     if todo and not (args.data / "pusht_annotated").exists():
         parser.error(f"no annotated demos at {args.data}/pusht_annotated: run `bash scripts/main.sh` first")
     for split, seed, decoding in tqdm(todo, desc="main job dev runs"):

@@ -31,14 +31,14 @@ def kill_tree(pid: int) -> None:
 
 
 def finish(proc: subprocess.Popen, timeout: float) -> subprocess.CompletedProcess:
-    """Waits for `proc` (from `start`); past `timeout` seconds kills its process group and fails the test."""
+    """Waits for `proc` (from `start`); past `timeout` seconds kills its process tree and fails the test."""
     try:
         out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         kill_tree(proc.pid)
         out, err = proc.communicate()
         shown = "".join(s[-6000:] for s in (out, err) if s)
-        pytest.fail(f"{proc.args[:3]} hung past {timeout:.0f} s (process group killed); its output:\n{shown}")
+        pytest.fail(f"{proc.args[:3]} hung past {timeout:.0f} s (process tree killed); its output:\n{shown}")
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 

@@ -32,6 +32,13 @@ def _run(script: str, out: Path) -> dict:
     return json.loads((out / script.replace(".py", ".json")).read_text())
 
 
+def eval_info(folder: Path, rewards: list[float]) -> None:
+    """A lerobot-eval `eval_info.json` in `folder` with these per-episode max rewards (success: reward > 0.95)."""
+    folder.mkdir(parents=True)
+    metrics = {"max_rewards": rewards, "successes": [r > 0.95 for r in rewards], "video_paths": []}
+    (folder / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+
+
 def _check(out: Path, result: dict, rows: set[str], markdown: str) -> None:
     assert set(result["results"]["cpu"]["rows"]) == rows
     assert result["torch_threads"] == 1 and result["command"].endswith(f"--out {out}")
@@ -98,11 +105,6 @@ def test_image_policy_quick(tmp_path):
 
 
 def test_student_recipe_report_pairs_each_student_with_the_teacher(tmp_path):
-    def eval_info(folder: Path, rewards: list[float]) -> None:
-        folder.mkdir(parents=True)
-        metrics = {"max_rewards": rewards, "successes": [r > 0.95 for r in rewards], "video_paths": []}
-        (folder / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
-
     runs = tmp_path / "runs"
     eval_info(runs / "teacher" / "eval_N1", [0.5, 0.5, 0.5])
     eval_info(runs / "fast" / "eval_N1", [0.6, 0.7, 0.8])
@@ -139,11 +141,6 @@ def test_the_bf16_training_step_runs_the_network_in_bfloat16_as_use_amp_does():
 
 
 def test_main_job_dev_pairs_each_config_with_the_reference_and_chooses_among_complete_ones(tmp_path):
-    def eval_info(folder: Path, rewards: list[float]) -> None:
-        folder.mkdir(parents=True)
-        metrics = {"max_rewards": rewards, "successes": [r > 0.95 for r in rewards], "video_paths": []}
-        (folder / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
-
     runs = tmp_path / "runs"
     for seed, shift in ((1000, 0.0), (1001, 0.1)):
         eval_info(runs / "10x10" / f"s{seed}" / "eval_N4_na8", [0.4 + shift, 0.5 + shift])
