@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 from sklearn.metrics import roc_auc_score  # noqa: E402
 
 from lerobot_contrastive.annotation.annotate import MODES, OLD_DEFAULTS, annotate_dataset, annotate_frames  # noqa: E402
-from lerobot_contrastive.annotation.noise import corrupt_episodes  # noqa: E402
+from lerobot_contrastive.annotation.corruption import corrupt_episodes  # noqa: E402
 from lerobot_contrastive.annotation.pusht import GOAL_POSE, block_keypoints  # noqa: E402
 from lerobot_contrastive.annotation.scoring import (  # noqa: E402
     DEFAULT_K,

@@ -1,8 +1,10 @@
-"""The main job's budget split and decoding, chosen on dev env seeds.
+"""The main job's budget split, recipe and decoding, chosen on dev env seeds.
 
-Each split `TEACHERxDISTILL` (steps) trains one teacher (training seed 1000, as the main job) and one student per
-distillation seed, all through `examples/pusht_end_to_end.sh` (the main job's own commands) on the main job's
-annotated demos. Each student is evaluated with each decoding `N:n_action_steps` on 50 episodes of the dev env seeds
+Each split `TEACHERxDISTILL` (steps), optionally followed by extra lerobot-train flags of a stage
+(`1000x1140,distill:--policy.ctm_teacher_steps=1`; `teacher:` for the teacher's), trains one teacher (training seed
+1000, as the main job; shared by every split with the same teacher steps and flags) and one student per distillation
+seed, all through `examples/pusht_end_to_end.sh` (the main job's own commands) on the main job's annotated demos.
+Each student is evaluated with each decoding `N:n_action_steps` on 50 episodes of the dev env seeds
 200000..200049, never the main job's 1000..1049. Runs one at a time and resumes: finished trainings and evaluations
 are kept. Writes `<name>.{json,md}` (default `main_job_dev`): every run, and per config the mean over the seeds and
 the difference against the first config (the main job before the choice), pooled over the seeds and paired by
@@ -16,6 +18,7 @@ episode.
 
 import argparse
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -23,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from lerobot_contrastive.benchmarking.main_job import parse_split
 from lerobot_contrastive.benchmarking.render import main_job_dev
 from lerobot_contrastive.benchmarking.results import write_results
 from lerobot_contrastive.experiments import results
@@ -31,8 +35,19 @@ REPO = Path(__file__).resolve().parents[1]
 DEV_SEED = 200_000
 
 
+def folder(name: str) -> str:
+    """`name` as one folder name (a flag's "/" and other odd characters become "_")."""
+    return re.sub(r"[^\w.,:=+-]", "_", name)
+
+
 def run_dir(out: Path, split: str, seed: int) -> Path:
-    return out / split / f"s{seed}"
+    return out / folder(split) / f"s{seed}"
+
+
+def teacher_dir(out: Path, split: str, seed: int) -> Path:
+    """The teacher of `split`, trained at `seed`: one per teacher steps and flags."""
+    teacher_steps, _, teacher_flags, _ = parse_split(split)
+    return out / "teachers" / folder(",".join([f"{teacher_steps}_s{seed}", *teacher_flags]))
 
 
 def eval_dir(out: Path, split: str, seed: int, decoding: str) -> Path:
@@ -41,14 +56,16 @@ def eval_dir(out: Path, split: str, seed: int, decoding: str) -> Path:
 
 
 def evaluate(out: Path, data: Path, split: str, seeds: list[int], seed: int, decoding: str, episodes: int) -> None:
-    """One run of the main job's script: trains what is missing (the teacher in the first seed's folder), then
-    evaluates the student with `decoding` on the dev env seeds."""
-    teacher_steps, distill_steps = split.split("x")
+    """One run of the main job's script: trains what is missing (the teacher at the first seed), then evaluates the
+    student with `decoding` on the dev env seeds."""
+    teacher_steps, distill_steps, teacher_flags, distill_flags = parse_split(split)
     n, action_steps = decoding.split(":")
     env = os.environ | {
         "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}", "OUT": str(run_dir(out, split, seed)),
-        "DATA": str(data), "TEACHER": str(run_dir(out, split, seeds[0]) / "teacher"), "SEED": str(seed),
-        "TEACHER_STEPS": teacher_steps, "DISTILL_STEPS": distill_steps, "CANDIDATES": n, "ACTION_STEPS": action_steps,
+        "DATA": str(data), "TEACHER": str(teacher_dir(out, split, seeds[0])), "TEACHER_SEED": str(seeds[0]),
+        "SEED": str(seed), "TEACHER_STEPS": teacher_steps, "DISTILL_STEPS": distill_steps,
+        "TEACHER_FLAGS": " ".join(teacher_flags), "DISTILL_FLAGS": " ".join(distill_flags), "CANDIDATES": n,
+        "ACTION_STEPS": action_steps,
         "EVAL_SEED": str(DEV_SEED), "EVAL_EPISODES": str(episodes), "EVAL": str(eval_dir(out, split, seed, decoding)),
     }  # fmt: skip
     log = run_dir(out, split, seed) / f"{Path(env['EVAL']).name}.log"
@@ -96,7 +113,8 @@ def summarise(out: Path, splits: list[str], seeds: list[int], decodings: list[st
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--splits", nargs="+", default=["1000x1000"], help="TEACHERxDISTILL steps")
+    parser.add_argument("--splits", nargs="+", default=["1000x1000"],
+                        help="TEACHERxDISTILL steps[,teacher:FLAG][,distill:FLAG]...")  # fmt: skip
     parser.add_argument("--seeds", nargs="+", type=int, default=[1000, 1001, 1002], help="distillation seeds")
     parser.add_argument("--decodings", nargs="+", default=["4:8", "1:4"], help="N:n_action_steps")
     parser.add_argument("--episodes", type=int, default=50)
@@ -107,10 +125,12 @@ def main() -> None:
     parser.add_argument("--report_only", action="store_true", help="render the finished evaluations; run nothing")
     parser.add_argument("--note", default="", help="a line on the machine and how the runs were made")
     args = parser.parse_args()
-    for value in args.splits + args.decodings:
-        parts = value.replace(":", "x").split("x")
-        if len(parts) != 2 or not all(p.isdigit() for p in parts):
-            parser.error(f"{value!r}: splits are TEACHERxDISTILL and decodings N:n_action_steps, in integers")
+    for split in args.splits:
+        if not re.fullmatch(r"\d+x\d+(,(teacher|distill):--[^,]+)*", split):
+            parser.error(f"{split!r}: a split is TEACHERxDISTILL steps, then any ,teacher:--FLAG or ,distill:--FLAG")
+    for decoding in args.decodings:
+        if not re.fullmatch(r"\d+:\d+", decoding):
+            parser.error(f"{decoding!r}: a decoding is N:n_action_steps, in integers")
     todo = [] if args.report_only else [
         (split, seed, decoding) for split in args.splits for seed in args.seeds for decoding in args.decodings
         if not (eval_dir(args.output_dir, split, seed, decoding) / "eval_info.json").exists()

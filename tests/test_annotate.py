@@ -12,7 +12,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_contrastive.annotation import annotate as annotate_module
 from lerobot_contrastive.annotation.annotate import OLD_DEFAULTS, annotate_dataset, annotate_frames
-from lerobot_contrastive.annotation.noise import corrupt_episodes
+from lerobot_contrastive.annotation.corruption import corrupt_episodes
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.data.zarr_import import import_zarr, read_zarr_episodes

@@ -1,5 +1,6 @@
 """Smoke runs of the benchmarks (`--quick`): they finish and write the expected rows."""
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -12,6 +13,9 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import Dec
 from tests.processes import check_run
 
 REPO = Path(__file__).resolve().parents[1]
+_DEV_SPEC = importlib.util.spec_from_file_location("main_job_dev", REPO / "benchmarks" / "main_job_dev.py")
+main_job_dev = importlib.util.module_from_spec(_DEV_SPEC)
+_DEV_SPEC.loader.exec_module(main_job_dev)
 LATENCY_ROWS = {
     "cc 1 step", "cc 3 steps", "cc teacher Heun 10", "cc 1 step N=2 generator", "cc 1 step N=4 generator",
     "cc 1 step N=8 generator", "cc 1 step N=16 generator", "cc 1 step N=4 critic", "cc 1 step N=16 critic",
@@ -146,16 +150,28 @@ def test_main_job_dev_pairs_each_config_with_the_reference_and_chooses_among_com
         eval_info(runs / "10x10" / f"s{seed}" / "eval_N4_na8", [0.4 + shift, 0.5 + shift])
         eval_info(runs / "10x10" / f"s{seed}" / "eval_N1_na4", [0.6 + shift, 0.6 + shift])
     eval_info(runs / "15x5" / "s1000" / "eval_N1_na4", [1.0, 1.0])  # the best mean, but one seed of two
-    cmd = [sys.executable, str(REPO / "benchmarks" / "main_job_dev.py"), f"--output_dir={runs}",
-           f"--results_dir={tmp_path}", "--seeds", "1000", "1001", "--splits", "10x10", "15x5", "--name", "dev",
-           "--report_only", "--decodings", "4:8", "1:4"]  # fmt: skip
-    bad = subprocess.run([*cmd, "4-8"], capture_output=True, text=True, cwd=REPO)
-    assert bad.returncode == 2 and "'4-8': splits are TEACHERxDISTILL and decodings N:n_action_steps" in bad.stderr
+    recipe = "10x10,distill:--policy.ema_decay=0.5,teacher:--policy.kernel_size=3"  # a split with extra flags
+    eval_info(runs / recipe / "s1000" / "eval_N1_na4", [0.2, 0.2])
+
+    def command(splits: list[str], decodings: list[str]) -> list[str]:
+        return [sys.executable, str(REPO / "benchmarks" / "main_job_dev.py"), f"--output_dir={runs}",
+                f"--results_dir={tmp_path}", "--seeds", "1000", "1001", "--name", "dev", "--report_only",
+                "--splits", *splits, "--decodings", *decodings]  # fmt: skip
+
+    splits, decodings = ["10x10", "15x5", recipe], ["4:8", "1:4"]
+    for bad, message in (
+        (command(splits, [*decodings, "4-8"]), "'4-8': a decoding is N:n_action_steps"),
+        (command([*splits, "10x1,student:--x"], decodings), "'10x1,student:--x': a split is"),
+    ):
+        refused = subprocess.run(bad, capture_output=True, text=True, cwd=REPO)
+        assert refused.returncode == 2 and message in refused.stderr, refused.stderr
+    cmd = command(splits, decodings)
     check_run(cmd, 120, cwd=REPO)
     payload = json.loads((tmp_path / "dev.json").read_text())
     assert payload["partial"] and payload["dev_env_seeds"] == [200_000, 200_001]
     configs = {(c["split"], c["decoding"]): c for c in payload["configs"]}
-    assert set(configs) == {("10x10", "4:8"), ("10x10", "1:4"), ("15x5", "1:4")}
+    assert set(configs) == {("10x10", "4:8"), ("10x10", "1:4"), ("15x5", "1:4"), (recipe, "1:4")}
+    assert configs[(recipe, "1:4")]["vs_reference"] == pytest.approx(-0.25)
     assert "vs_reference" not in configs[("10x10", "4:8")]  # the reference: the first split and decoding
     assert configs[("10x10", "1:4")]["vs_reference"] == pytest.approx(0.15)  # pooled over both seeds' episodes
     assert configs[("15x5", "1:4")]["vs_reference"] == pytest.approx(0.55) and configs[("15x5", "1:4")][
@@ -163,3 +179,21 @@ def test_main_job_dev_pairs_each_config_with_the_reference_and_chooses_among_com
     assert payload["chosen"] == {"split": "10x10", "decoding": "1:4"}
     text = (tmp_path / "dev.md").read_text()
     assert "(PARTIAL)" in text and "| 10 + 10 (chosen) | 1 | 4 | 0.600, 0.700 | 0.650 |" in text
+    assert "| 10 + 10, teacher `--policy.kernel_size=3`, distill `--policy.ema_decay=0.5` | 1 | 4 | 0.200 |" in text
+
+
+def test_main_job_dev_hands_each_recipe_to_the_main_job_and_shares_a_teacher_per_teacher_recipe(tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(main_job_dev.subprocess, "run", lambda command, env, **kwargs: calls.append(env))
+    recipes = ["1000x1000", "1000x1140,distill:--policy.ctm_teacher_steps=1,distill:--policy.ema_decay=0.95",
+               "1200x1000,teacher:--policy.noise_samples_per_item=2"]  # fmt: skip
+    for recipe in recipes:
+        main_job_dev.evaluate(tmp_path, tmp_path / "data", recipe, [1000, 1001], 1001, "1:4", 50)
+    plain, distill_flags, teacher_flags = calls
+    assert plain["TEACHER"] == distill_flags["TEACHER"] != teacher_flags["TEACHER"]  # one teacher per teacher recipe
+    assert len({env["OUT"] for env in calls}) == 3 and all(env["EVAL_SEED"] == "200000" for env in calls)
+    assert all((env["TEACHER_SEED"], env["SEED"]) == ("1000", "1001") for env in calls)  # the teacher at seeds[0]
+    assert (distill_flags["DISTILL_STEPS"], distill_flags["DISTILL_FLAGS"], distill_flags["TEACHER_FLAGS"]) == (
+        "1140", "--policy.ctm_teacher_steps=1 --policy.ema_decay=0.95", "")  # fmt: skip
+    assert (teacher_flags["TEACHER_STEPS"], teacher_flags["TEACHER_FLAGS"]) == (
+        "1200", "--policy.noise_samples_per_item=2")  # fmt: skip

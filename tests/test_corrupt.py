@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_contrastive.annotation.noise import corrupt_episodes
+from lerobot_contrastive.annotation.corruption import corrupt_episodes
 from lerobot_contrastive.annotation.pusht import goal_coverage, replay
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes

@@ -19,7 +19,9 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
     env = os.environ | {
         "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
         "ZARR": str(pusht_zarr), "OUT": str(tmp_path / "out"), "TEACHER_STEPS": "2", "DISTILL_STEPS": "2",
-        "EVAL_EPISODES": "2", "CANDIDATES": "4", "ACTION_STEPS": "2", "SEED": "7",
+        "EVAL_EPISODES": "2", "CANDIDATES": "4", "ACTION_STEPS": "2", "SEED": "7", "TEACHER_SEED": "8",
+        # Extra flags of each stage; the distillation's overrides the example's own --policy.ema_decay=0.9.
+        "TEACHER_FLAGS": "--policy.optimizer_lr=5e-4 --log_freq=1", "DISTILL_FLAGS": "--policy.ema_decay=0.5",
     }  # fmt: skip
     proc = run_command(["bash", str(EXAMPLE)], 1200, env=env)  # a hang, not a busy machine
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -46,9 +48,14 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
     checkpoints = {stage: out / stage / "checkpoints/last/pretrained_model" for stage in ("teacher", "distill")}
     configs = {stage: json.loads((path / "train_config.json").read_text()) for stage, path in checkpoints.items()}
     for stage, config in configs.items():
-        assert config["steps"] == 2 and config["policy"]["stage"] == stage and config["seed"] == 7
+        assert config["steps"] == 2 and config["policy"]["stage"] == stage
         assert config["policy"]["contrastive"]["mode"] == "binary" and config["policy"]["n_action_steps"] == 2
         assert (checkpoints[stage] / "model.safetensors").exists()
+    assert (configs["teacher"]["seed"], configs["distill"]["seed"]) == (8, 7)
+    assert (configs["teacher"]["policy"]["optimizer_lr"], configs["teacher"]["log_freq"]) == (5e-4, 1)
+    assert (configs["distill"]["policy"]["optimizer_lr"], configs["distill"]["log_freq"]) == (1e-3, 100)
+    assert (configs["teacher"]["policy"]["ema_decay"], configs["distill"]["policy"]["ema_decay"]) == (0.999, 0.5)
+    assert "'use_async_envs': False" in proc.stderr  # the 50 envs step in lerobot-eval's process
     assert Path(configs["distill"]["policy"]["teacher_path"]) == checkpoints["teacher"]
     # A rerun skips the finished stages and evaluates again: the same seeds give the same result.
     rerun = run_command(["bash", str(EXAMPLE)], 1200, env=env | {"EVAL": str(out / "eval_again")})
@@ -58,8 +65,7 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
     again = json.loads((out / "main_job.json").read_text())
     assert again["skipped"] == ["import", "annotate", "teacher", "distill"] and again["result"] == job["result"]
     # Another run folder reuses the demos and the teacher (as benchmarks/main_job_dev.py does) and evaluates the
-    # teacher itself (DISTILL_STEPS=0) on other env seeds: nothing is imported or trained. One episode: lerobot-eval
-    # then steps it in process, without the ~13 s start of its async env workers.
+    # teacher itself (DISTILL_STEPS=0) on one episode of other env seeds: nothing is imported or trained.
     other = tmp_path / "other"
     reuse = run_command(["bash", str(EXAMPLE)], 1200, env=env | {
         "OUT": str(other), "DATA": str(out / "data"), "TEACHER": str(out / "teacher"), "DISTILL_STEPS": "0",

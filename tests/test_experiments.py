@@ -155,7 +155,9 @@ def test_decodings_and_eval_commands():
     assert ev[-1] == "--policy.decoding.num_candidates=4"
     assert "--env.visualization_width=96" in ev and "--env.visualization_height=96" in ev  # small videos
     assert "--seed=200000" in eval_command("ckpt", profile, 1, "out", seed=200_000)
-    assert "--eval.use_async_envs=false" in eval_command("ckpt", PROFILES["micro"], 1, "out")
+    micro = eval_command("ckpt", PROFILES["micro"], 1, "out")
+    assert "--eval.use_async_envs=false" in micro and "--env.episode_length=50" in micro
+    assert not any(arg.startswith("--env.episode_length") for arg in ev)  # LeRobot's 300 steps
     assert not any("decoding" in arg for arg in eval_command("ckpt", profile, None, "out"))
 
 
@@ -391,7 +393,8 @@ def test_grid_refuses_a_folder_trained_with_another_recipe(tmp_path, monkeypatch
     del info["recipe"]["profile"]["eval_async_envs"]
     marker.write_text(json.dumps(info))
     evals_only, fake = _fake_grid(tmp_path, monkeypatch, profile=dataclasses.replace(
-        PROFILES["micro"], eval_episodes=3, eval_batch_size=3, eval_async_envs=True, peer_max_steps=None))  # fmt: skip
+        PROFILES["micro"], eval_episodes=3, eval_batch_size=3, eval_async_envs=True, eval_episode_length=None,
+        peer_max_steps=None))  # fmt: skip
     assert evals_only._trained(SETTING_B[0])["variant"] == "b_vanilla" and fake.calls == []
 
 

@@ -3,6 +3,7 @@
 `examples/pusht_end_to_end.sh` appends one `<stage> <seconds> <ran|skipped>` line per stage to a timings file and
 calls ``python -m lerobot_contrastive.benchmarking.main_job <timings> <eval_info.json> <N> <n_action_steps>
 <out.json>`` at the end, which writes the JSON (the schema `render.main_job` reads) and prints the one-line result.
+`parse_split` reads the recipes that `benchmarks/main_job_dev.py` compares.
 """
 
 import json
@@ -10,6 +11,18 @@ import sys
 from pathlib import Path
 
 from lerobot_contrastive.benchmarking.results import machine_info
+
+
+def parse_split(split: str) -> tuple[str, str, list[str], list[str]]:
+    """A recipe of the main job, `TxD[,teacher:FLAG][,distill:FLAG]...` ->
+    (teacher steps, distill steps, teacher flags, distill flags)."""
+    steps, *extra = split.split(",")
+    teacher_steps, distill_steps = steps.split("x")
+    flags = {"teacher": [], "distill": []}
+    for item in extra:
+        stage, flag = item.split(":", 1)
+        flags[stage].append(flag)
+    return teacher_steps, distill_steps, flags["teacher"], flags["distill"]
 
 
 def read_timings(path: Path) -> tuple[dict[str, float], list[str]]:

@@ -20,6 +20,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from lerobot_contrastive.benchmarking.main_job import parse_split
 from lerobot_contrastive.benchmarking.results import markdown_table
 from lerobot_contrastive.experiments import pooled, report_c
 from lerobot_contrastive.experiments.results import claims, interval, sign_verdict
@@ -301,6 +302,14 @@ def student_recipe(payload: dict) -> str:
          "of teacher"], rows)  # fmt: skip
 
 
+def split_label(split: str) -> str:
+    """`1000x1140,distill:--flag` -> "1000 + 1140, distill `--flag`"."""
+    teacher_steps, distill_steps, teacher_flags, distill_flags = parse_split(split)
+    flags = [f", {stage} `{flag}`" for stage, stage_flags in (("teacher", teacher_flags), ("distill", distill_flags))
+             for flag in stage_flags]  # fmt: skip
+    return f"{teacher_steps} + {distill_steps}" + "".join(flags)
+
+
 def main_job_dev(payload: dict) -> str:
     """The main job's split and decoding on dev env seeds: per config the mean over seeds, against the reference."""
     ref = payload["reference"]
@@ -310,15 +319,15 @@ def main_job_dev(payload: dict) -> str:
         versus = ("0 (reference)" if "vs_reference" not in c else
                   interval(c["vs_reference"], c["vs_reference_ci95"], signed=True))  # fmt: skip
         chosen = " (chosen)" if payload["chosen"] == {"split": c["split"], "decoding": c["decoding"]} else ""
-        rows.append([c["split"].replace("x", " + ") + chosen, n, action_steps,
+        rows.append([split_label(c["split"]) + chosen, n, action_steps,
                      ", ".join(f"{r['avg_max_reward']:.3f}" for r in payload["runs"]
                                if (r["split"], r["decoding"]) == (c["split"], c["decoding"])),
                      f"{c['avg_max_reward']:.3f}", f"{c['pc_success']:.1f} %", versus])  # fmt: skip
     low, high = payload["dev_env_seeds"]
-    headers = ["teacher + distill steps", "N", "actions per chunk", "avg_max_reward per distill seed", "mean",
-               "pc_success", "vs reference [95 % CI]"]  # fmt: skip
+    headers = ["teacher + distill steps (extra flags)", "N", "actions per chunk", "avg_max_reward per distill seed",
+               "mean", "pc_success", "vs reference [95 % CI]"]  # fmt: skip
     return (
-        f"Dev env seeds {low}..{high}; reference: {ref['split'].replace('x', ' + ')} steps, N:n_action_steps "
+        f"Dev env seeds {low}..{high}; reference: {split_label(ref['split'])} steps, N:n_action_steps "
         f"{ref['decoding']}; differences pooled over the seeds both have, paired by episode.\n\n"
         + markdown_table(headers, rows)
     )

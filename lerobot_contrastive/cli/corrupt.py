@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 from lerobot.configs import parser
 
-from lerobot_contrastive.annotation.noise import NOISE_KINDS, corrupt_episodes
+from lerobot_contrastive.annotation.corruption import corrupt_episodes
+from lerobot_contrastive.annotation.noise import NOISE_KINDS
 from lerobot_contrastive.cli.import_zarr import default_root
 from lerobot_contrastive.data.zarr_import import read_dataset_episodes, read_zarr_episodes, write_pusht_dataset
 from lerobot_contrastive.flags import check, check_choice

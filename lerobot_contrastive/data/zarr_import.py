@@ -21,10 +21,10 @@ import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 from unittest import mock
 
 import numpy as np
-import zarr
 from lerobot.datasets import dataset_writer
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from tqdm import tqdm
@@ -36,6 +36,9 @@ from lerobot_contrastive.annotation.pusht import (
     goal_coverage,
     reward_from_coverage,
 )
+
+if TYPE_CHECKING:
+    import zarr
 
 FPS = 10
 ROBOT_TYPE = "2d pointer"  # as LeRobot's Push-T port
@@ -92,6 +95,8 @@ def _unreadable(what: str, error: Exception) -> ValueError:
 
 def _open_zarr_group(zarr_path: Path) -> zarr.Group:
     """The store's root group; a broken or missing `.zgroup` / `.zattrs` is a ValueError naming them."""
+    import zarr  # here, not at the top: every LeRobot process imports this module's constants (~0.2 s saved)
+
     try:
         return zarr.open_group(str(zarr_path), mode="r", zarr_format=2)
     except Exception as e:  # JSONDecodeError, GroupNotFoundError, ...: zarr does not say which file

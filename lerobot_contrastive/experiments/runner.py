@@ -78,7 +78,7 @@ def steps_per_second(trace: list[tuple[float, int]], steps: int, wall_s: float) 
 
 
 # Profile fields that only change how a trained policy is evaluated: a trained folder stays valid across them.
-EVAL_ONLY_PROFILE_FIELDS = ("eval_episodes", "eval_batch_size", "eval_async_envs")
+EVAL_ONLY_PROFILE_FIELDS = ("eval_episodes", "eval_batch_size", "eval_async_envs", "eval_episode_length")
 
 
 def _training_part(recipe: dict | None) -> dict | None:

@@ -44,6 +44,9 @@ class Profile:
     # lerobot-eval's async (forkserver) envs; off in the micro profile, where their start (~13 s, a second import of
     # LeRobot in the server) outweighs 2 episodes. tests/test_lerobot_integration.py runs the async path.
     eval_async_envs: bool = True
+    # gym-pusht's episode length in steps (`--env.episode_length`; None: LeRobot's 300). The micro profile's 50 keep
+    # its plumbing checks and save ~1.5 CPU-s per evaluation of its untrained policies, which never finish early.
+    eval_episode_length: int | None = None
     # --policy.* flags (network size, noise levels per sample, optimizer, schedule) of every variant's teacher...
     policy: dict[str, str] = field(default_factory=dict)
     # ... and what the distillation stage changes of them.
@@ -74,7 +77,7 @@ PROFILES = {
     # Plumbing only (CI): a few steps on a handful of episodes, 2 eval episodes.
     "micro": Profile(
         "micro", teacher_steps=4, distill_steps=2, batch_size=8, num_workers=0, eval_episodes=2,
-        eval_batch_size=2, eval_async_envs=False, log_freq=1,
+        eval_batch_size=2, eval_async_envs=False, eval_episode_length=50, log_freq=1,
         policy={"down_dims": "[16,32]", "diffusion_step_embed_dim": "16", "noise_samples_per_item": "1",
                 "teacher_inference_steps": "2", "scheduler_warmup_steps": "1",
                 "contrastive.critic_hidden_dims": "[32]"},
@@ -284,6 +287,7 @@ def eval_command(
         f"--eval.batch_size={profile.eval_batch_size}",
         f"--policy.device={profile.device}", f"--seed={seed}", f"--output_dir={output_dir}", *SMALL_VIDEOS,
         *([] if profile.eval_async_envs else ["--eval.use_async_envs=false"]),
+        *([] if profile.eval_episode_length is None else [f"--env.episode_length={profile.eval_episode_length}"]),
     ]  # fmt: skip
     return cmd + ([] if num_candidates is None else [f"--policy.decoding.num_candidates={num_candidates}"])
 
