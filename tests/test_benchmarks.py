@@ -97,6 +97,20 @@ def test_distillation_micro(tmp_path, pusht_zarr):
     assert "| student_uniform_3 | 1 |" in (results / "distillation.md").read_text()
 
 
+def test_main_job_steps_quick(tmp_path):
+    result = _run("main_job_steps.py", tmp_path)
+    rows = result["rows"]
+    assert list(rows) == ["teacher, noise_samples_per_item=4", "teacher, noise_samples_per_item=2",
+                          "teacher, noise_samples_per_item=1", "distill, ctm_teacher_steps=2",
+                          "distill, ctm_teacher_steps=1"]  # fmt: skip
+    reference = {"teacher": rows["teacher, noise_samples_per_item=4"], "distill": rows["distill, ctm_teacher_steps=2"]}
+    for row in rows.values():  # steps in the wall time of 1000 steps of the stage's reference, loading included
+        expected = 1000 * (reference[row["stage"]]["step_s"]["median"] + result["data_s"]) / (
+            row["step_s"]["median"] + result["data_s"])  # fmt: skip
+        assert row["steps_at_equal_wall_time"] == round(expected)
+    assert "| distill, ctm_teacher_steps=2 |" in (tmp_path / "main_job_steps.md").read_text()
+
+
 @pytest.mark.slow
 def test_image_policy_quick(tmp_path):
     result = _run("image_policy.py", tmp_path)

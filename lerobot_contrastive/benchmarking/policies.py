@@ -46,11 +46,12 @@ def _features(images: bool = False) -> dict:
 
 
 def contrastive_policy(size: str, images: bool = False, **overrides) -> ContrastiveConsistencyPolicy:
-    """The plugin's policy at U-Net `size` ("cpu"|"gpu") with config `overrides` (e.g. stage, decoding)."""
+    """The plugin's policy at U-Net `size` ("cpu"|"gpu") with config `overrides` (e.g. stage, decoding, or the
+    U-Net's own `down_dims`)."""
     torch.manual_seed(0)
     vision = VISION if images else {}
     config = ContrastiveConsistencyConfig(
-        device="cpu", **UNET_SIZES[size], **CHUNK, **_features(images), **vision, **overrides
+        device="cpu", **{**UNET_SIZES[size], **CHUNK, **_features(images), **vision, **overrides}
     )
     token = _LOADING_CHECKPOINT.set(True)
     try:

@@ -66,7 +66,8 @@ def write_results(out_dir: Path, name: str, payload: dict, title: str, body: str
     load = ", ".join(f"{x:.2f}" for x in info["load_average_at_end"])
     header = (
         f"Command: `{info['command']}`  \nMachine: {info['machine']}; torch {info['torch']}, "
-        f"{info['torch_threads']} threads; load average (1/5/15 min) at the end: {load}.\n\n"
+        + ("not imported by this script" if info["torch_threads"] is None else f"{info['torch_threads']} threads")
+        + f"; load average (1/5/15 min) at the end: {load}.\n\n"
     )
     (out_dir / f"{name}.md").write_text(f"# {title}\n\n{header}" + (f"{note}\n\n" if note else "") + body)
 
