@@ -17,7 +17,8 @@ import torch
 from accelerate import Accelerator
 
 from lerobot_contrastive.benchmarking.policies import contrastive_policy, dummy_batch, training_step
-from lerobot_contrastive.benchmarking.results import markdown_table, write_results
+from lerobot_contrastive.benchmarking.render import main_job_steps
+from lerobot_contrastive.benchmarking.results import write_results
 from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig
 
@@ -56,14 +57,11 @@ def main() -> None:
         reference.setdefault(stage, q["median"])
         rows[name] = {"stage": stage, "step_s": q, "steps_at_equal_wall_time": round(
             1000 * (reference[stage] + args.data_s) / (q["median"] + args.data_s))}  # fmt: skip
-    table = markdown_table(
-        ["recipe", "median step s", "p10 s", "p90 s", "steps at equal wall time"],
-        [[name, f"{r['step_s']['median']:.3f}", f"{r['step_s']['p10']:.3f}", f"{r['step_s']['p90']:.3f}",
-          r["steps_at_equal_wall_time"]] for name, r in rows.items()],
-    )  # fmt: skip
-    write_results(args.out, "main_job_steps", {"threads": args.threads, "rounds": args.rounds, "block": args.block,
-                                               "data_s": args.data_s, "rows": rows},
-                  "Training step cost of the main job's recipes (CPU)", table, args.note)  # fmt: skip
+    payload = {"threads": args.threads, "rounds": args.rounds, "block": args.block, "data_s": args.data_s,
+               "rows": rows}  # fmt: skip
+    table = main_job_steps(payload)
+    write_results(args.out, "main_job_steps", payload, "Training step cost of the main job's recipes (CPU)", table,
+                  args.note)  # fmt: skip
     print(table)
 
 

@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # The whole pipeline on the real Push-T demonstrations, through the installed console scripts:
 #   import (zarr -> LeRobotDataset) -> annotate (consensus labels) -> lerobot-train teacher -> lerobot-train
-#   distill (one-step student) -> lerobot-eval of the student with contrastive decoding -> print.
-# The budget is the measured CPU recipe of configs/README.md: 1000 teacher steps of a light U-Net with 4 noise
-# levels per loaded sample, then 1000 CTM steps with one noise level (a student distilled 200 steps kept only 61 %
-# of its teacher's score, benchmarks/results/distillation.md). The one-step student samples one chunk (N = 1) and
-# executes 4 of its actions before it replans: on the dev env seeds both beat contrastive decoding at N = 4 and 8
-# actions per chunk on these real demos (benchmarks/README.md, "The main job's decoding").
+#   distill (one-step student) -> lerobot-eval of the student -> print.
+# The budget, chosen on the dev env seeds (benchmarks/README.md, "The main job's decoding, budget split and
+# recipe"): 1350 teacher steps of a light U-Net with one noise level per loaded sample, then 1000 CTM steps (a
+# student distilled 200 steps kept only 61 % of its teacher's score, benchmarks/results/distillation.md). The
+# 1350 steps take the wall time of the grid's 1000 at 4 noise levels per sample (configs/README.md) and scored
+# +0.039 above them. The one-step student samples one chunk (N = 1) and executes 4 of its actions before it
+# replans: both beat contrastive decoding at N = 4 and 8 actions per chunk on these real demos.
 # DISTILL_STEPS=0 evaluates the teacher instead (4 Heun steps, 8 network passes per chunk).
 # The evaluation's 10 videos are 96 x 96 (lerobot-eval's 384 x 384 costs ~30 s more; the policy reads the state).
 # Its 50 envs step in this process (--eval.use_async_envs=false): on 2 cores LeRobot's 50 async env workers only
@@ -22,7 +23,7 @@ DATA="${DATA:-$OUT/data}"               # the imported and the annotated dataset
 TEACHER="${TEACHER:-$OUT/teacher}"      # a finished teacher run here is reused (benchmarks/main_job_dev.py)
 EVAL="${EVAL:-$OUT/eval}"
 MODE="${MODE:-binary}"                 # off | infonce | binary | continuous
-TEACHER_STEPS="${TEACHER_STEPS:-1000}"
+TEACHER_STEPS="${TEACHER_STEPS:-1350}"
 DISTILL_STEPS="${DISTILL_STEPS:-1000}"
 EVAL_EPISODES="${EVAL_EPISODES:-50}"
 CANDIDATES="${CANDIDATES:-1}"              # N candidate chunks (contrastive decoding when > 1)
@@ -61,7 +62,7 @@ train() {  # stage output_dir seed steps noise_levels_per_sample warmup_steps [e
 }
 checkpoint="checkpoints/last/pretrained_model"
 stage teacher "$TEACHER/$checkpoint/model.safetensors" \
-  train teacher "$TEACHER" "$TEACHER_SEED" "$TEACHER_STEPS" 4 100 "${teacher_flags[@]}"
+  train teacher "$TEACHER" "$TEACHER_SEED" "$TEACHER_STEPS" 1 100 "${teacher_flags[@]}"
 model="$TEACHER/$checkpoint"
 if [ "$DISTILL_STEPS" -gt 0 ]; then
   # A fast EMA: on 1000 steps the default 0.999 lags the student (0.505 vs 0.730 avg_max_reward, variants.py).

@@ -333,6 +333,16 @@ def main_job_dev(payload: dict) -> str:
     )
 
 
+def main_job_steps(payload: dict) -> str:
+    """Per main-job recipe: its training step's time and the steps it affords in the wall time of 1000 reference
+    steps of its stage."""
+    return markdown_table(
+        ["recipe", "median step s", "p10 s", "p90 s", "steps at equal wall time"],
+        [[name, f"{r['step_s']['median']:.3f}", f"{r['step_s']['p10']:.3f}", f"{r['step_s']['p90']:.3f}",
+          r["steps_at_equal_wall_time"]] for name, r in payload["rows"].items()],
+    )  # fmt: skip
+
+
 def loader_cpu(payload: dict) -> str:
     """Per stage and loader: time per step, samples/s and the CPU of the DataLoader workers against the trainer's."""
     rows = [[name, f"{r['s_per_step']:.3f}", f"{r['samples_per_s']:.0f}", f"{r['data_s']:.3f}",
@@ -448,6 +458,7 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "image_annotation": image_annotation,
     "student_recipe": student_recipe,
     "main_job_dev": main_job_dev,
+    "main_job_steps": main_job_steps,
     "setting_c_sweep": setting_c_sweep,
     "setting_c_claims": setting_c_claims,
     "setting_c_runs": setting_c_runs,
