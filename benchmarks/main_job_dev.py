@@ -126,8 +126,10 @@ def main() -> None:
     parser.add_argument("--note", default="", help="a line on the machine and how the runs were made")
     args = parser.parse_args()
     for split in args.splits:
-        if not re.fullmatch(r"\d+x\d+(,(teacher|distill):--[^,]+)*", split):
-            parser.error(f"{split!r}: a split is TEACHERxDISTILL steps, then any ,teacher:--FLAG or ,distill:--FLAG")
+        try:
+            parse_split(split)
+        except ValueError as e:
+            parser.error(str(e))
     for decoding in args.decodings:
         if not re.fullmatch(r"\d+:\d+", decoding):
             parser.error(f"{decoding!r}: a decoding is N:n_action_steps, in integers")

@@ -7,6 +7,7 @@ calls ``python -m lerobot_contrastive.benchmarking.main_job <timings> <eval_info
 """
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -14,15 +15,16 @@ from lerobot_contrastive.benchmarking.results import machine_info
 
 
 def parse_split(split: str) -> tuple[str, str, list[str], list[str]]:
-    """A recipe of the main job, `TxD[,teacher:FLAG][,distill:FLAG]...` ->
-    (teacher steps, distill steps, teacher flags, distill flags)."""
-    steps, *extra = split.split(",")
-    teacher_steps, distill_steps = steps.split("x")
+    """A recipe of the main job, `TxD[,teacher:--FLAG][,distill:--FLAG]...` ->
+    (teacher steps, distill steps, teacher flags, distill flags); a ValueError naming the format if it is not one."""
+    match = re.fullmatch(r"(\d+)x(\d+)((?:,(?:teacher|distill):--[^,]+)*)", split)
+    if match is None:
+        raise ValueError(f"{split!r}: a split is TEACHERxDISTILL steps, then any ,teacher:--FLAG or ,distill:--FLAG")
     flags = {"teacher": [], "distill": []}
-    for item in extra:
+    for item in match[3].split(",")[1:]:
         stage, flag = item.split(":", 1)
         flags[stage].append(flag)
-    return teacher_steps, distill_steps, flags["teacher"], flags["distill"]
+    return match[1], match[2], flags["teacher"], flags["distill"]
 
 
 def read_timings(path: Path) -> tuple[dict[str, float], list[str]]:
