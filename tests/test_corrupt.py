@@ -51,6 +51,24 @@ def test_same_seed_same_corruption_and_p_extremes(episodes):
     assert not none.any() and all(x is y for x, y in zip(clean, episodes, strict=False))
 
 
+def test_keep_intact_keeps_exactly_k_drawn_by_the_seed(episodes):
+    _, a = corrupt_episodes(episodes, p=None, seed=1, keep_intact=2)
+    _, b = corrupt_episodes(episodes, p=None, seed=1, keep_intact=2)
+    draws = {tuple(corrupt_episodes(episodes, p=None, seed=s, keep_intact=2)[1]) for s in range(8)}
+    assert (~a).sum() == 2 and np.array_equal(a, b) and len(draws) > 1  # exactly K, by the seed
+    new, none = corrupt_episodes(episodes, p=None, seed=1, keep_intact=len(episodes))
+    assert not none.any() and all(x is y for x, y in zip(new, episodes, strict=True))
+    assert corrupt_episodes(episodes, p=None, seed=1, keep_intact=0)[1].all()
+
+
+@pytest.mark.parametrize(("p", "keep", "match"), [(0.3, 2, "exactly one of p and keep_intact"),
+                                                  (None, None, "exactly one of p and keep_intact"),
+                                                  (None, 7, r"keep_intact must be in \[0, 6\]")])  # fmt: skip
+def test_keep_intact_and_p_bad_combinations_are_errors(episodes, p, keep, match):
+    with pytest.raises(ValueError, match=match):
+        corrupt_episodes(episodes, p=p, seed=0, keep_intact=keep)
+
+
 @pytest.mark.parametrize("p", [-0.1, 1.5])
 def test_p_outside_unit_interval_is_an_error(episodes, p):
     with pytest.raises(ValueError, match="p must be in"):

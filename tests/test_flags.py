@@ -200,6 +200,8 @@ def test_flags_that_constrain_each_other_name_the_flag_to_change(kwargs, flag, a
         (AnnotateConfig, ["--n_neighbors=0"], "n_neighbors=0", ">= 1"),
         (AnnotateConfig, ["--length=1"], "length=1", ">= 2"),
         (CorruptConfig, ["--repo_id=a/b", "--p=1.5"], "p=1.5", "[0, 1]"),
+        (CorruptConfig, ["--repo_id=a/b", "--p=0.5", "--keep_intact=10"], "p=0.5", "--keep_intact"),
+        (CorruptConfig, ["--repo_id=a/b", "--keep_intact=-1"], "keep_intact=-1", ">= 0"),
         (CorruptConfig, ["--repo_id=a/b", "--kind=gauss"], "kind=gauss", "ou, bias"),
         (CorruptConfig, ["--repo_id=a/b", "--sigma=-1"], "sigma=-1", ">= 0"),
         (CorruptConfig, ["--repo_id=a/b", "--theta=0"], "theta=0", "(0, 1]"),

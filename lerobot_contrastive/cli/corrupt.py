@@ -39,8 +39,12 @@ class CorruptConfig:
     zarr_path: Path | None = None
     # Zarr episode indices to read ('[0,1,2]'); all when omitted (zarr input only).
     episodes: list[int] | None = None
-    # Probability that an episode is corrupted, in [0, 1].
-    p: float = 0.3
+    # Probability that an episode is corrupted, in [0, 1]; null (the default) means 0.3 unless --keep_intact is
+    # given.
+    p: float | None = None
+    # Exactly this many episodes, drawn by --seed, stay intact and every other one is corrupted (few good demos
+    # among many bad ones); an integer in [0, number of episodes]. Excludes --p.
+    keep_intact: int | None = None
     # Seed of the corruption draws (which episodes, and their noise).
     seed: int = 0
     # "ou" (Ornstein-Uhlenbeck) or "bias" (random offset held for `duration` steps).
@@ -57,7 +61,13 @@ class CorruptConfig:
     def __post_init__(self) -> None:
         check("repo_id", self.repo_id, self.repo_id is not None or self.zarr_path is not None,
               "a LeRobotDataset id (with --root), or give --zarr_path instead")  # fmt: skip
-        check("p", self.p, 0 <= self.p <= 1, "a probability in [0, 1]")
+        check("p", self.p, self.p is None or self.keep_intact is None,
+              "null with --keep_intact (give one of them: a probability, or the number of intact episodes)")  # fmt: skip
+        if self.p is None and self.keep_intact is None:
+            self.p = 0.3
+        check("p", self.p, self.p is None or 0 <= self.p <= 1, "a probability in [0, 1]")
+        check("keep_intact", self.keep_intact, self.keep_intact is None or self.keep_intact >= 0,
+              "an integer >= 0 (episodes that stay intact)")  # fmt: skip
         check_choice("kind", self.kind, NOISE_KINDS)
         check("sigma", self.sigma, self.sigma >= 0, "a number of px >= 0")
         check("theta", self.theta, 0 < self.theta <= 1, "a mean reversion per step in (0, 1]")
@@ -74,8 +84,10 @@ def main(cfg: CorruptConfig) -> None:
         episodes = read_zarr_episodes(cfg.zarr_path, cfg.episodes)
     else:
         episodes = read_dataset_episodes(cfg.root or default_root(cfg.repo_id), cfg.repo_id)
+    if cfg.keep_intact is not None and cfg.keep_intact > len(episodes):
+        raise ValueError(f"--keep_intact={cfg.keep_intact} is more than the {len(episodes)} episodes of the input")
     new_eps, corrupted = corrupt_episodes(
-        episodes, cfg.p, cfg.seed, cfg.kind, cfg.sigma, cfg.theta, cfg.magnitude, cfg.duration
+        episodes, cfg.p, cfg.seed, cfg.kind, cfg.sigma, cfg.theta, cfg.magnitude, cfg.duration, cfg.keep_intact
     )
     report = {
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()},
