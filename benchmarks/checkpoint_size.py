@@ -13,7 +13,7 @@ import json
 import tempfile
 from pathlib import Path
 
-from lerobot_contrastive.experiments.variants import PROFILES
+from lerobot_contrastive_harness.experiments.variants import PROFILES
 from lerobot_contrastive.policy.checkpointing import inference_export
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.policy_helpers import make_config

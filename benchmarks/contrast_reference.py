@@ -17,8 +17,8 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-from lerobot_contrastive.benchmarking import render  # noqa: E402
-from lerobot_contrastive.benchmarking.results import write_results  # noqa: E402
+from lerobot_contrastive_harness.benchmarking import render  # noqa: E402
+from lerobot_contrastive_harness.benchmarking.results import write_results  # noqa: E402
 from tests.policy_helpers import train_on_bad_chunks  # noqa: E402  (the tests' tiny policy and its training)
 
 OUT = REPO / "benchmarks" / "results"

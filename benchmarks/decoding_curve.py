@@ -24,10 +24,15 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from lerobot_contrastive.experiments.datasets import grid_dataset
-from lerobot_contrastive.experiments.results import chunk_latency_ms, interval, paired_difference, reward_error_bars
-from lerobot_contrastive.experiments.runner import GridRunner, shell_line
-from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, SETTING_B, distill_profile
+from lerobot_contrastive_harness.experiments.datasets import grid_dataset
+from lerobot_contrastive_harness.experiments.results import (
+    chunk_latency_ms,
+    interval,
+    paired_difference,
+    reward_error_bars,
+)
+from lerobot_contrastive_harness.experiments.runner import GridRunner, shell_line
+from lerobot_contrastive_harness.experiments.variants import EVAL_SEED, PROFILES, SETTING_B, distill_profile
 
 RESULTS = Path(__file__).resolve().parent / "results"
 CANDIDATES = (1, 2, 4, 8, 16)

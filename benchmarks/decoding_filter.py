@@ -30,9 +30,9 @@ from lerobot.configs import PreTrainedConfig  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata  # noqa: E402
 from lerobot.processor import PolicyProcessorPipeline  # noqa: E402
 
-from lerobot_contrastive.benchmarking.policies import contrastive_policy, dummy_batch  # noqa: E402
-from lerobot_contrastive.benchmarking.results import markdown_table, write_results  # noqa: E402
-from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles  # noqa: E402
+from lerobot_contrastive_harness.benchmarking.policies import contrastive_policy, dummy_batch  # noqa: E402
+from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results  # noqa: E402
+from lerobot_contrastive_harness.benchmarking.timing import interleaved_seconds, quantiles  # noqa: E402
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig  # noqa: E402
 from lerobot_contrastive.policy.decoding import plausible_mask  # noqa: E402
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy  # noqa: E402

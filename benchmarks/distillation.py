@@ -24,10 +24,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from lerobot_contrastive.experiments.datasets import DatasetRef
-from lerobot_contrastive.experiments.results import interval, paired_difference, reward_error_bars
-from lerobot_contrastive.experiments.runner import GridRunner, shell_line
-from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, Variant, distill_profile
+from lerobot_contrastive_harness.experiments.datasets import DatasetRef
+from lerobot_contrastive_harness.experiments.results import interval, paired_difference, reward_error_bars
+from lerobot_contrastive_harness.experiments.runner import GridRunner, shell_line
+from lerobot_contrastive_harness.experiments.variants import EVAL_SEED, PROFILES, Variant, distill_profile
 
 ZARR = Path(__file__).resolve().parents[2] / "shared" / "data" / "pusht" / "pusht_cchi_v7_replay.zarr"
 RESULTS = Path(__file__).resolve().parent / "results"

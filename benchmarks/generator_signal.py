@@ -16,8 +16,8 @@ import os
 import subprocess
 from pathlib import Path
 
-from lerobot_contrastive.experiments.results import episode_metrics, paired_difference
-from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, SETTING_B, eval_command, train_command
+from lerobot_contrastive_harness.experiments.results import episode_metrics, paired_difference
+from lerobot_contrastive_harness.experiments.variants import EVAL_SEED, PROFILES, SETTING_B, eval_command, train_command
 
 WEIGHTED_FLAGS = ["--policy.contrastive.label_conditioning=false", "--policy.contrastive.quality_weighted_loss=true"]
 

@@ -23,7 +23,7 @@ from accelerate import Accelerator
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from torch.utils.flop_counter import FlopCounterMode
 
-from lerobot_contrastive.benchmarking.policies import (
+from lerobot_contrastive_harness.benchmarking.policies import (
     UNET_SIZES,
     VISION,
     contrastive_policy,
@@ -31,8 +31,8 @@ from lerobot_contrastive.benchmarking.policies import (
     dummy_batch,
     training_step,
 )
-from lerobot_contrastive.benchmarking.results import markdown_table, write_results
-from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles
+from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results
+from lerobot_contrastive_harness.benchmarking.timing import interleaved_seconds, quantiles
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import FPS, write_pusht_dataset
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig, DecodingConfig

@@ -47,7 +47,7 @@ from lerobot_contrastive.annotation.scoring import (  # noqa: E402
     threshold,
 )
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes, write_pusht_dataset  # noqa: E402
-from lerobot_contrastive.experiments.datasets import corrupted_subset  # noqa: E402
+from lerobot_contrastive_harness.experiments.datasets import corrupted_subset  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ZARR = REPO.parent / "shared" / "data" / "pusht" / "pusht_cchi_v7_replay.zarr"

@@ -31,14 +31,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
-from lerobot_contrastive.benchmarking.policies import (  # noqa: E402
+from lerobot_contrastive_harness.benchmarking.policies import (  # noqa: E402
     UNET_SIZES,
     contrastive_policy,
     diffusion_policy,
     dummy_batch,
 )
-from lerobot_contrastive.benchmarking.results import markdown_table, write_results  # noqa: E402
-from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles  # noqa: E402
+from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results  # noqa: E402
+from lerobot_contrastive_harness.benchmarking.timing import interleaved_seconds, quantiles  # noqa: E402
 from lerobot_contrastive.policy.configuration_contrastive_consistency import (  # noqa: E402
     ContrastiveConfig,
     DecodingConfig,

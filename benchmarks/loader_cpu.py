@@ -25,8 +25,8 @@ from pathlib import Path
 
 import psutil
 
-from lerobot_contrastive.benchmarking.results import markdown_table, write_results
-from lerobot_contrastive.experiments.variants import PROFILES, Variant, train_command
+from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results
+from lerobot_contrastive_harness.experiments.variants import PROFILES, Variant, train_command
 
 OUT = Path(__file__).resolve().parent / "results"
 BINARY = Variant("main", "b", "binary teacher", mode="binary")

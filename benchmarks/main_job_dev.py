@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_contrastive.benchmarking.main_job import parse_split
-from lerobot_contrastive.benchmarking.render import main_job_dev
-from lerobot_contrastive.benchmarking.results import write_results
-from lerobot_contrastive.experiments import results
+from lerobot_contrastive_harness.benchmarking.main_job import parse_split
+from lerobot_contrastive_harness.benchmarking.render import main_job_dev
+from lerobot_contrastive_harness.benchmarking.results import write_results
+from lerobot_contrastive_harness.experiments import results
 
 REPO = Path(__file__).resolve().parents[1]
 DEV_SEED = 200_000

@@ -16,10 +16,10 @@ from pathlib import Path
 import torch
 from accelerate import Accelerator
 
-from lerobot_contrastive.benchmarking.policies import contrastive_policy, dummy_batch, training_step
-from lerobot_contrastive.benchmarking.render import main_job_steps
-from lerobot_contrastive.benchmarking.results import write_results
-from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles
+from lerobot_contrastive_harness.benchmarking.policies import contrastive_policy, dummy_batch, training_step
+from lerobot_contrastive_harness.benchmarking.render import main_job_steps
+from lerobot_contrastive_harness.benchmarking.results import write_results
+from lerobot_contrastive_harness.benchmarking.timing import interleaved_seconds, quantiles
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig
 
 OUT = Path(__file__).resolve().parent / "results"

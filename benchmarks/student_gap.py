@@ -21,10 +21,10 @@ import shlex
 import sys
 from pathlib import Path
 
-from lerobot_contrastive.experiments.datasets import grid_dataset
-from lerobot_contrastive.experiments.results import episode_metrics, interval, paired_difference, write_json
-from lerobot_contrastive.experiments.runner import GridRunner, shell_line
-from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, all_variants, run_name
+from lerobot_contrastive_harness.experiments.datasets import grid_dataset
+from lerobot_contrastive_harness.experiments.results import episode_metrics, interval, paired_difference, write_json
+from lerobot_contrastive_harness.experiments.runner import GridRunner, shell_line
+from lerobot_contrastive_harness.experiments.variants import EVAL_SEED, PROFILES, all_variants, run_name
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 
 RESULTS = Path(__file__).resolve().parent / "results"

@@ -7,7 +7,7 @@ with paired differences over the same 50 episodes (env seeds 1000..1049).
 import argparse
 from pathlib import Path
 
-from lerobot_contrastive.experiments import results
+from lerobot_contrastive_harness.experiments import results
 
 SEED = 1000
 

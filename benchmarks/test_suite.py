@@ -19,8 +19,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from lerobot_contrastive.benchmarking.results import git_commit, machine_info  # noqa: E402
-from lerobot_contrastive.experiments.results import write_json  # noqa: E402
+from lerobot_contrastive_harness.experiments.results import write_json  # noqa: E402
+from lerobot_contrastive_harness.run_info import git_commit, machine_info  # noqa: E402
 
 COMMAND = ["bash", "scripts/test.sh"]
 # pytest -q's last line, e.g. "280 passed, 3 skipped, 1 warning in 421.07s (0:07:01)".

@@ -14,15 +14,15 @@ from pathlib import Path
 import torch
 from accelerate import Accelerator
 
-from lerobot_contrastive.benchmarking.policies import (
+from lerobot_contrastive_harness.benchmarking.policies import (
     UNET_SIZES,
     contrastive_policy,
     diffusion_policy,
     dummy_batch,
     training_step,
 )
-from lerobot_contrastive.benchmarking.results import markdown_table, write_results
-from lerobot_contrastive.benchmarking.timing import interleaved_seconds, quantiles
+from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results
+from lerobot_contrastive_harness.benchmarking.timing import interleaved_seconds, quantiles
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConfig
 
 OUT = Path(__file__).resolve().parent / "results"

@@ -79,5 +79,5 @@ stage eval "$EVAL/eval_info.json" lerobot-eval --policy.path="$model" --env.type
   --policy.device=cpu --policy.decoding.num_candidates="$decoding" --policy.n_action_steps="$ACTION_STEPS" \
   --eval.use_async_envs=false --seed="$EVAL_SEED" --env.visualization_width=96 --env.visualization_height=96 \
   --output_dir="$EVAL"
-python -m lerobot_contrastive.benchmarking.main_job "$TIMINGS" "$EVAL/eval_info.json" "$decoding" "$ACTION_STEPS" \
+python -m lerobot_contrastive_harness.benchmarking.main_job "$TIMINGS" "$EVAL/eval_info.json" "$decoding" "$ACTION_STEPS" \
   "$OUT/main_job.json"

@@ -11,8 +11,8 @@ results.json and comparison.{json,md,png} (output folder and --results_dir) are 
 evaluation, marked partial until the grid is complete. Rerunning the command resumes: finished datasets,
 stages and evaluations are kept.
 
-Setting (c), the paper's (`--setting c`, lerobot_contrastive/experiments/setting_c.py): the demos corrupted in
-place, in a folder per role (`--role dev|test`, lerobot_contrastive/experiments/protocol.py). Dev sweeps choose the
+Setting (c), the paper's (`--setting c`, harness/lerobot_contrastive_harness/experiments/setting_c.py): the demos corrupted in
+place, in a folder per role (`--role dev|test`, harness/lerobot_contrastive_harness/experiments/protocol.py). Dev sweeps choose the
 tuned values into <output_dir>/dev/tuning.json, which a test run reads (it accepts no tuned value on the command
 line); reports: <output_dir>/<role>/setting_c.{json,md} (and setting_c_<role>.* in --results_dir).
 
@@ -24,10 +24,10 @@ import argparse
 import os
 from pathlib import Path
 
-from lerobot_contrastive.experiments import protocol, report_c, results
-from lerobot_contrastive.experiments.grid_c import SettingCRunner
-from lerobot_contrastive.experiments.runner import GridRunner
-from lerobot_contrastive.experiments.variants import EVAL_SEED, PROFILES, TRAIN_SEED
+from lerobot_contrastive_harness.experiments import protocol, report_c, results
+from lerobot_contrastive_harness.experiments.grid_c import SettingCRunner
+from lerobot_contrastive_harness.experiments.runner import GridRunner
+from lerobot_contrastive_harness.experiments.variants import EVAL_SEED, PROFILES, TRAIN_SEED
 
 DEFAULT_ZARR = Path(__file__).resolve().parents[1].parent / "shared/data/pusht/pusht_cchi_v7_replay.zarr"
 

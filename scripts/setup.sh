@@ -9,6 +9,8 @@ if [ ! -x .venv/bin/python ]; then
   .venv/bin/pip install --upgrade pip
 fi
 .venv/bin/pip install -e ".[test]"
+# the research harness (grid runner, reports, charts): tests and benchmarks import it
+.venv/bin/pip install -e ./harness --no-deps
 # torchcodec, LeRobot's default video decoder, loads FFmpeg's shared libraries (versions 4-8); without them every
 # LeRobot console script starts with a ~40-line loading report. Install them where we can (root with apt).
 if ! .venv/bin/python -c "import torchcodec" >/dev/null 2>&1; then

@@ -141,7 +141,7 @@ def test_the_bf16_training_step_runs_the_network_in_bfloat16_as_use_amp_does():
     import torch
     from accelerate import Accelerator
 
-    from lerobot_contrastive.benchmarking.policies import contrastive_policy, dummy_batch, training_step
+    from lerobot_contrastive_harness.benchmarking.policies import contrastive_policy, dummy_batch, training_step
 
     batch, dtypes = dummy_batch(4, with_action=True), {}
     for bf16 in (False, True):

@@ -9,7 +9,7 @@ from lerobot.configs import parser
 from lerobot.configs.train import TrainPipelineConfig
 from lerobot.scripts import lerobot_train
 
-from lerobot_contrastive.experiments.config_files import write
+from lerobot_contrastive_harness.experiments.config_files import write
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.test_lerobot_integration import annotated  # noqa: F401  (a fixture: the tiny annotated dataset)
 
@@ -46,7 +46,7 @@ def leaves(tree: dict, prefix: str = ""):
 def test_the_committed_files_are_what_the_generator_writes(tmp_path):
     generated = {path.name: path.read_text() for path in write(tmp_path, ["cpu", "gpu"])}
     assert generated == {path.name: path.read_text() for path in FILES}, (
-        "configs/ is stale: python -m lerobot_contrastive.experiments.config_files --out configs/"
+        "configs/ is stale: python -m lerobot_contrastive_harness.experiments.config_files --out configs/"
     )
     names = set(generated)
     assert {"pusht_gpu_b_binary_teacher.json", "pusht_gpu_b_binary_distill.json", "pusht_cpu_b_diffusion.json",

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lerobot_contrastive.benchmarking import render
-from lerobot_contrastive.benchmarking.results import git_commit
-from lerobot_contrastive.experiments import pooled, report_c
-from lerobot_contrastive.experiments.results import interval
+from lerobot_contrastive_harness.benchmarking import render
+from lerobot_contrastive_harness.experiments import pooled, report_c
+from lerobot_contrastive_harness.experiments.results import interval
+from lerobot_contrastive_harness.run_info import git_commit
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = render.documents(REPO)
@@ -44,7 +44,7 @@ def test_the_docs_have_results_blocks():
 def test_committed_tables_equal_their_rendering(doc):
     _, stale = render.render_text(doc.read_text(), REPO)
     assert not stale, (
-        f"stale results blocks in {doc.name}: {stale}; run python -m lerobot_contrastive.benchmarking.render"
+        f"stale results blocks in {doc.name}: {stale}; run python -m lerobot_contrastive_harness.benchmarking.render"
     )
 
 

@@ -20,12 +20,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from lerobot_contrastive.experiments import results
-from lerobot_contrastive.experiments.datasets import OLD_LABEL_FLAGS, RECIPES, Datasets, corrupted_subset
-from lerobot_contrastive.benchmarking.results import machine_info
-from lerobot_contrastive.experiments.runner import GridRunner, steps_per_second
-from lerobot_contrastive.experiments.scheduler import Job, JobsFailed, run_jobs
-from lerobot_contrastive.experiments.variants import (
+from lerobot_contrastive_harness.experiments import results
+from lerobot_contrastive_harness.experiments.datasets import OLD_LABEL_FLAGS, RECIPES, Datasets, corrupted_subset
+from lerobot_contrastive_harness.experiments.runner import GridRunner, steps_per_second
+from lerobot_contrastive_harness.experiments.scheduler import Job, JobsFailed, run_jobs
+from lerobot_contrastive_harness.experiments.variants import (
     ABLATIONS,
     DECODING_N,
     EVAL_SEED,
@@ -39,6 +38,7 @@ from lerobot_contrastive.experiments.variants import (
     setting_a,
     train_command,
 )
+from lerobot_contrastive_harness.run_info import machine_info
 
 from .conftest import REPO_ROOT
 from tests.processes import finish, run_command, start

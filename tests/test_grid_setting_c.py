@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from lerobot_contrastive.experiments import chart_c, pooled, protocol, report_c, results, setting_c
-from lerobot_contrastive.experiments.config_files import flags_to_config
-from lerobot_contrastive.experiments.datasets import Datasets
-from lerobot_contrastive.experiments.grid_c import SettingCRunner
-from lerobot_contrastive.experiments.variants import PROFILES, train_command
+from lerobot_contrastive_harness.experiments import chart_c, pooled, protocol, report_c, results, setting_c
+from lerobot_contrastive_harness.experiments.config_files import flags_to_config
+from lerobot_contrastive_harness.experiments.datasets import Datasets
+from lerobot_contrastive_harness.experiments.grid_c import SettingCRunner
+from lerobot_contrastive_harness.experiments.variants import PROFILES, train_command
 
 from .conftest import REPO_ROOT
 from tests.processes import run_command

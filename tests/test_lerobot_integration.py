@@ -20,7 +20,7 @@ import torch
 
 from lerobot_contrastive.data.parquet_columns import data_files
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
-from lerobot_contrastive.experiments.results import episode_metrics
+from lerobot_contrastive_harness.experiments.results import episode_metrics
 from tests.conftest import annotated_simulation
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.policy_helpers import make_batch, make_policy

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from lerobot_contrastive.benchmarking import main_job, render
+from lerobot_contrastive_harness.benchmarking import main_job, render
 
 
 def test_report_reads_stage_times_and_the_eval_result(tmp_path, capsys):

@@ -11,8 +11,8 @@ def _run(code: str) -> dict:
 
 
 def test_the_grid_runner_and_its_reports_import_neither_torch_nor_lerobot():
-    loaded = _run("import sys, json; import lerobot_contrastive.experiments.runner, "
-                  "lerobot_contrastive.experiments.grid_c, lerobot_contrastive.benchmarking.render; "
+    loaded = _run("import sys, json; import lerobot_contrastive_harness.experiments.runner, "
+                  "lerobot_contrastive_harness.experiments.grid_c, lerobot_contrastive_harness.benchmarking.render; "
                   "print(json.dumps({m: m in sys.modules for m in ('torch', 'lerobot')}))")  # fmt: skip
     assert loaded == {"torch": False, "lerobot": False}
 

@@ -1,7 +1,7 @@
 """The main job's result file: stage timings and the evaluated score, as `main_job.json`.
 
 `examples/pusht_end_to_end.sh` appends one `<stage> <seconds> <ran|skipped>` line per stage to a timings file and
-calls ``python -m lerobot_contrastive.benchmarking.main_job <timings> <eval_info.json> <N> <n_action_steps>
+calls ``python -m lerobot_contrastive_harness.benchmarking.main_job <timings> <eval_info.json> <N> <n_action_steps>
 <out.json>`` at the end, which writes the JSON (the schema `render.main_job` reads) and prints the one-line result.
 `parse_split` reads the recipes that `benchmarks/main_job_dev.py` compares.
 """
@@ -11,7 +11,7 @@ import re
 import sys
 from pathlib import Path
 
-from lerobot_contrastive.benchmarking.results import machine_info
+from lerobot_contrastive_harness.run_info import machine_info
 
 
 def parse_split(split: str) -> tuple[str, str, list[str], list[str]]:

@@ -7,7 +7,7 @@ Every block of README.md, docs/*.md and benchmarks/README.md written as
     <!-- /results -->
 
 is rewritten with the Markdown that `RENDERERS[<renderer>]` makes from that JSON, followed by a line naming the
-file, its commit, machine, date and command. `python -m lerobot_contrastive.benchmarking.render` rewrites the
+file, its commit, machine, date and command. `python -m lerobot_contrastive_harness.benchmarking.render` rewrites the
 blocks; `--check` rewrites nothing and exits 1 naming each stale block. A renderer gets the parsed JSON, or None
 where the file does not exist (the renderers of results not measured yet say so; the others raise).
 """
@@ -20,12 +20,12 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from lerobot_contrastive.benchmarking.main_job import parse_split
-from lerobot_contrastive.benchmarking.results import markdown_table
-from lerobot_contrastive.experiments import pooled, report_c
-from lerobot_contrastive.experiments.results import claims, interval, sign_verdict
+from lerobot_contrastive_harness.benchmarking.main_job import parse_split
+from lerobot_contrastive_harness.benchmarking.results import markdown_table
+from lerobot_contrastive_harness.experiments import pooled, report_c
+from lerobot_contrastive_harness.experiments.results import claims, interval, sign_verdict
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 DOCUMENTS = ("README.md", "docs/*.md", "benchmarks/README.md")
 BLOCK = re.compile(r"(<!-- results:(?P<renderer>\S+) (?P<path>\S+) -->\n)(?P<body>.*?)(<!-- /results -->)", re.S)
 NOT_MEASURED = "Not measured yet: there is no `{path}`."
@@ -530,7 +530,7 @@ def main(argv: list[str] | None = None) -> int:
         if stale and not args.check:
             doc.write_text(rendered)
     if all_stale:
-        verb = "stale (run python -m lerobot_contrastive.benchmarking.render)" if args.check else "rewritten"
+        verb = "stale (run python -m lerobot_contrastive_harness.benchmarking.render)" if args.check else "rewritten"
         print("\n".join(f"{verb}: {block}" for block in all_stale))
     return 1 if args.check and all_stale else 0
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lerobot_contrastive.experiments import pooled
-from lerobot_contrastive.experiments.report_c import by_run
-from lerobot_contrastive.experiments.setting_c import CONTRASTIVE, GRIDS, PEER_NAME
+from lerobot_contrastive_harness.experiments import pooled
+from lerobot_contrastive_harness.experiments.report_c import by_run
+from lerobot_contrastive_harness.experiments.setting_c import CONTRASTIVE, GRIDS, PEER_NAME
 
 
 def _grid_of(key: str) -> str:

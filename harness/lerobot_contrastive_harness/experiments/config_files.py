@@ -7,7 +7,7 @@ lerobot-train writes; everything else takes lerobot-train's defaults. Paths are 
 `lerobot-train` runs in, in the layout of `examples/run_pusht_comparison.py --profile=<profile>`: the datasets
 it makes under `outputs/cmp_<profile>/data/`, the runs under `outputs/cmp_<profile>/runs/<variant>/<stage>`.
 
-    python -m lerobot_contrastive.experiments.config_files --out configs/
+    python -m lerobot_contrastive_harness.experiments.config_files --out configs/
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from lerobot.configs.train import TrainPipelineConfig
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig  # noqa: F401  (registers "diffusion")
 
 import lerobot_contrastive.plugin  # noqa: F401  (registers the contrastive_consistency policy type with draccus)
-from lerobot_contrastive.experiments.variants import (
+from lerobot_contrastive_harness.experiments.variants import (
     PEER,
     PEER_BUDGET_OF,
     PROFILES,

@@ -11,12 +11,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from lerobot_contrastive.benchmarking.results import machine_info
-from lerobot_contrastive.experiments import chart_c, protocol, report_c, results, setting_c
-from lerobot_contrastive.experiments.datasets import label_agreement_in_place
-from lerobot_contrastive.experiments.runner import GridRunner
-from lerobot_contrastive.experiments.scheduler import Job
-from lerobot_contrastive.experiments.variants import Profile, Variant, run_name
+from lerobot_contrastive_harness.experiments import chart_c, protocol, report_c, results, setting_c
+from lerobot_contrastive_harness.experiments.datasets import label_agreement_in_place
+from lerobot_contrastive_harness.experiments.runner import GridRunner
+from lerobot_contrastive_harness.experiments.scheduler import Job
+from lerobot_contrastive_harness.experiments.variants import Profile, Variant, run_name
+from lerobot_contrastive_harness.run_info import machine_info
 
 SOURCES = {"inplace_ou30_annotated": "inplace_ou30", "inplace_ou50_annotated": "inplace_ou50",
            "inplace_bias30_annotated": "inplace_bias30"}  # fmt: skip

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lerobot_contrastive.experiments.results import mean_ci95, sign_verdict, success_ci95
+from lerobot_contrastive_harness.experiments.results import mean_ci95, sign_verdict, success_ci95
 
 
 def pooled_run(by_seed: dict[int, dict]) -> dict:

@@ -17,7 +17,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from lerobot_contrastive.experiments.results import write_json
+from lerobot_contrastive_harness.experiments.results import write_json
 
 
 @dataclass(frozen=True)

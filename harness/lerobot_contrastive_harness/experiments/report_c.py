@@ -9,10 +9,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from lerobot_contrastive.experiments import pooled
-from lerobot_contrastive.experiments.results import interval, write_atomic, write_json
-from lerobot_contrastive.experiments.setting_c import GRIDS, PEER_NAME, default_n
-from lerobot_contrastive.experiments.variants import DECODING_N
+from lerobot_contrastive_harness.experiments import pooled
+from lerobot_contrastive_harness.experiments.results import interval, write_atomic, write_json
+from lerobot_contrastive_harness.experiments.setting_c import GRIDS, PEER_NAME, default_n
+from lerobot_contrastive_harness.experiments.variants import DECODING_N
 
 
 def run_key(row: dict) -> str:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from lerobot_contrastive.experiments.variants import DECODING_N, PEER, Profile, run_name
+from lerobot_contrastive_harness.experiments.variants import DECODING_N, PEER, Profile, run_name
 
 # Logged terms kept from lerobot-train's `step:` lines: every loss, accuracy and mean implicit reward.
 _LOSS_TERM = re.compile(r"loss|accuracy|reward")

@@ -21,17 +21,16 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from lerobot_contrastive.benchmarking.results import machine_info
-from lerobot_contrastive.experiments import results
-from lerobot_contrastive.experiments.datasets import (
+from lerobot_contrastive_harness.experiments import results
+from lerobot_contrastive_harness.experiments.datasets import (
     MIXED_COPIES,
     DatasetRef,
     Datasets,
     corrupted_subset,
     label_agreement,
 )
-from lerobot_contrastive.experiments.scheduler import Job, run_jobs
-from lerobot_contrastive.experiments.variants import (
+from lerobot_contrastive_harness.experiments.scheduler import Job, run_jobs
+from lerobot_contrastive_harness.experiments.variants import (
     ABLATIONS,
     EVAL_SEED,
     PEER,
@@ -48,6 +47,7 @@ from lerobot_contrastive.experiments.variants import (
     setting_a,
     train_command,
 )
+from lerobot_contrastive_harness.run_info import machine_info
 
 _TQDM = re.compile(r"(\d+)/(\d+) \[")
 PROGRESS_EVERY_S = 30.0

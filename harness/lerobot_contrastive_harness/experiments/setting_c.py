@@ -15,8 +15,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lerobot_contrastive.experiments.protocol import ROLES, TUNABLE, Tuning, tuning
-from lerobot_contrastive.experiments.variants import DECODING_N, Profile, Variant, variant_sheet
+from lerobot_contrastive_harness.experiments.protocol import ROLES, TUNABLE, Tuning, tuning
+from lerobot_contrastive_harness.experiments.variants import DECODING_N, PROFILES, Profile, Variant, variant_sheet
+from lerobot_contrastive_harness.experiments.variants import command_sheet as variants_command_sheet
 
 # Grid prefix -> (dataset, title).
 GRIDS = {
@@ -129,3 +130,17 @@ def command_sheet(profile: Profile, out: str) -> str:
     for _, v in grid(t, [1000]):
         lines += variant_sheet(v, profile, f"{root}/data", f"{root}/runs/{v.name}", f"{root}/evals", test.eval_seed)
     return "\n".join(lines)
+
+
+def full_command_sheet(profile: Profile, out: str | None = None) -> str:
+    """configs/pusht_<profile>.md: the commands of settings (b) and (a) and the ablations
+    (`variants.command_sheet`), then setting (c)'s (`command_sheet`), in the runner's layout under `out` (default
+    outputs/cmp_<profile>). Here and not in variants, which this module builds on: variants imports no setting."""
+    out = out or f"outputs/cmp_{profile.name}"
+    return variants_command_sheet(profile, out) + command_sheet(profile, out)
+
+
+if __name__ == "__main__":
+    import sys
+
+    print(full_command_sheet(PROFILES[sys.argv[1]]))

@@ -323,23 +323,15 @@ def variant_sheet(variant: Variant, profile: Profile, data_dir: str, run_dir: st
 
 def command_sheet(profile: Profile, out: str | None = None) -> str:
     """Markdown with the exact lerobot-train / lerobot-eval commands of every variant of a profile, in the
-    runner's layout under `out` (default outputs/cmp_<profile>): data/, runs/<variant>/<stage>, evals/<run>;
-    then setting (c)'s (`setting_c.command_sheet`)."""
-    from lerobot_contrastive.experiments import setting_c
-
+    runner's layout under `out` (default outputs/cmp_<profile>): data/, runs/<variant>/<stage>, evals/<run>.
+    configs/pusht_<profile>.md is this followed by setting (c)'s (`setting_c.full_command_sheet`)."""
     out = out or f"outputs/cmp_{profile.name}"
     lines = [f"# `{profile.name}` profile: one flag set per variant", "",
-             "Datasets as made by `examples/run_pusht_comparison.py` (see `lerobot_contrastive/experiments/datasets.py`); "
+             "Datasets as made by `examples/run_pusht_comparison.py` (see `harness/lerobot_contrastive_harness/experiments/datasets.py`); "
              "the good-only baseline reads the annotator's good-episode list. Every variant trains the EDM teacher, "
              "then distils it into the one-step student that is evaluated. The diffusion peer's `--steps` is "
              "computed by the runner from b_vanilla's measured training wall time (`variants.peer_steps`); "
              "STEPS stands for it here.", ""]  # fmt: skip
     for variant in all_variants("binary"):
         lines += variant_sheet(variant, profile, f"{out}/data", f"{out}/runs/{variant.name}", f"{out}/evals")
-    return "\n".join(lines) + "\n" + setting_c.command_sheet(profile, out)
-
-
-if __name__ == "__main__":
-    import sys
-
-    print(command_sheet(PROFILES[sys.argv[1]]))
+    return "\n".join(lines) + "\n"
