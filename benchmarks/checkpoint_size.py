@@ -45,7 +45,7 @@ def sizes() -> dict[str, dict[str, float]]:
                 "checkpoint_model_MB": (tmp / f"{stage}_full/model.safetensors").stat().st_size / MB,
                 "pushed_model_MB": (tmp / f"{stage}_export/model.safetensors").stat().st_size / MB,
                 "optimizer_state_MB": 2 * 4 * trainable / MB,
-                "unet_params_M": sum(p.numel() for p in policy.ema.parameters()) / 1e6,
+                "unet_params_M": sum(p.numel() for p in policy.model.ema.parameters()) / 1e6,
             }
     return out
 

@@ -91,15 +91,15 @@ def score_noise(policy: ContrastiveConsistencyPolicy, batch: dict, draws: list[i
     policy.eval()
     n = policy.config.decoding.num_candidates
     with torch.no_grad():
-        obs = policy._observation(batch, inference=True)
+        obs = policy.model.observation(batch, inference=True)
         torch.manual_seed(0)
-        candidates = policy._sample_chunks(obs, n).clamp(-1, 1)
+        candidates = policy.model.sample_chunks(obs, n).clamp(-1, 1)
         policy.config.decoding.score_draws = 64
-        best = policy._contrast_scores(obs, candidates).argmax(dim=1)
+        best = policy.model.contrast_scores(obs, candidates).argmax(dim=1)
         rows = []
         for k in draws:
             policy.config.decoding.score_draws = k
-            scores = torch.stack([policy._contrast_scores(obs, candidates) for _ in range(repeats)])  # (R, B, N)
+            scores = torch.stack([policy.model.contrast_scores(obs, candidates) for _ in range(repeats)])  # (R, B, N)
             ratio = (scores.std(dim=0).mean(dim=1) / scores.mean(dim=0).std(dim=1).clamp_min(1e-9)).median()
             agree = (scores.argmax(dim=2) == best).float().mean()
             rows.append({"K": k, "noise_to_spread": ratio.item(), "pick_agreement_with_64": agree.item()})
@@ -115,7 +115,7 @@ def latency(policy: ContrastiveConsistencyPolicy, draws: list[int]) -> dict:
         def run():
             policy.config.decoding.score_draws = k
             with torch.no_grad():
-                policy.generate_chunk(batch)
+                policy.model.generate_chunk(batch)
 
         return run
 

@@ -72,7 +72,7 @@ def encoder_flops(batch_size: int) -> dict:
     policy = contrastive_policy("cpu", images=True, noise_samples_per_item=1)
     batch = dummy_batch(batch_size, with_action=True, images=True)
     with FlopCounterMode(display=False) as vision:
-        policy.observation_encoder(batch).sum().backward()
+        policy.model.observation_encoder(batch).sum().backward()
     policy.zero_grad()
     out = {"vision_fwd_bwd_per_sample": vision.get_total_flops() / batch_size}
     for size in UNET_SIZES:
@@ -105,7 +105,7 @@ def measure(args) -> dict:
     batch = dummy_batch(args.batch_size, with_action=True, images=True)
     policies = train_variants("cpu")
     steps = {name: training_step(policy, batch, accelerator) for name, policy in policies.items()}
-    encoder = policies["cc teacher, k=1"].observation_encoder
+    encoder = policies["cc teacher, k=1"].model.observation_encoder
 
     def encoder_step():
         encoder(batch).sum().backward()
@@ -117,7 +117,7 @@ def measure(args) -> dict:
     for policy in chunkers.values():
         policy.eval()
     calls = {name: (lambda p=p: p.predict_action_chunk(dict(obs))) for name, p in chunkers.items()}
-    ema_encoder = chunkers["cc teacher, Heun 10"].ema_observation_encoder
+    ema_encoder = chunkers["cc teacher, Heun 10"].model.ema_observation_encoder
     calls["vision encoder alone"] = lambda: ema_encoder(obs)
     with torch.no_grad():
         latency = interleaved_seconds(calls, args.rounds, args.block, args.warmup)

@@ -73,7 +73,7 @@ def variants(size: str) -> dict:
             table[f"cc {stage}, k={k}, binary, bf16 autocast" if bf16 else name] = (policy, k, passes, bf16)
     before = contrastive_policy(size, stage="distill", noise_samples_per_item=1,
                                 contrastive=ContrastiveConfig(mode="binary"))  # fmt: skip
-    before.generator = SeparatePasses(before.generator)
+    before.model.generator = SeparatePasses(before.model.generator)
     steps = before.config.ctm_teacher_steps
     table["cc distill, k=1, binary, DSM and CTM jump as two passes (before)"] = (
         before, 1, f"{5 + 2 * steps} (3 with grad)", False)  # fmt: skip

@@ -8,10 +8,8 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import (
     ContrastiveConsistencyConfig,
     DecodingConfig,
 )
-from lerobot_contrastive.policy.modeling_contrastive_consistency import (
-    _LOADING_CHECKPOINT,
-    ContrastiveConsistencyPolicy,
-)
+from lerobot_contrastive.policy import checkpointing
+from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 
 STATE_DIM, ENV_DIM, ACTION_DIM = 2, 16, 2
 
@@ -45,11 +43,10 @@ def make_policy(stage: str = "teacher", **kwargs) -> ContrastiveConsistencyPolic
     """A policy with random weights; a distill policy is built as if loaded from a checkpoint (no teacher)."""
     torch.manual_seed(0)
     config = make_config(stage=stage, **kwargs)
-    token = _LOADING_CHECKPOINT.set(stage == "distill")
-    try:
+    if stage != "distill":
         return ContrastiveConsistencyPolicy(config)
-    finally:
-        _LOADING_CHECKPOINT.reset(token)
+    with checkpointing.loading_checkpoint():
+        return ContrastiveConsistencyPolicy(config)
 
 
 def make_batch(batch_size: int = 8, seed: int = 0, horizon: int = 16, n_obs: int = 2) -> dict[str, torch.Tensor]:
@@ -72,7 +69,7 @@ def train_on_bad_chunks(contrastive: dict, steps: int) -> dict[str, float]:
     policy = make_policy(mode="binary", contrastive=contrastive)
     batch = make_batch(8)
     batch["quality.label"] = torch.zeros(8)
-    optimizer = torch.optim.Adam(policy.generator.parameters(), lr=1e-3)
+    optimizer = torch.optim.Adam(policy.model.generator.parameters(), lr=1e-3)
     for _ in range(steps):
         loss, _ = policy.forward(batch)
         optimizer.zero_grad()
@@ -81,9 +78,9 @@ def train_on_bad_chunks(contrastive: dict, steps: int) -> dict[str, float]:
         policy.update()
     policy.eval()
     torch.manual_seed(5)
-    obs = policy._observation(batch)
+    obs = policy.model.observation(batch)
     with torch.no_grad():  # the reward is read directly: with generator_weight 0 the forward pass skips the contrast
         dsm = [policy.forward(batch)[1]["dsm_loss"] for _ in range(4)]
-        own = [policy._generator_contrast_loss(obs, batch["action"], batch["quality.label"])[2][:, 0].mean().item()
+        own = [policy.model.generator_contrast_loss(obs, batch["action"], batch["quality.label"])[2][:, 0].mean().item()
                for _ in range(4)]  # fmt: skip
     return {"dsm_loss": sum(dsm) / len(dsm), "reward_own": sum(own) / len(own)}

@@ -151,7 +151,7 @@ def test_the_bf16_training_step_runs_the_network_in_bfloat16_as_use_amp_does():
         def record(module, inputs, out, bf16=bf16):
             dtypes.setdefault(bf16, out.dtype)
 
-        hook = policy.generator.unet.register_forward_hook(record)
+        hook = policy.model.generator.unet.register_forward_hook(record)
         training_step(policy, batch, Accelerator(cpu=True), bf16=bf16)()
         hook.remove()
         assert all(p.dtype == torch.float32 for p in policy.parameters())  # autocast, not a cast of the weights

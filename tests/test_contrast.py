@@ -60,7 +60,7 @@ def test_same_state_loss_never_pulls_a_negative_up():
 def test_noised_negatives_reach_the_generators_loss():
     policy = make_policy(mode="binary", contrastive={"negatives": "noised", "generator_negatives": 2})
     batch = make_batch(6)
-    chunks = policy.contrast.candidates(batch["action"], None)
+    chunks = policy.model.contrast.candidates(batch["action"], None)
     assert chunks.shape == (6, 3, 16, 2) and torch.equal(chunks[:, 0], batch["action"])
     assert 0 < (chunks[:, 1:] - chunks[:, :1]).abs().mean() < 0.2  # close to the own chunk, not another state's
     loss, logs = policy.forward(batch)
@@ -114,9 +114,9 @@ def test_neighbour_negatives_without_the_processor_step_name_it():
 def _df_de(policy, batch) -> torch.Tensor:
     """|df / d e| of the own chunks' implicit reward at the contrast's current state, (B,)."""
     torch.manual_seed(2)
-    obs = policy._observation(batch)
+    obs = policy.model.observation(batch)
     with torch.no_grad():
-        reward = policy._generator_contrast_loss(obs, batch["action"], None)[2][:, 0]
+        reward = policy.model.generator_contrast_loss(obs, batch["action"], None)[2][:, 0]
     c = policy.config.contrastive
     return c.beta * (1 - (reward / c.reward_bound) ** 2)
 
@@ -135,12 +135,12 @@ def test_the_frozen_reference_is_a_trained_snapshot_so_f_is_not_saturated_when_t
         loss.backward()
         optimizer.step()
         policy.update()
-    for snapshot, trained in zip(policy.reference.parameters(), policy.generator.parameters(), strict=True):
+    for snapshot, trained in zip(policy.model.reference.parameters(), policy.model.generator.parameters(), strict=True):
         assert torch.equal(snapshot, trained)
     assert "generator_contrast_loss" in policy.forward(batch)[1]
     assert bool((_df_de(policy, batch) > 0.9 * policy.config.contrastive.beta).all())  # |f| ~ 0: fully responsive
-    # Against the random initialisation (the former `initial` reference) the same f sits at the bound.
-    policy.reference.load_state_dict(make_policy(mode="infonce").generator.state_dict())
+    # Against the random initialisation the same f sits at the bound.
+    policy.model.reference.load_state_dict(make_policy(mode="infonce").model.generator.state_dict())
     assert _df_de(policy, batch).median() < 0.1 * policy.config.contrastive.beta
 
 
@@ -148,9 +148,9 @@ def test_a_students_frozen_reference_is_the_teacher_queried_with_its_denoiser_he
     policy = make_policy(stage="distill", mode="infonce")
     assert policy.config.generator_contrast_weight > 0
     teacher_calls, student_calls = [], []
-    policy.teacher.register_forward_hook(lambda m, args, out: teacher_calls.append(torch.equal(args[1], args[2])))
-    policy.generator.register_forward_hook(lambda m, args, out: student_calls.append(args[2].max().item()))
-    policy._generator_contrast_loss(policy._observation(make_batch(4)), make_batch(4)["action"], None)
+    policy.model.teacher.register_forward_hook(lambda m, args, out: teacher_calls.append(torch.equal(args[1], args[2])))
+    policy.model.generator.register_forward_hook(lambda m, args, out: student_calls.append(args[2].max().item()))
+    policy.model.generator_contrast_loss(policy.model.observation(make_batch(4)), make_batch(4)["action"], None)
     assert teacher_calls == [True]  # g(x, sigma, sigma): in distribution
     assert student_calls == [pytest.approx(policy.config.sigma_min)]  # the student's head that samples
 
@@ -162,9 +162,9 @@ def test_the_unconditional_reference_uses_the_branch_label_dropout_trains():
     policy = make_policy(mode="binary", contrastive={"reference": "unconditional"})
     assert policy.config.contrastive.label_dropout == 0.2
     conditions = []
-    policy.generator.register_forward_hook(lambda m, args, out: conditions.append(args[4].clone()))
+    policy.model.generator.register_forward_hook(lambda m, args, out: conditions.append(args[4].clone()))
     with torch.no_grad():
-        policy._generator_contrast_loss(policy._observation(make_batch(4)), make_batch(4)["action"], torch.ones(4))
+        policy.model.generator_contrast_loss(policy.model.observation(make_batch(4)), make_batch(4)["action"], torch.ones(4))
     expert, reference = conditions[0].chunk(2)  # decoding-style: the scored branch and its reference in one pass
     assert bool((expert == 1).all()) and bool((reference == 0).all())  # (q, present) = dropped
     present = training_condition(policy.config, torch.ones(4000), 4000, "cpu", training=True)[:, 1]
@@ -175,15 +175,15 @@ def test_the_unconditional_reference_uses_the_branch_label_dropout_trains():
 def test_contrast_sigmas_are_log_normal_restricted_to_the_range_without_a_pile_up():
     policy = make_policy(mode="binary")
     torch.manual_seed(0)
-    sigma = policy.schedule.sample_sigmas_in(20000, -1.2, 1.2, 0.02, 0.5)
+    sigma = policy.model.schedule.sample_sigmas_in(20000, -1.2, 1.2, 0.02, 0.5)
     assert sigma.min() >= 0.02 and sigma.max() <= 0.5
     assert (sigma > 0.49).float().mean() < 0.02  # a clamp put about a third of the draws at 0.5
     # the log-normal's shape inside the range: the median of N(-1.2, 1.2) truncated to [log 0.02, log 0.5]
     assert sigma.log().median().item() == pytest.approx(-1.70, abs=0.05)
     seen = []
     policy = make_policy(mode="binary", contrastive={"min_sigma": 1.0, "max_sigma": 2.0})
-    policy.generator.register_forward_hook(lambda m, args, out: seen.append(args[1]))
-    policy._generator_contrast_loss(policy._observation(make_batch(8)), make_batch(8)["action"], torch.ones(8))
+    policy.model.generator.register_forward_hook(lambda m, args, out: seen.append(args[1]))
+    policy.model.generator_contrast_loss(policy.model.observation(make_batch(8)), make_batch(8)["action"], torch.ones(8))
     assert bool(((seen[0] >= 1.0) & (seen[0] <= 2.0)).all())
 
 
@@ -261,24 +261,24 @@ def test_without_guidance_both_distill_terms_equal_separate_passes_draw_for_draw
     policy = make_policy(stage="distill", mode="binary")
     policy.eval()  # no label dropout draw
     batch = make_batch(4)
-    obs, x0, k = policy._observation(batch), batch["action"], policy.config.noise_samples_per_item
+    obs, x0, k = policy.model.observation(batch), batch["action"], policy.config.noise_samples_per_item
     passes = []
-    hook = policy.generator.register_forward_hook(lambda module, args, out: passes.append(args[0].shape[0]))
+    hook = policy.model.generator.register_forward_hook(lambda module, args, out: passes.append(args[0].shape[0]))
     torch.manual_seed(3)
-    terms = policy._imitation_terms(obs, x0, batch["quality.label"])
+    terms = policy.model.imitation_terms(obs, x0, batch["quality.label"])
     hook.remove()
     assert passes == [2 * 4 * k]  # one pass with gradients, over both inputs
     cond = torch.stack([batch["quality.label"], torch.ones(4)], dim=-1).repeat_interleave(k, 0)
     obs_k, x0_k = obs.repeat_interleave(k, 0), x0.repeat_interleave(k, 0)
     torch.manual_seed(3)
-    sigma = policy.schedule.sample_training_sigmas(4 * k, policy.config.p_mean, policy.config.p_std)
+    sigma = policy.model.schedule.sample_training_sigmas(4 * k, policy.config.p_mean, policy.config.p_std)
     x_sigma = noised(x0_k, sigma)
-    times = policy.schedule.sample_ctm_triplet(4 * k, "uniform")
+    times = policy.model.schedule.sample_ctm_triplet(4 * k, "uniform")
     x_t = noised(x0_k, times[0])
-    dsm = dsm_loss(policy.generator(x_sigma, sigma, sigma, obs_k, cond), x0_k, sigma, policy.huber_c, policy.schedule)
+    dsm = dsm_loss(policy.model.generator(x_sigma, sigma, sigma, obs_k, cond), x0_k, sigma, policy.model.huber_c, policy.model.schedule)
     ctm = ctm_loss(
-        policy.generator(x_t, times[0], times[2], obs_k, cond), x_t, lambda x, t, s: policy.ema(x, t, s, obs_k, cond),
-        lambda x, s: policy.teacher(x, s, s, obs_k, cond), times, policy.schedule, policy.huber_c,
+        policy.model.generator(x_t, times[0], times[2], obs_k, cond), x_t, lambda x, t, s: policy.model.ema(x, t, s, obs_k, cond),
+        lambda x, s: policy.model.teacher(x, s, s, obs_k, cond), times, policy.model.schedule, policy.model.huber_c,
         policy.config.ctm_teacher_steps,
     )  # fmt: skip
     assert torch.allclose(terms["dsm_loss"], dsm.reshape(4, k).mean(1), rtol=1e-5, atol=1e-7)
@@ -290,10 +290,10 @@ def test_the_ctm_target_solves_the_guided_teacher_ode():
     losses, calls = {}, []
     for weight in (0.0, 2.0):
         policy = make_policy(stage="distill", mode="binary", contrastive={"guidance_weight": weight})
-        policy.teacher.load_state_dict({k: v + 0.05 * torch.randn_like(v) for k, v in policy.ema.state_dict().items()})
-        policy.teacher.register_forward_hook(lambda m, args, out, w=weight: calls.append((w, args[4].clone())))
+        policy.model.teacher.load_state_dict({k: v + 0.05 * torch.randn_like(v) for k, v in policy.model.ema.state_dict().items()})
+        policy.model.teacher.register_forward_hook(lambda m, args, out, w=weight: calls.append((w, args[4].clone())))
         torch.manual_seed(3)
-        losses[weight] = policy._imitation_terms(policy._observation(batch), batch["action"], batch["quality.label"])
+        losses[weight] = policy.model.imitation_terms(policy.model.observation(batch), batch["action"], batch["quality.label"])
     guided = [cond for w, cond in calls if w == 2.0]
     n = 4 * make_config().noise_samples_per_item
     assert len(guided) == 2 * make_config().ctm_teacher_steps and all(c.shape[0] == 2 * n for c in guided)
@@ -307,9 +307,9 @@ def test_the_teachers_sampler_is_guided():
     for weight in (0.0, 1.0):
         policy = make_policy(mode="binary", contrastive={"guidance_weight": weight}, teacher_inference_steps=2)
         policy.eval()
-        policy.ema.register_forward_hook(lambda m, args, out, w=weight: calls.append((w, args[0].shape[0])))
+        policy.model.ema.register_forward_hook(lambda m, args, out, w=weight: calls.append((w, args[0].shape[0])))
         torch.manual_seed(4)
-        chunks[weight] = policy.generate_chunk(make_batch(2))
+        chunks[weight] = policy.model.generate_chunk(make_batch(2))
     assert {b for w, b in calls if w == 0.0} == {2} and {b for w, b in calls if w == 1.0} == {4}
     assert not torch.allclose(chunks[0.0], chunks[1.0])
 
@@ -317,8 +317,8 @@ def test_the_teachers_sampler_is_guided():
 def test_head_queries_the_one_step_or_the_denoiser_head():
     policy = make_policy(stage="distill")
     seen = []
-    policy.ema.register_forward_hook(lambda m, args, out: seen.append((args[1].clone(), args[2].clone())))
-    x, sigma, obs = torch.randn(2, 16, 2), torch.full((2,), 0.5), policy._observation(make_batch(2))
-    Head(policy.ema, one_step=True)(x, sigma, obs, torch.zeros(2, 2))
-    Head(policy.ema)(x, sigma, obs, torch.zeros(2, 2))
+    policy.model.ema.register_forward_hook(lambda m, args, out: seen.append((args[1].clone(), args[2].clone())))
+    x, sigma, obs = torch.randn(2, 16, 2), torch.full((2,), 0.5), policy.model.observation(make_batch(2))
+    Head(policy.model.ema, one_step=True)(x, sigma, obs, torch.zeros(2, 2))
+    Head(policy.model.ema)(x, sigma, obs, torch.zeros(2, 2))
     assert torch.equal(seen[0][1], torch.full((2,), policy.config.sigma_min)) and torch.equal(*seen[1])

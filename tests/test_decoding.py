@@ -61,7 +61,7 @@ def test_density_is_uniform_for_identical_candidates_and_single_sample():
 
 def _count_generator_calls(policy) -> list[int]:
     calls = []
-    policy.ema.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
+    policy.model.ema.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
     return calls
 
 
@@ -75,31 +75,31 @@ def test_n_candidates_cost_one_generator_call(score):
     assert policy.config.decoding.score == score  # by default the score follows what is trained
     policy.eval()
     calls, teacher_calls = _count_generator_calls(policy), []
-    policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
-    chunk = policy.generate_chunk(make_batch(1))
+    policy.model.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
+    chunk = policy.model.generate_chunk(make_batch(1))
     assert chunk.shape == (1, 16, 2)
     # one batched pass of the student draws all 16 candidates; the generator's f adds one batched pass of the
     # expert and its reference, the amateur (the default reference of a quality-conditioned generator), made by
     # the teacher, whose f the student does not retrain by default.
     draws = policy.config.decoding.score_draws  # noise draws of the score, batched into the same pass
     assert calls == [16] and teacher_calls == ([] if score == "critic" else [2 * 16 * draws])
-    assert set(policy.last_decoding) == {"scores", "density", "plausible", "chosen"}
-    assert policy.last_decoding["scores"].shape == (1, 16)
+    assert set(policy.model.last_decoding) == {"scores", "density", "plausible", "chosen"}
+    assert policy.model.last_decoding["scores"].shape == (1, 16)
 
 
 def test_the_generator_score_averages_score_draws_noise_draws_in_one_pass():
     policy = make_policy(stage="distill", mode="binary", num_candidates=4)
     policy.eval()
-    obs = policy._observation(make_batch(2), inference=True)
+    obs = policy.model.observation(make_batch(2), inference=True)
     candidates = torch.rand(2, 4, 16, 2) * 2 - 1
     teacher_calls = []
-    policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
+    policy.model.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
 
     def spread(draws: int) -> float:
         policy.config.decoding.score_draws = draws
         torch.manual_seed(0)
         with torch.no_grad():  # as in generate_chunk
-            scores = torch.stack([policy._contrast_scores(obs, candidates) for _ in range(12)])
+            scores = torch.stack([policy.model.contrast_scores(obs, candidates) for _ in range(12)])
         return scores.std(dim=0).mean().item()
 
     single, averaged = spread(1), spread(16)
@@ -112,11 +112,11 @@ def test_decoding_is_deterministic_under_a_seed():
     policy.eval()
     batch = make_batch(2)
     torch.manual_seed(7)
-    a = policy.generate_chunk(batch)
+    a = policy.model.generate_chunk(batch)
     torch.manual_seed(7)
-    b = policy.generate_chunk(batch)
+    b = policy.model.generate_chunk(batch)
     torch.manual_seed(8)
-    c = policy.generate_chunk(batch)
+    c = policy.model.generate_chunk(batch)
     assert torch.equal(a, b) and not torch.equal(a, c)
 
 
@@ -131,8 +131,8 @@ def test_generator_score_with_the_teacher_as_reference_calls_the_teacher_once():
     policy = make_policy(stage="distill", mode="binary", num_candidates=8, contrastive={"reference": "frozen"})
     policy.eval()
     calls, teacher_calls = _count_generator_calls(policy), []
-    policy.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
-    policy.generate_chunk(make_batch(1))
+    policy.model.teacher.register_forward_hook(lambda module, args, out: teacher_calls.append(args[0].shape[0]))
+    policy.model.generate_chunk(make_batch(1))
     draws = policy.config.decoding.score_draws
     assert calls == [8, 8 * draws] and teacher_calls == [8 * draws]
 
@@ -143,20 +143,20 @@ def test_a_student_that_does_not_train_the_contrast_scores_with_its_teachers_f()
     policy = make_policy(stage="distill", mode="binary", num_candidates=4)
     assert policy.config.contrastive.distill_generator_weight == 0 and policy.config.scores_with_teacher
     policy.eval()
-    obs = policy._observation(make_batch(2), inference=True)
+    obs = policy.model.observation(make_batch(2), inference=True)
     candidates = torch.rand(2, 4, 16, 2) * 2 - 1
 
     def scores() -> torch.Tensor:
         torch.manual_seed(3)
-        return policy._contrast_scores(obs, candidates)
+        return policy.model.contrast_scores(obs, candidates)
 
     before = scores()
     with torch.no_grad():
-        for p in policy.ema.parameters():
+        for p in policy.model.ema.parameters():
             p.add_(0.1 * torch.randn_like(p))
     assert torch.equal(scores(), before)
     with torch.no_grad():
-        for p in policy.teacher.parameters():
+        for p in policy.model.teacher.parameters():
             p.add_(0.1 * torch.randn_like(p))
     assert not torch.allclose(scores(), before)
 

@@ -23,8 +23,8 @@ def _worker(rank: int, world: int, port: int) -> None:
     # The critic of one process with B = 8, before torch.distributed is initialised ...
     policy = make_policy(mode="binary", contrastive={"contrast": "critic"})
     batch = make_batch(8)
-    obs, quality = policy._observation(batch), policy._quality(batch)
-    full_loss, full_accuracy = policy._critic_loss(obs, batch["action"], quality)
+    obs, quality = policy.model.observation(batch), policy.model.quality(batch)
+    full_loss, full_accuracy = policy.model.critic_loss(obs, batch["action"], quality)
 
     os.environ |= {"MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)}
     dist.init_process_group("gloo", rank=rank, world_size=world)
@@ -43,7 +43,7 @@ def _worker(rank: int, world: int, port: int) -> None:
 
         # ... is the critic of 2 processes with B = 4 each: every sample is contrasted with the same 8 chunks.
         mine = slice(4 * rank, 4 * rank + 4)
-        loss, accuracy = policy._critic_loss(obs[mine], batch["action"][mine], quality[mine])
+        loss, accuracy = policy.model.critic_loss(obs[mine], batch["action"][mine], quality[mine])
         torch.testing.assert_close(loss, full_loss[mine])
         assert torch.equal(accuracy, full_accuracy[mine])
     finally:

@@ -119,11 +119,11 @@ def test_pushed_models_hold_what_inference_needs_and_checkpoints_what_resume_nee
                 "policy_preprocessor.json", "policy_postprocessor.json"} <= set(files)  # fmt: skip
         (tmp_path / repo_id).mkdir(parents=True)
         (tmp_path / repo_id / "model.safetensors").write_bytes(files["model.safetensors"])
-        prefixes = {k.split(".")[0] for k in keys(tmp_path / repo_id / "model.safetensors")}
+        prefixes = {k.split(".")[1] for k in keys(tmp_path / repo_id / "model.safetensors")}  # after "model."
         assert prefixes == {"ema", "ema_updates"}  # no online generator, no frozen teacher (no critic by default)
         local = keys(pushed / run_dir / "checkpoints/last/pretrained_model/model.safetensors")
         expected = {"generator", "ema", "ema_updates"} | ({"teacher"} if run_dir == "distill" else set())
-        assert {k.split(".")[0] for k in local} == expected
+        assert {k.split(".")[1] for k in local} == expected
 
     student = ContrastiveConsistencyPolicy.from_pretrained("me/student")  # by repo id
     checkpoint = ContrastiveConsistencyPolicy.from_pretrained(pushed / "distill/checkpoints/last/pretrained_model")
@@ -135,9 +135,9 @@ def test_pushed_models_hold_what_inference_needs_and_checkpoints_what_resume_nee
 
     student.train()  # training the export further: its frozen teacher is read from teacher_path (a repo id)
     teacher = ContrastiveConsistencyPolicy.from_pretrained("me/teacher")
-    for a, b in zip(student.teacher.state_dict().values(), teacher.ema.state_dict().values(), strict=True):
+    for a, b in zip(student.model.teacher.state_dict().values(), teacher.model.ema.state_dict().values(), strict=True):
         assert torch.equal(a, b)
-    for a, b in zip(student.generator.state_dict().values(), student.ema.state_dict().values(), strict=True):
+    for a, b in zip(student.model.generator.state_dict().values(), student.model.ema.state_dict().values(), strict=True):
         assert torch.equal(a, b)
 
 

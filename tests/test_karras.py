@@ -65,10 +65,10 @@ def test_ctm_transition_boundary_conditions():
 def test_student_output_at_sigma_min_equals_its_input():
     policy = make_policy(stage="distill")
     batch = make_batch(4)
-    obs = policy._observation(batch)
+    obs = policy.model.observation(batch)
     x = torch.randn(4, 16, 2)
     s_min = torch.full((4,), policy.config.sigma_min)
-    g = policy.generator(x, s_min, s_min, obs, torch.zeros(4, 2))
+    g = policy.model.generator(x, s_min, s_min, obs, torch.zeros(4, 2))
     assert torch.allclose(ctm_transition(x, g, s_min, s_min), x)
 
 

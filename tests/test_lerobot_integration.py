@@ -84,7 +84,7 @@ def test_both_stages_train_and_the_checkpoint_loads(trained):
     model = trained / "distill/checkpoints/last/pretrained_model"
     policy = ContrastiveConsistencyPolicy.from_pretrained(model)
     # The student's EMA continues the teacher's 4 updates (its decay warm-up does not restart), then 4 of its own.
-    assert policy.config.stage == "distill" and policy.ema_updates.item() == 8
+    assert policy.config.stage == "distill" and policy.model.ema_updates.item() == 8
     preprocessor = json.loads((model / "policy_preprocessor.json").read_text())
     assert any(step.get("registry_name") == "consensus_annotation" for step in preprocessor["steps"])
 
@@ -94,7 +94,7 @@ def test_resume_continues_from_the_last_checkpoint(trained):
     log = run("lerobot-train", f"--config_path={config}", "--resume=true", "--steps=6")
     assert "step:6" in log.replace(" ", "")
     policy = ContrastiveConsistencyPolicy.from_pretrained(trained / "distill/checkpoints/last/pretrained_model")
-    assert policy.ema_updates.item() == 4 + 6  # the teacher's 4 updates, then 6 distill steps
+    assert policy.model.ema_updates.item() == 4 + 6  # the teacher's 4 updates, then 6 distill steps
 
 
 def check_eval_info(path: Path, n_episodes: int, seed: int, max_steps: int) -> dict:

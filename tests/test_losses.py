@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from lerobot_contrastive.policy.losses import ctm_loss, implicit_reward, infonce_loss, noised, quality_contrastive_loss
+from lerobot_contrastive.policy.losses import ctm_loss, implicit_reward, noised, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import Critic
 from tests.policy_helpers import make_batch, make_policy, train_on_bad_chunks
 
@@ -21,8 +21,9 @@ LOGITS = [[2.0, 0.0, -1.0], [0.5, 1.0, 0.0], [0.0, 3.0, -2.0]]
 
 
 def test_infonce_matches_hand_computation():
+    """mode=infonce trains the contrastive loss with every quality 1 (the target `Contrast` gives it)."""
     expected = [-v for v in _log_softmax_diag(LOGITS)]
-    assert infonce_loss(torch.tensor(LOGITS)).tolist() == pytest.approx(expected, rel=1e-6)
+    assert quality_contrastive_loss(torch.tensor(LOGITS), torch.ones(3)).tolist() == pytest.approx(expected, rel=1e-6)
 
 
 def test_binary_loss_pulls_good_and_pushes_bad():
@@ -75,35 +76,35 @@ def test_ctm_term_changes_the_student_weights():
     """The Consistency Policy code once computed CTM under no_grad (a no-op); here gradients must flow."""
     policy = make_policy(stage="distill")
     batch = make_batch(4)
-    obs, x0, cond = policy._observation(batch), batch["action"], torch.zeros(4, 2)
-    times = policy.schedule.sample_ctm_triplet(4, "uniform")
+    obs, x0, cond = policy.model.observation(batch), batch["action"], torch.zeros(4, 2)
+    times = policy.model.schedule.sample_ctm_triplet(4, "uniform")
     x_t = noised(x0, times[0])
     loss = ctm_loss(
-        policy.generator(x_t, times[0], times[2], obs, cond), x_t,
-        lambda x, t, s: policy.ema(x, t, s, obs, cond),
-        lambda x, sigma: policy.teacher(x, sigma, sigma, obs, cond),
-        times, policy.schedule, policy.huber_c, 2,
+        policy.model.generator(x_t, times[0], times[2], obs, cond), x_t,
+        lambda x, t, s: policy.model.ema(x, t, s, obs, cond),
+        lambda x, sigma: policy.model.teacher(x, sigma, sigma, obs, cond),
+        times, policy.model.schedule, policy.model.huber_c, 2,
     ).mean()  # fmt: skip
     loss.backward()
-    grads = [p.grad for p in policy.generator.parameters() if p.grad is not None]
+    grads = [p.grad for p in policy.model.generator.parameters() if p.grad is not None]
     assert grads and sum(g.abs().sum() for g in grads) > 0
-    assert all(p.grad is None for p in policy.ema.parameters())  # the EMA target is not trained
-    assert all(p.grad is None for p in policy.teacher.parameters())
+    assert all(p.grad is None for p in policy.model.ema.parameters())  # the EMA target is not trained
+    assert all(p.grad is None for p in policy.model.teacher.parameters())
 
-    before = [p.detach().clone() for p in policy.generator.parameters()]
-    torch.optim.SGD(policy.generator.parameters(), lr=1e-2).step()
-    assert any(not torch.equal(b, p) for b, p in zip(before, policy.generator.parameters(), strict=False))
+    before = [p.detach().clone() for p in policy.model.generator.parameters()]
+    torch.optim.SGD(policy.model.generator.parameters(), lr=1e-2).step()
+    assert any(not torch.equal(b, p) for b, p in zip(before, policy.model.generator.parameters(), strict=False))
 
 
 @pytest.mark.parametrize(("jump", "steps"), [("neighbour", 1), ("uniform", 3)])
 def test_ctm_target_solves_the_teacher_ode_with_the_configured_steps(jump, steps):
     policy = make_policy(stage="distill", ctm_jump=jump, ctm_teacher_steps=steps)
     calls = []
-    policy.teacher.register_forward_hook(lambda module, args, out: calls.append(args[1].clone()))
+    policy.model.teacher.register_forward_hook(lambda module, args, out: calls.append(args[1].clone()))
     policy.forward(make_batch(4))
     assert len(calls) == 2 * steps  # Heun: two teacher passes per step
     first, last = calls[0], calls[-1]
-    index = {round(v, 4): i for i, v in enumerate(policy.schedule.sigmas.tolist())}
+    index = {round(v, 4): i for i, v in enumerate(policy.model.schedule.sigmas.tolist())}
     if jump == "neighbour":  # the target's one step lands on the next grid bin
         assert all(round(v, 4) in index for v in last.tolist())
     assert bool((last < first).all())
@@ -142,7 +143,7 @@ def test_contrastive_modes_depend_on_labels(mode, contrast, terms):
 @pytest.mark.parametrize(("distill_weight", "trained"), [(None, False), (0.1, True)])
 def test_a_student_trains_the_generators_contrast_only_with_a_distill_weight(distill_weight, trained):
     policy = make_policy(stage="distill", mode="binary", contrastive={"distill_generator_weight": distill_weight})
-    policy.teacher.load_state_dict(policy.ema.state_dict())
+    policy.model.teacher.load_state_dict(policy.model.ema.state_dict())
     _, logs = policy.forward(make_batch(8))
     assert ("generator_contrast_loss" in logs) == trained and "ctm_loss" in logs
 
@@ -161,12 +162,12 @@ def test_quality_weighted_loss_downweights_bad_demos():
     weighted = make_policy(
         mode="binary", contrastive={"quality_weighted_loss": True, "label_conditioning": False, "contrast": "critic"}
     )
-    weighted.critic = None  # compare the generator's denoising loss alone
+    weighted.model.critic = None  # compare the generator's denoising loss alone
     torch.manual_seed(1)
     per_sample, _ = weighted.forward(batch, reduction="none")
     bad = batch["quality.label"] == 0
     unweighted = make_policy(mode="binary", contrastive={"label_conditioning": False, "contrast": "critic"})
-    unweighted.critic = None
+    unweighted.model.critic = None
     torch.manual_seed(1)
     plain, _ = unweighted.forward(batch, reduction="none")
     assert torch.allclose(per_sample[bad], 0.1 * plain[bad], rtol=1e-4)  # min_sample_weight = 0.1
@@ -176,7 +177,7 @@ def test_quality_weighted_loss_downweights_bad_demos():
 def test_sampled_negatives_join_the_critic_candidates():
     policy = make_policy(mode="binary", contrastive={"contrast": "critic", "critic_sampled_negatives": 3})
     calls = []
-    policy.ema.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
+    policy.model.ema.register_forward_hook(lambda module, args, out: calls.append(args[0].shape[0]))
     loss, logs = policy.forward(make_batch(4))
     assert torch.isfinite(loss) and calls == [4 * 3] * policy.config.teacher_inference_steps * 2
 
@@ -197,18 +198,18 @@ def _own_reward_gap_after_contrast_training(labels: torch.Tensor) -> float:
     torch.manual_seed(0)
     policy = make_policy(mode="binary")
     batch = make_batch(8)
-    obs, x0, good = policy._observation(batch), batch["action"], batch["quality.label"] == 1
-    optimizer = torch.optim.Adam(policy.generator.parameters(), lr=1e-3)
+    obs, x0, good = policy.model.observation(batch), batch["action"], batch["quality.label"] == 1
+    optimizer = torch.optim.Adam(policy.model.generator.parameters(), lr=1e-3)
     for step in range(20):
-        loss = policy._generator_contrast_loss(obs, x0, labels)[0].mean()
+        loss = policy.model.generator_contrast_loss(obs, x0, labels)[0].mean()
         optimizer.zero_grad()
         loss.backward()
         if step == 0:
-            assert policy.critic is None and all(p.grad is None for p in policy.ema.parameters())
-            assert sum(p.grad.abs().sum() for p in policy.generator.parameters() if p.grad is not None) > 0
+            assert policy.model.critic is None and all(p.grad is None for p in policy.model.ema.parameters())
+            assert sum(p.grad.abs().sum() for p in policy.model.generator.parameters() if p.grad is not None) > 0
         optimizer.step()
     torch.manual_seed(3)
-    own = torch.stack([policy._generator_contrast_loss(obs, x0, labels)[2][:, 0] for _ in range(8)]).mean(0)
+    own = torch.stack([policy.model.generator_contrast_loss(obs, x0, labels)[2][:, 0] for _ in range(8)]).mean(0)
     return (own[good].mean() - own[~good].mean()).item()
 
 

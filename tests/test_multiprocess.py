@@ -37,4 +37,4 @@ def test_two_processes_train_both_stages_with_negatives_from_both(annotated, tmp
                              f"--policy.teacher_path={teacher}"))  # fmt: skip
     assert "ctm_loss" in log and "step:3" in log.replace(" ", "")
     policy = ContrastiveConsistencyPolicy.from_pretrained(tmp_path / "distill/checkpoints/last/pretrained_model")
-    assert policy.config.stage == "distill" and policy.ema_updates.item() == 3 + 3  # the teacher's, then its own
+    assert policy.config.stage == "distill" and policy.model.ema_updates.item() == 3 + 3  # the teacher's, then its own

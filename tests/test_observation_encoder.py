@@ -47,7 +47,7 @@ def test_state_only_conditioning_is_the_flattened_state_and_adds_no_weights():
     policy = make_policy(stage="teacher")
     batch = make_batch(4)
     expected = torch.cat([batch[STATE], batch["observation.environment_state"]], dim=-1).flatten(1)
-    assert torch.equal(policy._observation(batch), expected)
+    assert torch.equal(policy.model.observation(batch), expected)
     assert not any("observation_encoder" in key for key in policy.state_dict())
 
 
@@ -64,16 +64,16 @@ def test_state_only_conditioning_is_the_flattened_state_and_adds_no_weights():
 def test_cameras_with_or_without_state_train_and_act(cameras, state, separate, dim):
     policy = image_policy(cameras=cameras, state=state, mode="binary", num_candidates=3,
                           use_separate_rgb_encoder_per_camera=separate)  # fmt: skip
-    assert policy.observation_encoder.output_dim == dim
-    assert len(policy.observation_encoder.rgb_encoders) == (len(cameras) if separate else 1)
+    assert policy.model.observation_encoder.output_dim == dim
+    assert len(policy.model.observation_encoder.rgb_encoders) == (len(cameras) if separate else 1)
     batch = image_batch(cameras=cameras, state=state)
     loss, _ = policy.forward(batch)
     loss.backward()
-    grads = [p.grad for p in policy.observation_encoder.parameters()]
+    grads = [p.grad for p in policy.model.observation_encoder.parameters()]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
     policy.eval()
     policy.reset()
-    env_obs = {key: batch[key][:, -1] for key in policy.observation_encoder.keys}  # (B, ...) as from an env
+    env_obs = {key: batch[key][:, -1] for key in policy.model.observation_encoder.keys}  # (B, ...) as from an env
     actions = [policy.select_action(env_obs) for _ in range(policy.config.n_action_steps + 1)]
     assert actions[0].shape == (2, ACTION_DIM) and torch.isfinite(torch.stack(actions)).all()
 
@@ -81,16 +81,16 @@ def test_cameras_with_or_without_state_train_and_act(cameras, state, separate, d
 @pytest.mark.parametrize("stage", ["teacher", "distill"])
 def test_each_observation_is_encoded_once_per_training_step_and_per_chunk(stage):
     policy = image_policy(stage=stage, mode="binary", num_candidates=4)
-    online = count_calls(policy.observation_encoder.rgb_encoders[0])
+    online = count_calls(policy.model.observation_encoder.rgb_encoders[0])
     policy.forward(image_batch())  # generator, EMA target, teacher (distill) and critic share one encoding
     assert len(online) == 1
     policy.eval()
-    inference_encoder = policy.observation_encoder if stage == "distill" else policy.ema_observation_encoder
+    inference_encoder = policy.model.observation_encoder if stage == "distill" else policy.model.ema_observation_encoder
     at_inference = count_calls(inference_encoder.rgb_encoders[0])
     sizes, scoring = [], []
-    policy.ema.register_forward_hook(lambda module, args, out: sizes.append(args[0].shape[0]))
+    policy.model.ema.register_forward_hook(lambda module, args, out: sizes.append(args[0].shape[0]))
     if stage == "distill":  # a default student's candidates are scored by its teacher's f
-        policy.teacher.register_forward_hook(lambda module, args, out: scoring.append(args[0].shape[0]))
+        policy.model.teacher.register_forward_hook(lambda module, args, out: scoring.append(args[0].shape[0]))
     policy.predict_action_chunk(image_batch(batch_size=2))
     assert len(at_inference) == 1  # the 4 candidates and their scoring share one encoding
     # every sampling pass draws the 4 candidates of both observations at once (a teacher's Heun steps: several);
@@ -104,7 +104,7 @@ def test_each_observation_is_encoded_once_per_training_step_and_per_chunk(stage)
 def test_random_crop_in_training_centre_crop_in_eval():
     policy = image_policy()
     batch = image_batch()
-    encoder = policy.observation_encoder
+    encoder = policy.model.observation_encoder
     torch.manual_seed(0)
     train_a, train_b = encoder(batch), encoder(batch)
     policy.eval()
@@ -116,35 +116,35 @@ def test_random_crop_in_training_centre_crop_in_eval():
 def test_teacher_ema_tracks_the_online_encoder_and_is_frozen():
     policy = image_policy()
     with torch.no_grad():
-        for p in policy.observation_encoder.parameters():
+        for p in policy.model.observation_encoder.parameters():
             p.add_(1.0)
-    before = [p.clone() for p in policy.ema_observation_encoder.parameters()]
+    before = [p.clone() for p in policy.model.ema_observation_encoder.parameters()]
     policy.update()
-    after = list(policy.ema_observation_encoder.parameters())
+    after = list(policy.model.ema_observation_encoder.parameters())
     assert all(not torch.equal(b, a) for b, a in zip(before, after, strict=True))
     assert not any(p.requires_grad for p in after)
     optimised = {id(p) for p in policy.get_optim_params()}
-    assert all(id(p) in optimised for p in policy.observation_encoder.parameters())
+    assert all(id(p) in optimised for p in policy.model.observation_encoder.parameters())
 
 
 def test_distill_takes_the_teachers_ema_encoder_frozen(tmp_path):
     teacher = image_policy(mode="binary", use_group_norm=False)  # BatchNorm: its statistics must not move
     with torch.no_grad():
-        for p in teacher.observation_encoder.parameters():
+        for p in teacher.model.observation_encoder.parameters():
             p.add_(0.01)
     teacher.update()
     teacher.save_pretrained(tmp_path)
     config = make_config(stage="distill", mode="binary", teacher_path=str(tmp_path), inputs=camera_inputs(),
                          spatial_softmax_num_keypoints=KEYPOINTS, use_group_norm=False)  # fmt: skip
     student = ContrastiveConsistencyPolicy(config)
-    expected = teacher.ema_observation_encoder.state_dict()
-    assert all(torch.equal(v, expected[k]) for k, v in student.observation_encoder.state_dict().items())
-    assert not hasattr(student, "ema_observation_encoder")
-    assert not any(p.requires_grad for p in student.observation_encoder.parameters())
+    expected = teacher.model.ema_observation_encoder.state_dict()
+    assert all(torch.equal(v, expected[k]) for k, v in student.model.observation_encoder.state_dict().items())
+    assert not hasattr(student.model, "ema_observation_encoder")
+    assert not any(p.requires_grad for p in student.model.observation_encoder.parameters())
     student.train()
     loss, _ = student.forward(image_batch())
     loss.backward()
-    state = student.observation_encoder.state_dict()
+    state = student.model.observation_encoder.state_dict()
     assert all(torch.equal(v, expected[k]) for k, v in state.items())  # BatchNorm running stats included
 
 

@@ -30,7 +30,7 @@ def test_select_action_replans_every_n_action_steps():
     policy = make_policy(stage="distill")
     policy.eval()
     calls = []
-    policy.ema.register_forward_hook(lambda *_: calls.append(1))
+    policy.model.ema.register_forward_hook(lambda *_: calls.append(1))
     actions = [policy.select_action(_observation()) for _ in range(2 * policy.config.n_action_steps)]
     assert all(a.shape == (3, 2) for a in actions)
     assert len(calls) == 2  # one generator pass per chunk of n_action_steps actions
@@ -50,7 +50,7 @@ def test_teacher_training_reduces_denoising_error_on_a_fixed_batch():
         sigma = torch.full((16,), 0.5)
         noisy = x0 + sigma.reshape(-1, 1, 1) * torch.randn(x0.shape, generator=generator)
         with torch.no_grad():
-            denoised = policy.generator(noisy, sigma, sigma, policy._observation(batch), torch.zeros(16, 2))
+            denoised = policy.model.generator(noisy, sigma, sigma, policy.model.observation(batch), torch.zeros(16, 2))
         return (denoised - x0).pow(2).mean().item()
 
     before = fixed_error()
@@ -65,13 +65,13 @@ def test_teacher_training_reduces_denoising_error_on_a_fixed_batch():
 def test_ema_follows_the_generator_after_update():
     policy = make_policy(stage="teacher")
     with torch.no_grad():
-        for p in policy.generator.parameters():
+        for p in policy.model.generator.parameters():
             p.add_(1.0)
-    before = [p.clone() for p in policy.ema.parameters()]
+    before = [p.clone() for p in policy.model.ema.parameters()]
     policy.update()
-    moved = [not torch.equal(b, p) for b, p in zip(before, policy.ema.parameters(), strict=False)]
-    assert all(moved) and policy.ema_updates.item() == 1
-    assert not any(p.requires_grad for p in policy.ema.parameters())
+    moved = [not torch.equal(b, p) for b, p in zip(before, policy.model.ema.parameters(), strict=False)]
+    assert all(moved) and policy.model.ema_updates.item() == 1
+    assert not any(p.requires_grad for p in policy.model.ema.parameters())
     assert all(p.requires_grad for p in policy.get_optim_params())
 
 
@@ -96,13 +96,13 @@ def test_distill_loads_teacher_and_warm_starts_the_student(tmp_path):
     )  # fmt: skip
     student = ContrastiveConsistencyPolicy(config)
     for name in ("teacher", "generator", "ema"):
-        for a, b in zip(getattr(student, name).state_dict().values(), teacher.ema.state_dict().values(), strict=True):
+        for a, b in zip(getattr(student.model, name).state_dict().values(), teacher.model.ema.state_dict().values(), strict=True):
             assert torch.equal(a, b)
-    for a, b in zip(student.critic.state_dict().values(), teacher.critic.state_dict().values(), strict=True):
+    for a, b in zip(student.model.critic.state_dict().values(), teacher.model.critic.state_dict().values(), strict=True):
         assert torch.equal(a, b)
     # The EMA continues from the teacher's update count (its decay does not restart at 0.1).
-    assert student.ema_updates.item() == 3
-    assert student.reference is None  # a student's reference is its teacher
+    assert student.model.ema_updates.item() == 3
+    assert student.model.reference is None  # a student's reference is its teacher
 
 
 @pytest.mark.parametrize(
@@ -232,15 +232,15 @@ def test_an_inference_export_keeps_the_teacher_only_when_decoding_reads_it(tmp_p
     from lerobot_contrastive.policy import checkpointing
 
     policy = make_policy(stage="distill", mode="binary", num_candidates=4, contrastive=contrastive)
-    for module in (policy.ema, policy.teacher):  # distinct weights, so a missing teacher would change the picks
+    for module in (policy.model.ema, policy.model.teacher):  # distinct weights, so a missing teacher would change the picks
         for p in module.parameters():
             p.data.normal_()
     with checkpointing.inference_export():
         policy.save_pretrained(tmp_path)
     with safe_open(str(tmp_path / "model.safetensors"), framework="pt") as f:
         keys = list(f.keys())
-    assert not any(k.startswith("generator.") for k in keys)
-    assert any(k.startswith("teacher.") for k in keys) == teacher_kept
+    assert not any(k.startswith("model.generator.") for k in keys)
+    assert any(k.startswith("model.teacher.") for k in keys) == teacher_kept
     assert_same_chunks(policy, ContrastiveConsistencyPolicy.from_pretrained(tmp_path))
 
 

@@ -19,18 +19,16 @@ from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
 from lerobot_contrastive.flags import check, check_choice
+from lerobot_contrastive.policy.karras import CTM_JUMPS
+from lerobot_contrastive.policy.scoring_choice import scoring_choice
 
 STAGES = ("teacher", "distill")
-CTM_JUMPS = ("neighbour", "uniform")
 CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
 CONTRASTS = ("generator", "critic", "both", "none")
-# "initial" is the former name of "frozen" (configs saved before it was renamed read as "frozen").
-REFERENCES = ("amateur", "unconditional", "frozen", "ema", "initial")
+REFERENCES = ("amateur", "unconditional", "frozen", "ema")
 NEGATIVE_SOURCES = ("batch", "noised", "neighbours")
 NOISE_KINDS = ("ou", "bias")
 DECODING_SCORES = ("generator", "critic", "both")
-# References that are the scored network itself under another condition.
-SELF_REFERENCES = ("amateur", "unconditional")
 DEFAULT_NUM_CANDIDATES = 4
 # The LR schedules `DiffuserSchedulerConfig` can build.
 SCHEDULERS = tuple(s.value for s in SchedulerType)
@@ -68,7 +66,7 @@ class ContrastiveConfig:
     # the generator's unconditional branch (the condition dropped, trained by `label_dropout`; needs label
     # conditioning); "frozen" = a frozen snapshot of the generator taken after `reference_warmup_steps` teacher steps
     # (the contrast starts then), in the distill stage the teacher, both queried with their denoiser head
-    # g(x, sigma, sigma); "ema" = the EMA generator ("initial" is read as "frozen"). amateur, unconditional and ema
+    # g(x, sigma, sigma); "ema" = the EMA generator. amateur, unconditional and ema
     # use the scored network's head. None: "amateur" when the generator is quality-conditioned, else "frozen".
     # Measured in tests/test_losses.py and docs/contrastive_objective.md: a moving EMA reference lets the push
     # drift and wrecks the denoising loss; tests/test_contrast.py: against the random initial weights f sits at the
@@ -292,17 +290,14 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         c, d = self.contrastive, self.decoding
         if c.reference is None:
             c.reference = "amateur" if self.uses_quality_condition else "frozen"
-        if c.reference == "initial":
-            c.reference = "frozen"
         if c.label_dropout is None:
             c.label_dropout = 0.2 if self.uses_quality_condition else 0.0
         if c.min_sigma is None:
             c.min_sigma = self.sigma_min
         if c.distill_generator_weight is None:
-            c.distill_generator_weight = 0.0 if c.reference in SELF_REFERENCES else c.generator_weight
+            c.distill_generator_weight = 0.0 if scoring_choice(self).self_reference else c.generator_weight
         if d.score is None:
-            decodable = self.uses_generator_contrast and c.reference != "ema"
-            d.score = "generator" if decodable or not self.uses_critic else "critic"
+            d.score = "generator" if scoring_choice(self).generator_scores or not self.uses_critic else "critic"
         if d.num_candidates is None:
             d.num_candidates = DEFAULT_NUM_CANDIDATES if self.uses_contrast else 1
 
@@ -408,8 +403,9 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
               "false with --policy.pretrained_backbone_weights (GroupNorm would replace the pretrained BatchNorm "
               "layers, as in LeRobot's diffusion policy)")  # fmt: skip
         c, d = self.contrastive, self.decoding
+        choice = scoring_choice(self)
         check("policy.contrastive.reference", c.reference,
-              not (self.uses_generator_contrast and c.reference in SELF_REFERENCES and not self.uses_quality_condition),
+              not (self.uses_generator_contrast and choice.self_reference and not self.uses_quality_condition),
               "frozen|ema without a quality-conditioned generator (amateur|unconditional need --policy.contrastive."
               "mode=binary|continuous and --policy.contrastive.label_conditioning=true)")  # fmt: skip
         check("policy.contrastive.label_dropout", c.label_dropout,
@@ -433,8 +429,7 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
                   f"needs what --policy.contrastive.mode={'|'.join(CONTRASTIVE_MODES[1:])} trains)")  # fmt: skip
             check("policy.decoding.score", d.score, d.score == "generator" or self.uses_critic,
                   "generator, or critic|both with --policy.contrastive.contrast=critic|both (no critic is trained)")  # fmt: skip
-            check("policy.decoding.score", d.score,
-                  d.score == "critic" or (self.uses_generator_contrast and c.reference != "ema"),
+            check("policy.decoding.score", d.score, d.score == "critic" or choice.generator_scores,
                   "critic, or generator|both with --policy.contrastive.contrast=generator|both and "
                   "--policy.contrastive.reference=amateur|unconditional|frozen (the EMA is the inference network itself)")  # fmt: skip
 
@@ -478,19 +473,13 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
 
     @property
     def scores_with_teacher(self) -> bool:
-        """True when a student's decoding scores candidates with the frozen teacher's f: the student does not train
-        the contrast itself, and the teacher's f needs no other network (the "amateur" or "unconditional" reference)."""
-        return (
-            self.stage == "distill"
-            and self.uses_generator_contrast
-            and self.generator_contrast_weight == 0
-            and self.contrastive.reference in SELF_REFERENCES
-        )
+        """True when a student's decoding scores candidates with the frozen teacher's f (policy/scoring_choice.py)."""
+        return scoring_choice(self).decoding.scored == "teacher"
 
     @property
     def uses_frozen_reference(self) -> bool:
         """True when the generator's reward needs a frozen snapshot of its weights (teacher stage)."""
-        return self.uses_generator_contrast and self.contrastive.reference == "frozen" and self.stage == "teacher"
+        return scoring_choice(self).frozen_snapshot
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(

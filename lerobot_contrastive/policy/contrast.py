@@ -2,8 +2,9 @@
 its contrastive loss over batch or same-state negatives, the critic's loss, the decoding scores, the reward logs and
 guidance by the "bad" condition.
 
-The policy owns the networks (generator, EMA, teacher, reference, critic) and passes them in; `Contrast` holds only
-the config and the noise schedule, so everything here is a function of its arguments.
+The model (policy/model.py) owns the networks (generator, EMA, teacher, reference, critic) and passes them in, as
+policy/scoring_choice.py picks them; `Contrast` holds only the config and the noise schedule, so everything here is
+a function of its arguments.
 """
 
 from dataclasses import dataclass

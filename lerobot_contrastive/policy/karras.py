@@ -13,7 +13,8 @@ import torch
 from diffusers import EDMEulerScheduler
 from torch import Tensor
 
-from lerobot_contrastive.policy.configuration_contrastive_consistency import CTM_JUMPS
+# Where the CTM target's intermediate time u lies between t and s (`sample_ctm_triplet`; the config's `ctm_jump`).
+CTM_JUMPS = ("neighbour", "uniform")
 
 Denoiser = Callable[[Tensor, Tensor], Tensor]
 """D(x_sigma, sigma) -> estimate of x_0; x: (B, ...), sigma: (B,)."""

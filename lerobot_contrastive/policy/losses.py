@@ -108,7 +108,3 @@ def same_state_contrastive_loss(logits: Tensor, quality: Tensor) -> Tensor:
     push = F.softplus(logits[:, 0])
     return quality * pull + (1 - quality) * push
 
-
-def infonce_loss(logits: Tensor, positive: Tensor | None = None) -> Tensor:
-    """InfoNCE (paper eq. 3.5, first form): -log exp f(s_i, a_i) / sum_j exp f(s_i, a_j). (B, M) -> (B,)."""
-    return quality_contrastive_loss(logits, torch.ones(logits.shape[0], device=logits.device), positive)

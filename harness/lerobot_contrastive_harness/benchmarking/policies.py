@@ -15,11 +15,9 @@ from lerobot.scripts.lerobot_train import update_policy
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
 
+from lerobot_contrastive.policy import checkpointing
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
-from lerobot_contrastive.policy.modeling_contrastive_consistency import (
-    _LOADING_CHECKPOINT,
-    ContrastiveConsistencyPolicy,
-)
+from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 
 # U-Net sizes shared by both policies: the plugin's CPU default and its GPU profile.
 UNET_SIZES = {
@@ -53,11 +51,8 @@ def contrastive_policy(size: str, images: bool = False, **overrides) -> Contrast
     config = ContrastiveConsistencyConfig(
         device="cpu", **{**UNET_SIZES[size], **CHUNK, **_features(images), **vision, **overrides}
     )
-    token = _LOADING_CHECKPOINT.set(True)
-    try:
+    with checkpointing.loading_checkpoint():
         return ContrastiveConsistencyPolicy(config)
-    finally:
-        _LOADING_CHECKPOINT.reset(token)
 
 
 def diffusion_policy(size: str, scheduler: str = "DDPM", steps: int = 100, images: bool = False) -> DiffusionPolicy:

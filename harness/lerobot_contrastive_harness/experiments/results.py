@@ -117,7 +117,7 @@ def chunk_latency_ms(checkpoint: str, num_candidates: int | None, repeats: int =
 
         policy = ContrastiveConsistencyPolicy.from_pretrained(checkpoint)
         policy.config.decoding.num_candidates = num_candidates
-        generate = policy.generate_chunk
+        generate = policy.model.generate_chunk
     policy.eval()
     cfg = policy.config
     batch = {key: torch.rand(1, cfg.n_obs_steps, *ft.shape) for key, ft in cfg.input_features.items()}
