@@ -73,18 +73,10 @@ class ConsensusAnnotationStep(ProcessorStep):
         complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
         if "index" not in complementary or not self.has_labels():
             return transition
-        index = torch.as_tensor(complementary["index"]).reshape(-1)
+        index = torch.as_tensor(complementary["index"])
         action = transition.get(TransitionKey.ACTION)
         device = action.device if isinstance(action, torch.Tensor) else index.device
-        query = index.detach().to("cpu", torch.int64)
-        pos = torch.searchsorted(self._index, query).clamp(max=self._index.numel() - 1)
-        unknown = self._index[pos] != query
-        if unknown.any():
-            raise KeyError(
-                f"consensus_annotation: frame index {query[unknown][:5].tolist()} not in the quality table "
-                f"({self._index.numel()} frames, index {int(self._index[0])}..{int(self._index[-1])}); "
-                "was the preprocessor built from a different dataset?"
-            )
+        pos = provenance.frame_rows(self._index, index, "consensus_annotation", "the quality table")
         complementary = dict(complementary)
         for key in QUALITY_KEYS:
             complementary[key] = self._values[key][pos].to(device=device, dtype=torch.float32)
@@ -101,19 +93,14 @@ class ConsensusAnnotationStep(ProcessorStep):
         return {"index": self._index.clone()} | {k: v.clone() for k, v in self._values.items()}
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        """Loads a saved table; when a policy was just loaded for training, follows the training dataset."""
+        """Loads a saved table; when a policy was just loaded for training, follows the training dataset: its table
+        replaces the saved one when the labels differ (provenance.py)."""
         self._set_table(state)
-        if (build := provenance.take_training_dataset("consensus_annotation")) is not None:
-            self._follow(build)
-
-    def _follow(self, build) -> None:
-        """Replaces the table by ``build()``'s (the training dataset's) when the labels differ."""
         source = f"{self.dataset_repo_id} (fingerprint {self.dataset_fingerprint})"
-        try:
-            fresh = build()
-        except ValueError as err:
-            raise ValueError(f"The checkpoint's quality table was read from {source}; {err}") from err
-        if fresh.dataset_fingerprint == self.dataset_fingerprint:
+        fresh = provenance.rebuilt_for_training(
+            "consensus_annotation", self.dataset_fingerprint, f"The checkpoint's quality table was read from {source}"
+        )
+        if fresh is None:
             return
         logging.warning(
             "consensus_annotation: the checkpoint's quality table was read from %s; rebuilt it from the training "

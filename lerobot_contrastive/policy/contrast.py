@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from lerobot_contrastive.annotation.labels import GOOD_THRESHOLD
 from lerobot_contrastive.policy import decoding
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.policy.distributed import gather_negatives
@@ -75,14 +76,14 @@ def guided_denoiser(
 
 def ambient_weight(config: ContrastiveConsistencyConfig, sigma: Tensor, quality: Tensor | None) -> Tensor | float:
     """The ambient baseline's per-sample weight at noise level sigma (B,): 0 for a bad-labelled sample (quality
-    < 0.5) outside [ambient_sigma_min, inf) and (-inf, ambient_sigma_max_low], else 1; 1.0 when off."""
+    < GOOD_THRESHOLD) outside [ambient_sigma_min, inf) and (-inf, ambient_sigma_max_low], else 1; 1.0 when off."""
     c = config.contrastive
     if c.ambient_sigma_min is None or quality is None:
         return 1.0
     keep = sigma >= c.ambient_sigma_min
     if c.ambient_sigma_max_low is not None:
         keep = keep | (sigma <= c.ambient_sigma_max_low)
-    return torch.where(quality >= 0.5, torch.ones_like(sigma), keep.float())
+    return torch.where(quality >= GOOD_THRESHOLD, torch.ones_like(sigma), keep.float())
 
 
 def training_condition(
@@ -204,8 +205,9 @@ class Contrast:
 
 
 def _labels(config: ContrastiveConsistencyConfig, quality: Tensor | None) -> Tensor | None:
-    """Whether each sample is labelled good (quality >= 0.5), (B,) bool; None when the mode reads no labels."""
-    return None if quality is None or config.contrastive.mode == "infonce" else quality >= 0.5
+    """Whether each sample is labelled good (quality >= GOOD_THRESHOLD), (B,) bool; None when the mode reads no
+    labels."""
+    return None if quality is None or config.contrastive.mode == "infonce" else quality >= GOOD_THRESHOLD
 
 
 def ordering_accuracy(logits: Tensor, positive: Tensor, good: Tensor | None) -> Tensor:
@@ -227,7 +229,7 @@ def reward_logs(reward: Tensor, accuracy: Tensor, quality: Tensor | None) -> dic
     reward = reward.detach()
     own = reward[:, 0]
     logs = {"reward_own": own.mean().item()}
-    good = torch.ones_like(own, dtype=torch.bool) if quality is None else quality >= 0.5
+    good = torch.ones_like(own, dtype=torch.bool) if quality is None else quality >= GOOD_THRESHOLD
     sign = good.float() * 2 - 1
     gap = sign * (own - reward[:, 1:].mean(1)) if reward.shape[1] > 1 else None
     if gap is not None:

@@ -52,7 +52,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         with checkpointing.loading_checkpoint():
             policy = super().from_pretrained(*args, **kwargs)
         if kwargs.get("dataset_meta") is not None:
-            provenance.announce_training_dataset(dataset_bound_steps(policy.config))
+            provenance.hand_over_training_dataset(dataset_bound_steps(policy.config))
         return policy
 
     def get_optim_params(self) -> list[torch.nn.Parameter]:

@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 from lerobot_contrastive.annotation import provenance
+from lerobot_contrastive.annotation.labels import GOOD_THRESHOLD
 from lerobot_contrastive.annotation.noise import held_bias_noise, ou_noise
 from lerobot_contrastive.data.parquet_columns import read_columns
 
@@ -94,7 +95,7 @@ class NearestBadChunksStep(ProcessorStep):
         normalised = normalize(create_transition(observation={k: column[k] for k in keys}, action=column[ACTION]))
         state = torch.cat([normalised[TransitionKey.OBSERVATION][k] for k in keys], dim=1).numpy()
         episode = column["episode_index"].reshape(-1).long()
-        bad = torch.nonzero(column["quality.label"].reshape(-1) < 0.5).reshape(-1).numpy()
+        bad = torch.nonzero(column["quality.label"].reshape(-1) < GOOD_THRESHOLD).reshape(-1).numpy()
         if bad.size == 0:
             raise ValueError("`contrastive.negatives=neighbours` needs bad-labelled frames, and the dataset has none.")
         k = config.contrastive.generator_negatives
@@ -118,13 +119,8 @@ class NearestBadChunksStep(ProcessorStep):
         complementary = transition.get(TransitionKey.COMPLEMENTARY_DATA) or {}
         if "index" not in complementary or self.table["index"].numel() == 0:
             return transition
-        query = torch.as_tensor(complementary["index"]).reshape(-1).to("cpu", torch.int64)
-        rows = torch.searchsorted(self.table["index"], query).clamp(max=self.table["index"].numel() - 1)
-        if (self.table["index"][rows] != query).any():
-            raise KeyError(
-                "nearest_bad_chunks: a frame index is not in the index of negatives; was the preprocessor built "
-                "from a different dataset?"
-            )
+        rows = provenance.frame_rows(self.table["index"], complementary["index"], "nearest_bad_chunks",
+                                     "the index of negatives")  # fmt: skip
         neighbours = self.table["nearest"][rows]  # (B, K)
         offsets = torch.arange(self.horizon) - (self.n_obs_steps - 1)
         chunk_rows = neighbours.unsqueeze(-1) + offsets  # (B, K, H)
@@ -150,10 +146,8 @@ class NearestBadChunksStep(ProcessorStep):
         if that gives another (frame indices restart at 0 in every dataset: a stale index would pass the lookup
         and hand out another dataset's chunks)."""
         self.table = {k: torch.as_tensor(state[k]) for k in _empty_index()}
-        if (build := provenance.take_training_dataset("nearest_bad_chunks")) is None:
-            return
-        fresh = build()
-        if provenance.table_fingerprint(fresh.table) != provenance.table_fingerprint(self.table):
+        fresh = provenance.rebuilt_for_training("nearest_bad_chunks", provenance.table_fingerprint(self.table))
+        if fresh is not None:
             logging.warning("nearest_bad_chunks: the checkpoint's index of negatives was built from another dataset "
                             "(or other labels); rebuilt it from the training dataset (%d frames).",
                             fresh.table["index"].numel())  # fmt: skip

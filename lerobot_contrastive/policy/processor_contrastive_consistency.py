@@ -14,6 +14,7 @@ import torch
 from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
+from lerobot_contrastive.annotation.labels import GOOD_THRESHOLD
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.policy.negatives import NearestBadChunksStep
@@ -37,7 +38,7 @@ def make_annotation_step(config: ContrastiveConsistencyConfig) -> ConsensusAnnot
     if labels.min() == labels.max():
         logging.warning(
             "Only one class in `quality.label` (all %s): the contrastive loss is defined but cannot "
-            "separate good from bad demonstrations.", "good" if labels[0] > 0.5 else "bad",
+            "separate good from bad demonstrations.", "good" if labels[0] >= GOOD_THRESHOLD else "bad",
         )  # fmt: skip
     return step
 
