@@ -7,6 +7,10 @@ in one network pass (the *distill* stage). On top of it, the contrastive objecti
 trained to prefer good over bad demonstrations (by default the generator's own implicit reward; optionally a
 separate MLP critic), a generator conditioned on demonstration quality, and contrastive decoding over N candidate
 chunks at inference.
+
+Every field is a `--policy.<name>` flag (nested ones `--policy.contrastive.<name>`, `--policy.decoding.<name>`).
+A field whose default is None is derived from other flags, all in `_resolve_defaults`; why the defaults are what
+they are (and what was measured) is in docs/contrastive_objective.md and docs/decoding.md ("Why these defaults").
 """
 
 from dataclasses import dataclass, field
@@ -18,6 +22,7 @@ from lerobot.configs.types import FeatureType
 from lerobot.optim import AdamWConfig, DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_STATE
 
+from lerobot_contrastive.annotation.noise import NOISE_KINDS
 from lerobot_contrastive.flags import check, check_choice
 from lerobot_contrastive.policy.karras import CTM_JUMPS
 from lerobot_contrastive.policy.scoring_choice import scoring_choice
@@ -27,7 +32,6 @@ CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
 CONTRASTS = ("generator", "critic", "both", "none")
 REFERENCES = ("amateur", "unconditional", "frozen", "ema")
 NEGATIVE_SOURCES = ("batch", "noised", "neighbours")
-NOISE_KINDS = ("ou", "bias")
 DECODING_SCORES = ("generator", "critic", "both")
 DEFAULT_NUM_CANDIDATES = 4
 # The LR schedules `DiffuserSchedulerConfig` can build.
@@ -54,49 +58,56 @@ class ContrastiveConfig:
         both        the two losses summed.
         none        no contrastive loss: the labels only condition the generator (`label_conditioning`), select the
                     ambient samples (`ambient_sigma_min`) or weight the loss (`quality_weighted_loss`).
+    A sample is labelled good when its quality is >= `annotation.labels.GOOD_THRESHOLD` (0.5).
     """
 
+    # ------------------------------------------------------------------------------------------------ contrast
     mode: str = "off"
-    # Per-frame feature giving the continuous quality in [0, 1] (`quality.score` is the paper's score_norm;
-    # `quality.strength` is the trajectory-consensus strength).
+    # Per-frame column read as the continuous quality in [0, 1] by mode=continuous: `quality.score` (the paper's
+    # normalised consensus score) or `quality.strength` (the trajectory-consensus strength).
     score_feature: str = "quality.score"
     contrast: str = "generator"
-    # Reference of the generator's implicit reward, a trained network queried in distribution, without gradients:
-    # "amateur" = the generator itself conditioned on "bad" quality (needs label conditioning); "unconditional" =
-    # the generator's unconditional branch (the condition dropped, trained by `label_dropout`; needs label
-    # conditioning); "frozen" = a frozen snapshot of the generator taken after `reference_warmup_steps` teacher steps
-    # (the contrast starts then), in the distill stage the teacher, both queried with their denoiser head
-    # g(x, sigma, sigma); "ema" = the EMA generator. amateur, unconditional and ema
-    # use the scored network's head. None: "amateur" when the generator is quality-conditioned, else "frozen".
-    # Measured in tests/test_losses.py and docs/contrastive_objective.md: a moving EMA reference lets the push
-    # drift and wrecks the denoising loss; tests/test_contrast.py: against the random initial weights f sits at the
-    # bound (|df/de| < 0.1 beta), against the snapshot it starts at 0 (|df/de| = beta).
+    # Reference of the generator's implicit reward: a trained network queried in distribution, without gradients.
+    #   amateur        the generator itself under the "bad" condition (needs label conditioning);
+    #   unconditional  the generator's unconditional branch (condition dropped; trained by `label_dropout` > 0);
+    #   frozen         a snapshot of the generator taken after `reference_warmup_steps` teacher steps, when the
+    #                  contrast starts; in the distill stage the teacher. Both are queried with their denoiser head
+    #                  g(x, sigma, sigma);
+    #   ema            the EMA generator (a moving reference; it cannot score decoding candidates).
+    # amateur, unconditional and ema are queried with the scored network's head. None: "amateur" when the
+    # generator is quality-conditioned, else "frozen" (policy/scoring_choice.py decides which networks score).
     reference: str | None = None
-    # Teacher steps (optimizer updates) of denoising alone before the "frozen" reference is snapshot and the
-    # generator's contrast starts. 200 = a fifth of the cpu profile's 1000 teacher steps.
+    # Optimizer steps of the teacher stage with denoising alone before the "frozen" reference is snapshot and the
+    # generator's contrast starts; an integer >= 1. Only read with reference=frozen in the teacher stage.
     reference_warmup_steps: int = 200
-    # Weight of the generator's contrastive loss in the total loss. Measured on Push-T setting (b) teachers
-    # (benchmarks/results/teacher_pilot.md): 1.0 lowered avg_max_reward from vanilla's 0.42 to 0.25-0.31, 0.1 raised
-    # it to 0.52 with the denoising loss unchanged.
+    # Weight of the generator's contrastive loss in the teacher stage's total loss; >= 0 (0 = not trained).
     generator_weight: float = 0.1
-    # Weight of the generator's contrastive loss in the DISTILL stage. None: 0 with the "amateur" reference (the
-    # student distils the contrastively trained teacher, and decoding scores candidates with the frozen teacher's
-    # f), else `generator_weight`. Measured on the main job's binary teacher (clean demos, 1000 CTM steps, N = 1,
-    # 50 episodes): training the contrast again on the one-step head gave avg_max_reward 0.188, weight 0 gave 0.505.
+    # Weight of the generator's contrastive loss in the distill stage; >= 0. None: 0 with an "amateur" or
+    # "unconditional" reference (the student distils the contrastively trained teacher, whose f then scores the
+    # decoding candidates), else `generator_weight`.
     distill_generator_weight: float | None = None
-    # Inverse temperature of the implicit reward (per unit of mean Karras-weighted squared error).
+    # Inverse temperature of the implicit reward, per unit of mean Karras-weighted squared error; > 0.
     beta: float = 20.0
-    # |f| <= reward_bound: once a bad chunk's error is ~reward_bound / beta above the reference's, its push
-    # saturates (tanh), so pushing bad chunks away cannot wreck the denoising loss.
+    # Bound of the implicit reward, |f| <= reward_bound; > 0. Once a bad chunk's error is ~reward_bound / beta above
+    # the reference's its push saturates (tanh), so pushing bad chunks away cannot wreck the denoising loss.
     reward_bound: float = 2.0
     # Noise levels of the generator's contrast: the DSM loss's log-normal sigmas (p_mean, p_std) restricted to
-    # [min_sigma, max_sigma] (inverse-CDF sampling: no draw piles up at a bound). Near the data the denoising error
-    # measures a chunk's local likelihood; at high noise the contrast would instead pull the denoiser away from the
-    # conditional mean it must predict there. min_sigma None: the schedule's sigma_min. Defaults: the former range.
+    # [min_sigma, max_sigma] by inverse-CDF sampling (no draw piles up at a bound), in normalised action units,
+    # sigma_min <= min_sigma < max_sigma <= sigma_max. Near the data the denoising error measures a chunk's local
+    # likelihood; at high noise the contrast would pull the denoiser away from the conditional mean it must predict
+    # there. min_sigma None: the schedule's sigma_min.
     min_sigma: float | None = None
     max_sigma: float = 0.5
-    # Candidates of each observation for the generator's loss: its own chunk and this many negatives (each costs one
-    # generator pass with gradients and one reference pass, per loaded sample).
+    # The separate critic (contrast=critic|both): its loss weight in the total loss (>= 0), the hidden widths of the
+    # MLP f(s, a), and the extra negatives per observation drawn from the generator (0 = only the other chunks of
+    # the batch; each > 0 costs one no-grad generator sampling per training step).
+    critic_weight: float = 1.0
+    critic_hidden_dims: tuple[int, ...] = (256, 256)
+    critic_sampled_negatives: int = 0
+
+    # ----------------------------------------------------------------------------------------------- negatives
+    # Candidates of each observation for the generator's loss: its own chunk and this many negatives, >= 1 (each
+    # costs one generator pass with gradients and one reference pass, per loaded sample).
     generator_negatives: int = 1
     # Where the negatives of observation s_i come from, and the loss form:
     #   batch       the chunks of the next samples of the (shuffled) batch, i.e. of other states; eq. 3.5's softmax
@@ -110,40 +121,36 @@ class ContrastiveConfig:
     #   down) and push_own = -log sigmoid(-f(s_i, own)) (a bad own chunk pushed below the reference alone): no term
     #   pulls any chunk but a good own chunk up. infonce (q = 1) with noised negatives needs no labels.
     negatives: str = "batch"
-    # Noise of the "noised" negatives: "ou" (Ornstein-Uhlenbeck, theta 0.15 per step) or "bias" (a random offset held
-    # 10 steps), annotation/noise.py's generators, with a stationary std / offset length of `negative_noise_std` in
-    # normalised action units (Push-T: 0.08 is about the corruption's 20 px on its ~500 px action range).
+    # Noise of the "noised" negatives, annotation/noise.py's generators: "ou" (Ornstein-Uhlenbeck, theta 0.15 per
+    # step) or "bias" (a random offset held 10 steps); `negative_noise_std` (> 0) is the stationary std / offset
+    # length in normalised action units (Push-T: 0.08 is about the corruption's 20 px on its ~500 px action range).
     negative_noise: str = "ou"
     negative_noise_std: float = 0.08
-    # Weight of the critic's contrastive loss in the total loss.
-    critic_weight: float = 1.0
-    # Hidden widths of the critic MLP f(s, a).
-    critic_hidden_dims: tuple[int, ...] = (256, 256)
-    # Condition the generator on quality (an "expert" and an "amateur" in one network, as in
-    # classifier-free guidance). Ignored when mode is off/infonce.
+
+    # ----------------------------------------------------------------------------------- labels in imitation
+    # Condition the generator on quality (an "expert" and an "amateur" in one network, as in classifier-free
+    # guidance). Only read with labels (mode=binary|continuous).
     label_conditioning: bool = True
-    # Probability of dropping the quality condition during training (trains the unconditional branch). None: 0.2
-    # when the generator is quality-conditioned, else 0. Measured on the main job's binary teacher (the 206
-    # annotated demos, amateur reference, step 200 of lerobot-train's log): with 0 the contrast ordered good samples
-    # as asked in 0.31 of them and the denoising loss was 2.42; with 0.2, 0.93 and 2.32 (no contrast: 2.28), and the
-    # main job with 0 scored avg_max_reward 0.270 (benchmarks/results/main_job.json).
+    # Probability in [0, 1) of dropping the quality condition of a training sample (trains the unconditional
+    # branch). None: 0.2 when the generator is quality-conditioned, else 0.
     label_dropout: float | None = None
-    # Weight each sample's denoising / distillation loss by its quality, floored at `min_sample_weight`.
+    # Weight each sample's denoising / distillation loss by its quality, floored at `min_sample_weight` (in [0, 1]).
     quality_weighted_loss: bool = False
     min_sample_weight: float = 0.1
-    # Extra negatives for the critic: this many chunks per observation drawn from the generator (0 = only
-    # the other chunks of the batch). Costs one no-grad generator pass per training step.
-    critic_sampled_negatives: int = 0
-    # Ambient baseline (Ambient Diffusion Policy): bad-labelled samples (quality < 0.5) enter the denoising loss
-    # (and a student's CTM loss, by its start time t) only at sigma >= ambient_sigma_min, where their noised
-    # distribution matches the good one, and, if set, also at sigma <= ambient_sigma_max_low (the low-noise
-    # variant). None: off (every sample at every sigma). Needs labels (mode=binary|continuous).
+
+    # ------------------------------------------------------------------------------------------------- ambient
+    # Ambient baseline (Ambient Diffusion Policy): bad-labelled samples enter the denoising loss (and a student's
+    # CTM loss, by its start time t) only at sigma >= ambient_sigma_min (in (sigma_min, sigma_max]), where their
+    # noised distribution matches the good one, and, if set, also at sigma <= ambient_sigma_max_low (in
+    # [sigma_min, ambient_sigma_min), the low-noise variant). None: off (every sample at every sigma). Needs labels.
     ambient_sigma_min: float | None = None
     ambient_sigma_max_low: float | None = None
-    # Guidance by the amateur branch: D = D(x, sigma | good) + w (D(x, sigma | good) - D(x, sigma | bad)), in the
-    # teacher's Heun sampler and in the distill stage's CTM target (the teacher ODE), where the student and its
-    # EMA target are then conditioned on "good": the one-step student carries the guidance at no decoding cost.
-    # 0 = off. Needs label conditioning.
+
+    # ------------------------------------------------------------------------------------------------ guidance
+    # Guidance weight w >= 0 of the amateur branch: D = D(x, sigma | good) + w (D(x, sigma | good) - D(x, sigma |
+    # bad)), in the teacher's Heun sampler and in the distill stage's CTM target (the teacher ODE), where the student
+    # and its EMA target are then conditioned on "good": the one-step student carries the guidance at no decoding
+    # cost. 0 = off. Needs label conditioning.
     guidance_weight: float = 0.0
 
     def __post_init__(self):
@@ -160,25 +167,23 @@ class DecodingConfig:
     kernel over the distances to the other candidates, bandwidth = the median pairwise distance among those
     others, so an outlier cannot widen its own kernel; N = 2: both kept) is below `alpha` times the best density
     are discarded (the plausibility constraint of contrastive decoding for text), and the kept candidate with the
-    highest contrast score is executed (benchmarks/results/decoding_filter.md: the rates).
+    highest contrast score is executed.
     """
 
-    # N; 1 means plain sampling. None: 4 with a contrast (the N the Push-T grid measures: +0.06 to +0.12
-    # avg_max_reward over N = 1 in setting (b), docs/results.md; with the default score it costs 3.8x the batch-1
-    # CPU latency of N = 1, benchmarks/results/latency_1thread), 1 without a contrast (nothing to decode with).
+    # N, the candidate chunks per decision, >= 1; 1 means plain sampling. None: 4 (`DEFAULT_NUM_CANDIDATES`) with a
+    # contrast, 1 without one (nothing to decode with).
     num_candidates: int | None = None
     # Plausibility threshold in (0, 1]: keep candidates with density >= alpha * max density.
     alpha: float = 0.1
     # generator: the generator's own implicit reward f (see ContrastiveConfig.contrast; needs a fixed reference,
-    # any but "ema"); critic: the MLP critic; both: the sum of the two, each standardised over the
-    # candidates. None: "generator" when the generator is trained contrastively, else "critic".
+    # any but "ema"); critic: the MLP critic; both: the sum of the two, each standardised over the candidates.
+    # None: "generator" when the generator's f can score (it is trained, against a fixed reference), else "critic".
     score: str | None = None
-    # Noise level at which the generator's f reconstructs each candidate (one noise draw shared by the candidates).
+    # Noise level (> 0, normalised action units) at which the generator's f reconstructs each candidate (one noise
+    # draw shared by the candidates).
     generator_sigma: float = 0.5
-    # Noise draws the generator's score is averaged over (all in one batched pass of 2 * N * score_draws chunks).
-    # Measured (benchmarks/results/decoding_filter.md, a binary teacher on Push-T setting (c), N = 4): the pick agrees
-    # with a 64-draw score's in 84 percent of scorings with 1 draw, 90 with 2, 92 with 4; the batch-1 CPU latency of
-    # a one-step student grows by 1.23x with 2 draws and 1.48x with 4. 2 = the smallest number with >= 90 percent.
+    # Noise draws (>= 1) the generator's score is averaged over, all in one batched pass of 2 * N * score_draws
+    # chunks.
     score_draws: int = 2
 
 
@@ -194,13 +199,14 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
     Defaults are sized for 2 CPU cores; `configs/*gpu*.json` holds paper-scale sizes.
     """
 
-    # Inputs / output structure (Diffusion Policy's Push-T defaults).
+    # ------------------------------------------------------------------------------------ inputs and chunking
+    # Observation frames per decision, actions per chunk, and actions executed per chunk (in [1, horizon -
+    # n_obs_steps + 1]); Diffusion Policy's Push-T values. horizon must be a multiple of the U-Net's downsampling.
     n_obs_steps: int = 2
     horizon: int = 16
     n_action_steps: int = 8
     # Frames at the end of each episode that cannot start a full chunk (horizon - n_action_steps - n_obs + 1).
     drop_n_last_frames: int = 7
-
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.MEAN_STD,
@@ -210,23 +216,42 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         }
     )
 
-    # Training stage: "teacher" trains the EDM denoiser; "distill" trains the one-step student from the
-    # teacher checkpoint at `teacher_path` (a `pretrained_model` folder of a teacher run).
+    # -------------------------------------------------------------------------------------- teacher / student
+    # Training stage: "teacher" trains the EDM denoiser; "distill" trains the one-step student from the teacher at
+    # `teacher_path` (a `pretrained_model` folder of a teacher run, or the Hub repo id it was pushed to).
     stage: str = "teacher"
     teacher_path: str | None = None
+    # Distill stage: weights (>= 0) of the CTM and the DSM terms in the total loss.
+    ctm_weight: float = 1.0
+    dsm_weight: float = 1.0
+    # CTM intermediate time u between the student's t and s: "uniform" = anywhere on the grid in [s, t) (the CTM
+    # paper), so the target is mostly the teacher's own ODE solution; "neighbour" = the grid bin after t (one
+    # teacher step, as Consistency Policy), which bootstraps from the EMA network.
+    ctm_jump: str = "uniform"
+    # Heun steps (>= 1) of the teacher ODE solve t -> u in the CTM target (2 teacher passes each, no gradients).
+    ctm_teacher_steps: int = 2
+    # Decay in [0, 1) of the generator's EMA, which inference uses (warmed up as min(ema_decay, (1 + n) / (10 + n))
+    # over the n updates so far).
+    ema_decay: float = 0.999
+    # Inference: student steps (>= 1; 1 = one network pass sigma_max -> sigma_min; more = chaining), and the Heun
+    # steps (>= 1, 2 network passes each) when sampling with a teacher-stage checkpoint.
+    inference_steps: int = 1
+    teacher_inference_steps: int = 10
 
-    # 1-D temporal conditional U-Net (LeRobot's DiffusionConditionalUnet1d).
+    # ------------------------------------------------------------------------------------------------ network
+    # 1-D temporal conditional U-Net (LeRobot's DiffusionConditionalUnet1d): channels per level, odd kernel size,
+    # GroupNorm groups (dividing every down_dims entry), time-embedding width, FiLM scale modulation, activation
+    # checkpointing.
     down_dims: tuple[int, ...] = (64, 128, 256)
     kernel_size: int = 5
     n_groups: int = 8
     diffusion_step_embed_dim: int = 64
     use_film_scale_modulation: bool = True
     gradient_checkpointing: bool = False
-
     # Vision (cameras only), LeRobot DiffusionConfig's fields and meaning: torchvision backbone, crop (random in
-    # training when crop_is_random, centre in eval), GroupNorm instead of BatchNorm, spatial-softmax keypoints
-    # (feature size 2 x keypoints per camera). Pretrained weights (e.g. "ResNet18_Weights.IMAGENET1K_V1") are
-    # downloaded by torchvision, so they are off by default (offline machines).
+    # training when crop_is_random, centre in eval; None: no crop), GroupNorm instead of BatchNorm (false with
+    # pretrained weights), spatial-softmax keypoints (feature size 2 x keypoints per camera), one encoder per camera.
+    # Pretrained weights (e.g. "ResNet18_Weights.IMAGENET1K_V1") are downloaded by torchvision; None: random init.
     vision_backbone: str = "resnet18"
     crop_shape: tuple[int, int] | None = (84, 84)
     crop_is_random: bool = True
@@ -235,42 +260,31 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
     spatial_softmax_num_keypoints: int = 32
     use_separate_rgb_encoder_per_camera: bool = False
 
-    # Karras / EDM noise schedule (sigma_min 0.02 as in the Consistency Policy code; EDM uses 0.002).
+    # ----------------------------------------------------------------------------------------- noise schedule
+    # Karras / EDM noise levels in normalised action units: 0 < sigma_min < sigma_max (sigma_min 0.02 as in the
+    # Consistency Policy code; EDM uses 0.002), the data std sigma_data, the grid's rho and its number of bins (>= 2).
     sigma_min: float = 0.02
     sigma_max: float = 80.0
     sigma_data: float = 0.5
     rho: float = 7.0
     num_bins: int = 80
-    # Log-normal training sigmas of the denoising (DSM) loss.
+    # Log-normal training sigmas of the denoising (DSM) loss: log sigma ~ N(p_mean, p_std^2).
     p_mean: float = -1.2
     p_std: float = 1.2
-    # Pseudo-Huber constant; None = 0.00054 * sqrt(horizon * action_dim) (improved consistency training).
+    # Pseudo-Huber constant of the DSM and CTM losses (> 0); None: 0.00054 * sqrt(horizon * action_dim) (improved
+    # consistency training).
     huber_c: float | None = None
-    # Noise levels drawn per loaded sample (the batch is repeated this many times): more learning per
-    # sample when data loading, not compute, is the bottleneck (2-core CPU).
+    # Noise levels drawn per loaded sample (>= 1; the batch is repeated this many times): more learning per sample
+    # when data loading, not compute, is the bottleneck (2-core CPU).
     noise_samples_per_item: int = 4
 
-    # Distillation (CTM loss + DSM loss) and the EMA target network.
-    ctm_weight: float = 1.0
-    dsm_weight: float = 1.0
-    # CTM intermediate time u between the student's t and s: "uniform" = anywhere on the grid in [s, t) (the CTM
-    # paper), so the target is mostly the teacher's own ODE solution; "neighbour" = the grid bin after t (one
-    # teacher step, as Consistency Policy), which bootstraps from the EMA network and learns far slower on a short
-    # budget (benchmarks/results/distillation.md).
-    ctm_jump: str = "uniform"
-    # Heun steps of the teacher ODE solve t -> u in the CTM target (2 teacher passes each, no gradients).
-    ctm_teacher_steps: int = 2
-    ema_decay: float = 0.999
-
-    # Inference: student steps (1 = one network pass sigma_max -> sigma_min; more = chaining).
-    inference_steps: int = 1
-    # Heun steps when sampling with a teacher-stage checkpoint (2 * steps network passes).
-    teacher_inference_steps: int = 10
-
+    # ------------------------------------------------------------------------------------ contrast, decoding
     contrastive: ContrastiveConfig = field(default_factory=ContrastiveConfig)
     decoding: DecodingConfig = field(default_factory=DecodingConfig)
 
-    # Optimizer (AdamW: weight decay is the paper's L2 regularisation) and LR schedule.
+    # ---------------------------------------------------------------------------------------------- optimizer
+    # AdamW (weight decay is the paper's L2 regularisation), gradient clipping by norm, and diffusers' LR schedule
+    # with its warm-up steps.
     optimizer_lr: float = 1e-3
     optimizer_betas: tuple[float, float] = (0.95, 0.999)
     optimizer_eps: float = 1e-8
@@ -286,7 +300,9 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         self._check_combinations()
 
     def _resolve_defaults(self) -> None:
-        """Defaults that follow other flags: the contrast's reference, label dropout, the decoding score and N."""
+        """Every default that follows other flags (the fields whose default is None), in dependency order: the
+        contrast's reference, label dropout, the contrast's lowest sigma, the distill stage's contrast weight, the
+        decoding score and N. The networks that score follow from these (policy/scoring_choice.py)."""
         c, d = self.contrastive, self.decoding
         if c.reference is None:
             c.reference = "amateur" if self.uses_quality_condition else "frozen"
