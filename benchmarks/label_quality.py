@@ -86,12 +86,16 @@ def truncate_episodes(episodes, p: float, seed: int) -> tuple[list, np.ndarray]:
     """Each episode with probability p cut to a uniform 40-70 % of its frames (its start kept)."""
     rng = np.random.default_rng(seed)
     bad = rng.random(len(episodes)) < p
-    keep = rng.uniform(0.4, 0.7, len(episodes))
+    return truncate(episodes, bad, rng.uniform(0.4, 0.7, len(episodes))), bad
+
+
+def truncate(episodes, bad: np.ndarray, fractions: np.ndarray) -> list:
+    """The episodes flagged in `bad` (E,) cut to `fractions` (E,) of their frames (at least 2, the start kept)."""
     out = []
-    for ep, cut, fraction in zip(episodes, bad, keep, strict=True):
+    for ep, cut, fraction in zip(episodes, bad, fractions, strict=True):
         n = max(2, int(fraction * len(ep.states)))
         out.append(replace(ep, states=ep.states[:n], actions=ep.actions[:n], images=None) if cut else ep)
-    return out, bad
+    return out
 
 
 def make_sets(episodes) -> list[dict]:

@@ -93,7 +93,7 @@ def test_corrupt_then_annotate_catches_ruined_episode(pusht_zarr):
     table, thr = annotate_frames(frames)
     assert table["score"].idxmin() == 3
     assert table["label"].tolist() == [1, 1, 1, 0] + [1] * 8
-    assert thr.statistic == "clipped" and thr.k == 3.0
+    assert thr.statistic == "top_cluster" and thr.k == 3.0
     old, old_thr = annotate_frames(frames, **OLD_DEFAULTS)
     assert (old_thr.statistic, old_thr.k) == ("mean_std", 1.6)
     assert old["label"].tolist() == [1, 1, 1, 0] + [1] * 8

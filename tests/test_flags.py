@@ -195,7 +195,7 @@ def test_flags_that_constrain_each_other_name_the_flag_to_change(kwargs, flag, a
         (AnnotateConfig, ["--rule=upper"], "rule=upper", "lower_outliers, paper_upper"),
         (AnnotateConfig, ["--mode=best"], "mode=best", "score, consensus, combined"),
         (AnnotateConfig, ["--frame=first"], "frame=first", "last, best"),
-        (AnnotateConfig, ["--statistic=mad"], "statistic=mad", "clipped, median_mad, mixture, mean_std"),
+        (AnnotateConfig, ["--statistic=mad"], "statistic=mad", "top_cluster, clipped, median_mad, mixture, mean_std"),
         (AnnotateConfig, ["--tail=0"], "tail=0", "(0, 1]"),
         (AnnotateConfig, ["--n_neighbors=0"], "n_neighbors=0", ">= 1"),
         (AnnotateConfig, ["--length=1"], "length=1", ">= 2"),

@@ -13,7 +13,7 @@ from lerobot_contrastive.annotation.scoring import (
     threshold,
 )
 
-ROBUST = ("clipped", "median_mad", "mixture")
+ROBUST = ("top_cluster", "clipped", "median_mad", "mixture")
 
 
 def test_goal_pose_scores_two_and_angle_wraps():
@@ -106,6 +106,25 @@ def test_half_bad_only_the_mixture_separates():
         assert (~threshold(values, k=3.0, statistic=statistic).good).sum() < 0.2 * bad.sum()
 
 
+@pytest.mark.parametrize("n_good", [10, 20, 40, 80])
+def test_the_default_finds_a_bad_majority_that_centres_from_the_median_label_good(n_good):
+    # Few good demos among many bad ones: the median is a bad demo's, so median-based centres describe the bad.
+    values, bad = _clean_plus_bad(n_good, 206 - n_good, seed=n_good)
+    labels = threshold(values)
+    caught = (~labels.good & bad).sum()
+    assert caught / bad.sum() >= 0.9 and caught / (~labels.good).sum() >= 0.9
+    assert labels.mu == pytest.approx(1.83, abs=0.02)
+    for statistic in ("clipped", "median_mad"):  # the documented limit of the good-majority statistics
+        assert (~threshold(values, statistic=statistic).good & bad).sum() < 0.5 * bad.sum()
+
+
+def test_top_cluster_without_a_cluster_at_the_top_is_an_error_not_an_all_good_labelling():
+    # Two demonstrations: no group of MIN_CLUSTER demos can agree (the other statistics label them both good).
+    with pytest.raises(ValueError, match=r"top_cluster found no cluster of good demonstrations .*\(2 of 2 agree"):
+        threshold(np.array([1.7, 1.8]))
+    assert threshold(np.array([1.7, 1.8]), statistic="clipped").good.all()
+
+
 def test_zero_mad_with_an_outlier_labels_it_bad():
     values = np.array([1.8, 1.8, 1.8, 1.8, 1.8, 1.2])
     for statistic in ("clipped", "median_mad"):
@@ -122,7 +141,7 @@ def test_bad_k_statistic_and_no_good():
     with pytest.raises(ValueError, match="k must be > 0"):
         threshold(np.arange(3.0), k=0)
     with pytest.raises(
-        ValueError, match=r"statistic must be one of \('clipped', 'median_mad', 'mixture', 'mean_std'\)"
+        ValueError, match=r"statistic must be one of \('top_cluster', 'clipped', 'median_mad', 'mixture', 'mean_std'\)"
     ):
         threshold(np.arange(3.0), statistic="mad")
     with pytest.raises(ValueError, match="try k <="):

@@ -12,8 +12,9 @@ Labelling modes (the per-demonstration value that the binary ``rule`` thresholds
 - ``combined``: z(score) - z(consensus distance), both robustly standardised over the dataset (median and
   normal-consistent MAD, so corrupted demos cannot shrink either term).
 
-Defaults (``statistic="clipped"``, ``k=3``, ``tail=1/3``, same-start neighbours excluded) were chosen in
-``benchmarks/label_quality.py``; ``OLD_DEFAULTS`` gives the labels of the paper's mu / sigma rule before.
+Defaults (``statistic`` ``top_cluster`` for the score, ``clipped`` for the consensus values, ``k=3``, ``tail=1/3``,
+same-start neighbours excluded) were chosen in ``benchmarks/label_quality.py`` and
+``benchmarks/label_quality_scarce.py`` (few good demos among many bad); ``OLD_DEFAULTS`` gives the labels of the paper's mu / sigma rule before.
 """
 
 import json
@@ -40,6 +41,7 @@ from lerobot_contrastive.annotation.pose_from_image import states_from_images
 from lerobot_contrastive.annotation.pusht import block_pose_from_keypoints
 from lerobot_contrastive.annotation.scoring import (
     DEFAULT_K,
+    CONSENSUS_STATISTIC,
     DEFAULT_STATISTIC,
     KEYPOINTS,
     MAD_TO_STD,
@@ -61,6 +63,11 @@ QUALITY_FEATURE = {"dtype": "float32", "shape": (1,), "names": None}
 OLD_DEFAULTS = {"statistic": "mean_std", "k": 1.6, "tail": 1.0, "exclude_same_start": False}
 
 
+def default_statistic(mode: str) -> str:
+    """The statistic of `mode`'s value when none is given (scoring.DEFAULT_STATISTIC, CONSENSUS_STATISTIC)."""
+    return DEFAULT_STATISTIC if mode == "score" else CONSENSUS_STATISTIC
+
+
 def annotate_frames(
     frames: dict[str, np.ndarray],
     mode: str = "score",
@@ -69,7 +76,7 @@ def annotate_frames(
     frame: str = "last",
     n_neighbors: int = DEFAULT_NEIGHBORS,
     length: int = DEFAULT_LENGTH,
-    statistic: str = DEFAULT_STATISTIC,
+    statistic: str | None = None,
     tail: float = DEFAULT_TAIL,
     exclude_same_start: bool = True,
 ) -> tuple[pd.DataFrame, Threshold]:
@@ -96,7 +103,7 @@ def annotate_frames(
         block_pose = None
     embedding = embed_trajectories(frames["episode_index"], block_pose, frames[AGENT], length=length, tail=tail)
     start = embed_trajectories(frames["episode_index"], block_pose, frames[AGENT], length=1)
-    score_good = threshold(scores.score, k=k, rule=rule, statistic=statistic).good
+    score_good = threshold(scores.score, k=k, rule=rule, statistic=statistic or DEFAULT_STATISTIC).good
     cons = consensus(embedding, score_good, score_norm, n_neighbors, start=start if exclude_same_start else None)
     if mode == "score":
         value = scores.score
@@ -104,7 +111,7 @@ def annotate_frames(
         value = -cons.distance
     else:
         value = _robust_z(scores.score) - _robust_z(cons.distance)
-    thr = threshold(value, k=k, rule=rule, statistic=statistic)
+    thr = threshold(value, k=k, rule=rule, statistic=statistic or default_statistic(mode))
     table = pd.DataFrame(
         {
             "episode_index": scores.episode_index.astype(np.int64),
@@ -156,7 +163,7 @@ def annotate_dataset(
     n_neighbors: int = DEFAULT_NEIGHBORS,
     length: int = DEFAULT_LENGTH,
     push_to_hub: bool = False,
-    statistic: str = DEFAULT_STATISTIC,
+    statistic: str | None = None,
     tail: float = DEFAULT_TAIL,
     exclude_same_start: bool = True,
     pose_from_images: bool = False,

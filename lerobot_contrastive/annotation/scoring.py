@@ -5,12 +5,18 @@
 angle error to the goal in degrees, so score is in [0, 2].
 
 Binary labels threshold a per-demonstration value at ``center -/+ k scale``. The center and scale come from
-one of ``STATISTICS``; the robust ones estimate the good majority's spread, which corrupted demonstrations
-cannot inflate (the paper's mean / population std can be dragged far by them):
+one of ``STATISTICS``, each an estimate of the good demonstrations' center and spread that bad ones cannot drag
+(the paper's mean / population std can be dragged far by them):
 
-- ``clipped`` (default): mean and std of the values within ``CLIP`` scales of the center, iterated from the
-  median and the normal-consistent MAD until no value changes side;
-- ``median_mad``: median and 1.4826 x median absolute deviation (breakdown point 50 %);
+- ``top_cluster`` (default): the good demonstrations as the cluster at the top of the values, whatever their
+  share: mean and std of the values within ``CLIP`` scales of the center, iterated from the median and MAD of
+  the top ``TOP_START`` of the values (at least ``TOP_START_MIN``) until no value changes side. A window narrower than the cluster holds
+  values spread nearly evenly across it, whose std exceeds the window's scale, so the window grows to the
+  cluster's own spread and stops at the gap below it: it needs no good majority (from a handful of good demos
+  among many bad ones to none bad). Fewer than ``MIN_CLUSTER`` demos in it is an error, not a labelling;
+- ``clipped``: the same iteration from the median and the normal-consistent MAD of all values (assumes most
+  demonstrations are good: with a bad majority its center is a bad demo's and it labels nearly all good);
+- ``median_mad``: median and 1.4826 x median absolute deviation (breakdown point 50 %: a good majority too);
 - ``mixture``: a two-component Gaussian mixture (sklearn) when BIC prefers it to one Gaussian; the
   higher-mean component's mean and std (handles half the demos bad); else mean and std;
 - ``mean_std``: the paper's mu and sigma.
@@ -36,11 +42,18 @@ KEYPOINTS = "observation.environment_state"
 REWARD = "next.reward"
 RULES = ("lower_outliers", "paper_upper")
 FRAMES = ("last", "best")
-STATISTICS = ("clipped", "median_mad", "mixture", "mean_std")
-DEFAULT_STATISTIC = "clipped"
+STATISTICS = ("top_cluster", "clipped", "median_mad", "mixture", "mean_std")
+# The default statistic of the task score, and of the trajectory-consensus values (modes consensus and combined:
+# their values do not pile up under a ceiling as task scores do, and top_cluster's window can stop short on a few
+# lumpy values; benchmarks/results/label_quality_scarce.md has both with each statistic).
+DEFAULT_STATISTIC = "top_cluster"
+CONSENSUS_STATISTIC = "clipped"
 DEFAULT_K = 3.0
 CLIP = 3.0
 MAD_TO_STD = 1.4826  # MAD of a normal distribution x 1.4826 = its std
+TOP_START = 0.05  # top_cluster starts from the top 5 % of the values, at least TOP_START_MIN of them
+TOP_START_MIN = 8  # (a median and MAD of fewer values can start a window too narrow to grow)
+MIN_CLUSTER = 3  # top_cluster: fewer demos than this in the good cluster cannot be told from chance
 
 
 @dataclass(frozen=True)
@@ -148,20 +161,40 @@ def location_scale(values: np.ndarray, statistic: str = DEFAULT_STATISTIC) -> tu
         return float(values.mean()), float(values.std())
     if statistic == "mixture":
         return _mixture(values)
+    if statistic == "top_cluster":
+        top = np.sort(values)[-max(TOP_START_MIN, int(np.ceil(TOP_START * len(values)))) :]
+        center = float(np.median(top))
+        scale = MAD_TO_STD * float(np.median(np.abs(top - center))) or float(top.std())  # std: tied top values
+        center, scale, kept = _clipped(values, center, scale)
+        if kept < MIN_CLUSTER:
+            raise ValueError(
+                f"top_cluster found no cluster of good demonstrations at the top of the values ({kept} of "
+                f"{len(values)} agree, fewer than {MIN_CLUSTER}): label with another --statistic, or check the scores "
+                "in meta/quality"
+            )
+        return center, scale
     center = float(np.median(values))
     scale = MAD_TO_STD * float(np.median(np.abs(values - center)))
     if statistic == "median_mad":
         return center, scale
-    # Written by hand: scipy.stats.sigmaclip starts from the mean and std, which the outliers have already
-    # dragged; starting from the median and MAD is what makes the clipping robust.
+    return _clipped(values, center, scale)[:2]
+
+
+def _clipped(values: np.ndarray, center: float, scale: float) -> tuple[float, float, int]:
+    """Mean and std of the values within CLIP scales of the center, iterated from (center, scale) until no value
+    changes side; with the number of values kept.
+
+    Written by hand: scipy.stats.sigmaclip starts from the mean and std, which the outliers have already
+    dragged; the start is what makes the clipping robust.
+    """
     kept = np.abs(values - center) <= CLIP * scale
-    for _ in range(100):  # converges in a few steps; the cap only guards against a 2-cycle
+    for _ in range(1000):  # converges in a few steps; the cap only guards against a 2-cycle
         center, scale = float(values[kept].mean()), float(values[kept].std())
         now = np.abs(values - center) <= CLIP * scale
         if (now == kept).all():
             break
         kept = now
-    return center, scale
+    return center, scale, int(kept.sum())
 
 
 def _mixture(values: np.ndarray) -> tuple[float, float]:

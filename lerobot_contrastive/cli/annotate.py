@@ -1,6 +1,6 @@
 """``lerobot-contrastive-annotate``: consensus-label a Push-T LeRobotDataset into a new dataset.
 
-Example (the defaults: robust clipped center / scale, k = 3, lower outliers bad)::
+Example (the defaults: the center / scale of the top cluster of scores, k = 3, lower outliers bad)::
 
     lerobot-contrastive-annotate --repo_id=local/pusht --root=data/pusht \
         --new_repo_id=local/pusht_annotated --new_root=data/pusht_annotated
@@ -16,7 +16,7 @@ from lerobot.configs import parser
 
 from lerobot_contrastive.annotation.annotate import MODES, annotate_dataset, train_episodes_flag
 from lerobot_contrastive.annotation.consensus import DEFAULT_LENGTH, DEFAULT_NEIGHBORS, DEFAULT_TAIL
-from lerobot_contrastive.annotation.scoring import DEFAULT_K, DEFAULT_STATISTIC, FRAMES, RULES, STATISTICS
+from lerobot_contrastive.annotation.scoring import DEFAULT_K, FRAMES, RULES, STATISTICS
 from lerobot_contrastive.flags import check, check_choice
 
 
@@ -36,9 +36,11 @@ class AnnotateConfig:
     mode: str = "score"
     # Binary rule: lower_outliers (good iff value >= center - k scale) | paper_upper (value > center + k scale).
     rule: str = "lower_outliers"
-    # Center and scale of the rule: clipped (iteratively 3-scale-clipped mean / std from median / MAD) |
+    # Center and scale of the rule: top_cluster (the cluster at the top of the values: 3-scale-clipped mean / std
+    # iterated from the top 5 %; no good majority needed) | clipped (the same from the median / MAD of all) |
     # median_mad | mixture (higher component of a 2-Gaussian mixture) | mean_std (the paper's mu / sigma).
-    statistic: str = DEFAULT_STATISTIC
+    # null: top_cluster with --mode=score, clipped with --mode=consensus|combined.
+    statistic: str | None = None
     # Number of scales of the threshold (> 0).
     k: float = DEFAULT_K
     # Frame scored per demonstration: last | best.
@@ -56,7 +58,8 @@ class AnnotateConfig:
     def __post_init__(self) -> None:
         check_choice("mode", self.mode, MODES)
         check_choice("rule", self.rule, RULES)
-        check_choice("statistic", self.statistic, STATISTICS)
+        if self.statistic is not None:
+            check_choice("statistic", self.statistic, STATISTICS)
         check_choice("frame", self.frame, FRAMES)
         check("k", self.k, self.k > 0, "a number > 0")
         check("tail", self.tail, 0 < self.tail <= 1, "a number in (0, 1]")
