@@ -33,10 +33,11 @@ TEACHERS = {
     "teacher_binary_generator": {"mode": "binary"},
     "teacher_binary_critic": {"mode": "binary", "contrastive": {"contrast": "critic", "critic_sampled_negatives": 2}},
     "teacher_guidance": {"mode": "binary", "contrastive": {"guidance_weight": 1.0}},
-    "teacher_quality_weighted_noised": {
+    # quality_weighted_loss is left out: its weights are normalised by their batch mean since the move (a change of
+    # behaviour on purpose, tests/test_losses.py).
+    "teacher_continuous_noised": {
         "mode": "continuous", "score": "both",
-        "contrastive": {"contrast": "both", "quality_weighted_loss": True, "negatives": "noised",
-                        "generator_negatives": 2},
+        "contrastive": {"contrast": "both", "negatives": "noised", "generator_negatives": 2},
     },
     # The frozen reference is snapshot after the first update, so the second forward trains the contrast.
     "teacher_infonce_frozen": {"mode": "infonce", "contrastive": {"reference_warmup_steps": 1}},

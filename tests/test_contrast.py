@@ -201,16 +201,16 @@ def test_accuracy_and_reward_gap_mean_the_same_for_good_and_bad_samples():
 
 
 # ------------------------------------------------------------------------------------------------------ ambient
+AMBIENT = {"contrast": "none", "label_conditioning": False}
+
+
 def test_ambient_weight_keeps_bad_samples_only_at_high_and_optionally_low_noise():
     sigma, quality = torch.tensor([0.05, 0.5, 2.0, 0.05, 0.5, 2.0]), torch.tensor([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])
-    high = make_config(mode="binary", contrastive={"ambient_sigma_min": 1.0})
+    high = make_config(mode="binary", contrastive={"ambient_sigma_min": 1.0, **AMBIENT})
     assert ambient_weight(high, sigma, quality).tolist() == [0, 0, 1, 1, 1, 1]
-    both = make_config(mode="binary", contrastive={"ambient_sigma_min": 1.0, "ambient_sigma_max_low": 0.1})
+    both = make_config(mode="binary", contrastive={"ambient_sigma_min": 1.0, "ambient_sigma_max_low": 0.1, **AMBIENT})
     assert ambient_weight(both, sigma, quality).tolist() == [1, 0, 1, 1, 1, 1]
     assert ambient_weight(make_config(mode="binary"), sigma, quality) == 1.0
-
-
-AMBIENT = {"contrast": "none", "label_conditioning": False}
 
 
 @pytest.mark.parametrize("stage", ["teacher", "distill"])

@@ -166,6 +166,16 @@ def test_lerobot_train_keeps_the_reason_on_the_last_line(flag_value, allowed):
             "contrastive.ambient_sigma_min=1.0)",
         ),
         (
+            {"mode": "binary", "contrastive": {"ambient_sigma_min": 1.0, "guidance_weight": 2.0}},
+            "contrastive.ambient_sigma_min=1.0",
+            "null with the amateur branch queried",
+        ),
+        (
+            {"mode": "binary", "contrastive": {"ambient_sigma_min": 1.0}},  # the generator's contrast: reference amateur
+            "contrastive.ambient_sigma_min=1.0",
+            "label_conditioning=false, or reference=frozen",
+        ),
+        (
             {"mode": "binary", "contrastive": {"label_conditioning": False, "guidance_weight": 1.0}},
             "contrastive.guidance_weight=1.0",
             "0 without a quality-conditioned generator",

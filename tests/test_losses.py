@@ -5,6 +5,7 @@ import math
 import pytest
 import torch
 
+from lerobot_contrastive.policy.contrast import sample_weights
 from lerobot_contrastive.policy.losses import ctm_loss, implicit_reward, noised, quality_contrastive_loss
 from lerobot_contrastive.policy.networks import Critic
 from tests.policy_helpers import make_batch, make_policy, train_on_bad_chunks
@@ -170,8 +171,20 @@ def test_quality_weighted_loss_downweights_bad_demos():
     unweighted.model.critic = None
     torch.manual_seed(1)
     plain, _ = unweighted.forward(batch, reduction="none")
-    assert torch.allclose(per_sample[bad], 0.1 * plain[bad], rtol=1e-4)  # min_sample_weight = 0.1
-    assert torch.allclose(per_sample[~bad], plain[~bad], rtol=1e-4)
+    mean_weight = (~bad).float().mean() + 0.1 * bad.float().mean()  # min_sample_weight = 0.1
+    assert torch.allclose(per_sample[bad], 0.1 * plain[bad] / mean_weight, rtol=1e-4)
+    assert torch.allclose(per_sample[~bad], plain[~bad] / mean_weight, rtol=1e-4)
+
+
+@pytest.mark.parametrize("n_good", [1, 2, 6, 8])
+def test_quality_weights_mean_the_same_at_any_mix(n_good):
+    """A batch whose samples all have the same imitation loss keeps that loss whatever its share of bad samples."""
+    config = make_policy(mode="binary", contrastive={"quality_weighted_loss": True}).config
+    quality = torch.tensor([1.0] * n_good + [0.0] * (8 - n_good))
+    weights = sample_weights(config, quality)
+    assert torch.allclose((weights * 2.5).mean(), torch.tensor(2.5))
+    assert torch.allclose(weights[0] / weights[-1], torch.tensor(10.0 if n_good < 8 else 1.0))  # good : bad = 1 : 0.1
+    assert sample_weights(make_policy(mode="binary").config, quality) is None  # off by default
 
 
 def test_sampled_negatives_join_the_critic_candidates():

@@ -134,7 +134,9 @@ class ContrastiveConfig:
     # Probability in [0, 1) of dropping the quality condition of a training sample (trains the unconditional
     # branch). None: 0.2 when the generator is quality-conditioned, else 0.
     label_dropout: float | None = None
-    # Weight each sample's denoising / distillation loss by its quality, floored at `min_sample_weight` (in [0, 1]).
+    # Weight each sample's denoising / distillation loss by its quality, floored at `min_sample_weight` (in [0, 1]),
+    # the weights divided by their batch mean: the imitation terms average sum(w l) / sum(w), so their scale against
+    # the contrast does not move with the share of bad samples.
     quality_weighted_loss: bool = False
     min_sample_weight: float = 0.1
 
@@ -142,7 +144,8 @@ class ContrastiveConfig:
     # Ambient baseline (Ambient Diffusion Policy): bad-labelled samples enter the denoising loss (and a student's
     # CTM loss, by its start time t) only at sigma >= ambient_sigma_min (in (sigma_min, sigma_max]), where their
     # noised distribution matches the good one, and, if set, also at sigma <= ambient_sigma_max_low (in
-    # [sigma_min, ambient_sigma_min), the low-noise variant). None: off (every sample at every sigma). Needs labels.
+    # [sigma_min, ambient_sigma_min), the low-noise variant). None: off (every sample at every sigma). Needs labels,
+    # and nothing that queries the "bad" branch (guidance, the amateur reference), which it leaves untrained below.
     ambient_sigma_min: float | None = None
     ambient_sigma_max_low: float | None = None
 
@@ -435,6 +438,13 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         check("policy.contrastive.ambient_sigma_min", c.ambient_sigma_min,
               c.ambient_sigma_min is None or self.uses_labels,
               "null without labels (the ambient baseline reads them: --policy.contrastive.mode=binary|continuous)")  # fmt: skip
+        # The ambient baseline never trains the "bad" branch below ambient_sigma_min: nothing may query it there.
+        queries_amateur = c.guidance_weight > 0 or (self.uses_generator_contrast and c.reference == "amateur")
+        check("policy.contrastive.ambient_sigma_min", c.ambient_sigma_min,
+              c.ambient_sigma_min is None or not (self.uses_quality_condition and queries_amateur),
+              "null with the amateur branch queried (--policy.contrastive.guidance_weight > 0 or reference=amateur: "
+              "ambient training leaves that branch untrained below ambient_sigma_min); use ambient with "
+              "--policy.contrastive.label_conditioning=false, or reference=frozen and guidance_weight=0")  # fmt: skip
         check("policy.contrastive.guidance_weight", c.guidance_weight,
               c.guidance_weight == 0 or self.uses_quality_condition,
               "0 without a quality-conditioned generator (guidance needs --policy.contrastive.mode=binary|continuous "

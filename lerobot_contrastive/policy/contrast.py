@@ -74,6 +74,17 @@ def guided_denoiser(
     return denoiser
 
 
+def sample_weights(config: ContrastiveConsistencyConfig, quality: Tensor | None) -> Tensor | None:
+    """`quality_weighted_loss`'s weights of the imitation terms, (B,): each sample's quality floored at
+    `min_sample_weight`, divided by their batch mean, so the weighted terms average sum(w l) / sum(w) and a weight
+    means the same thing at any mix of good and bad samples (without the division the terms would shrink with the
+    good fraction while the contrast does not). None when off."""
+    if quality is None or not config.contrastive.quality_weighted_loss:
+        return None
+    weights = quality.clamp_min(config.contrastive.min_sample_weight)
+    return weights / weights.mean()
+
+
 def ambient_weight(config: ContrastiveConsistencyConfig, sigma: Tensor, quality: Tensor | None) -> Tensor | float:
     """The ambient baseline's per-sample weight at noise level sigma (B,): 0 for a bad-labelled sample (quality
     < GOOD_THRESHOLD) outside [ambient_sigma_min, inf) and (-inf, ambient_sigma_max_low], else 1; 1.0 when off."""

@@ -43,6 +43,7 @@ from lerobot_contrastive.policy.contrast import (
     fixed_condition,
     guided_denoiser,
     reward_logs,
+    sample_weights,
     training_condition,
 )
 from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
@@ -127,8 +128,8 @@ class ContrastiveConsistencyModel(nn.Module):
         per_sample = config.dsm_weight * terms["dsm_loss"]
         if "ctm_loss" in terms:
             per_sample = per_sample + config.ctm_weight * terms["ctm_loss"]
-        if quality is not None and config.contrastive.quality_weighted_loss:
-            per_sample = per_sample * quality.clamp_min(config.contrastive.min_sample_weight)
+        if (weights := sample_weights(config, quality)) is not None:
+            per_sample = per_sample * weights
 
         logs = {}
         if self.trains_generator_contrast():
