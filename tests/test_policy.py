@@ -115,6 +115,11 @@ def test_distill_loads_teacher_and_warm_starts_the_student(tmp_path):
             {"mode": "continuous"},
             "teacher conditioned on quality.label vs student on quality.score",
         ),
+        # A forgotten (or different) guidance flag would silently distil an unguided (or differently guided) student.
+        ({"mode": "binary", "guidance_weight": 2.0}, {"mode": "binary"},
+         r"guidance: teacher contrastive.guidance_weight=2.0 vs student 0.0; distil with "
+         r"--policy.contrastive.guidance_weight=2.0"),
+        ({"mode": "binary"}, {"mode": "binary", "guidance_weight": 1.0}, "guidance_weight=0.0 vs student 1.0"),
     ],
 )
 def test_distill_refuses_a_teacher_with_other_quality_conditioning(
@@ -122,7 +127,8 @@ def test_distill_refuses_a_teacher_with_other_quality_conditioning(
 ):
     teacher = make_policy(stage="teacher", mode=teacher_contrastive.pop("mode"), contrastive=teacher_contrastive)
     teacher.save_pretrained(tmp_path)
-    config = make_config(stage="distill", mode=student_contrastive.pop("mode"), teacher_path=str(tmp_path))
+    config = make_config(stage="distill", mode=student_contrastive.pop("mode"), teacher_path=str(tmp_path),
+                         contrastive=student_contrastive)  # fmt: skip
     with pytest.raises(ValueError, match=reason):
         ContrastiveConsistencyPolicy(config)
 

@@ -234,6 +234,13 @@ def condition_mismatches(teacher: ContrastiveConsistencyConfig, student: Contras
             f"quality condition: teacher conditioned on {teacher.quality_feature} vs student on "
             f"{student.quality_feature}"
         ]
+    if teacher.contrastive.guidance_weight != student.contrastive.guidance_weight:
+        # The student carries the guidance of its CTM target: a forgotten flag would silently distil another policy.
+        return [
+            f"guidance: teacher contrastive.guidance_weight={teacher.contrastive.guidance_weight} vs student "
+            f"{student.contrastive.guidance_weight}; distil with --policy.contrastive.guidance_weight="
+            f"{teacher.contrastive.guidance_weight} (the teacher's), or train the teacher with the weight wanted"
+        ]
     return []
 
 
