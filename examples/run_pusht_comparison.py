@@ -18,14 +18,23 @@ line); reports: <output_dir>/<role>/setting_c.{json,md} (and setting_c_<role>.* 
 
     python examples/run_pusht_comparison.py --setting c --role dev --sweep ambient_sigma_min 0.1 0.2 0.5 1.0
     python examples/run_pusht_comparison.py --setting c --role test --train_seeds 1000 1001 1002 --only headline
+
+Setting (d), scarce good demos (`--setting d`, harness/lerobot_contrastive_harness/experiments/setting_d.py): K of
+the demos intact (`--k`, of 10 20 40 80), every other one corrupted in place (`--kind ou|bias`), in the same folder
+per role and with the same tuning file as setting (c); `--only` names arms (vanilla good_only oracle_good_only
+clean_ceiling ambient binary continuous guided). Reports: <output_dir>/<role>/setting_d.{json,md,png} (and
+setting_d_<role>.* in --results_dir), with the headroom H(K) = ceiling - good-only and each arm's R.
+
+    python examples/run_pusht_comparison.py --setting d --role dev --kind ou --only vanilla good_only oracle_good_only clean_ceiling
 """
 
 import argparse
 import os
 from pathlib import Path
 
-from lerobot_contrastive_harness.experiments import protocol, report_c, results
+from lerobot_contrastive_harness.experiments import protocol, report_c, report_d, results, setting_d
 from lerobot_contrastive_harness.experiments.grid_c import SettingCRunner
+from lerobot_contrastive_harness.experiments.grid_d import SettingDRunner
 from lerobot_contrastive_harness.experiments.runner import GridRunner
 from lerobot_contrastive_harness.experiments.variants import EVAL_SEED, PROFILES, TRAIN_SEED
 
@@ -43,18 +52,19 @@ def main() -> None:
                         help="contrastive mode of setting (a); default: the best of setting (b)")  # fmt: skip
     parser.add_argument("--only", nargs="+", metavar="VARIANT",
                         help="run only these variants, e.g. b_vanilla b_diffusion b_binary_critic (setting c: base names "
-                        "such as c_vanilla c_bias_ambient, every training seed, or headline)")  # fmt: skip
+                        "such as c_vanilla c_bias_ambient, every training seed, or headline; setting d: arms such as "
+                        "vanilla good_only oracle_good_only clean_ceiling)")  # fmt: skip
     parser.add_argument("--eval_seed", type=int,
                         help=f"first env seed of every evaluation (default {EVAL_SEED}; setting c: the role's); "
                         "another value re-checks the trained policies on other seeds, reported as "
                         "comparison_seed<k>.*")  # fmt: skip
     parser.add_argument(
         "--setting",
-        choices=["ab", "c"],
+        choices=["ab", "c", "d"],
         default="ab",
-        help="ab: settings (a), (b), the peer and the ablations; c: the demos corrupted in place",
+        help="ab: settings (a), (b), the peer and the ablations; c: the demos corrupted in place; d: scarce good demos",
     )
-    c = parser.add_argument_group("setting c")
+    c = parser.add_argument_group("settings c and d")
     c.add_argument("--role", choices=sorted(protocol.ROLES), help="dev (values are chosen) or test (reported)")
     c.add_argument("--data_seed", type=int, help="the corruption seed (default: the role's)")
     c.add_argument(
@@ -72,6 +82,11 @@ def main() -> None:
                    help=f"dev only: train and evaluate each candidate VALUE of KEY ({', '.join(protocol.TUNABLE)}) and "
                    f"write the chosen one into the tuning file ({protocol.SELECTION_RULE})")  # fmt: skip
     c.add_argument("--sweep_seeds", type=int, nargs="+", help="training seeds of a sweep (default: the first)")
+    d = parser.add_argument_group("setting d")
+    d.add_argument("--k", type=int, nargs="+", choices=setting_d.K_VALUES, metavar="K",
+                   help=f"run only these K (intact demos; default all of {list(setting_d.K_VALUES)})")  # fmt: skip
+    d.add_argument("--kind", nargs="+", choices=list(setting_d.KINDS),
+                   help="run only these kinds of corruption (default: both)")  # fmt: skip
     parser.add_argument("--eval_teacher", action="store_true",
                         help="also evaluate every teacher (N = 1), for student vs teacher")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="command chains run at a time (2 on 2 cores)")
@@ -83,11 +98,16 @@ def main() -> None:
     if not args.simulate and not args.report_only and not args.zarr_path.exists():
         parser.error(f"no demos at {args.zarr_path}: pass --zarr_path or --simulate")
     os.environ["HF_HUB_OFFLINE"] = "1"
+    if args.setting != "d" and (args.k or args.kind):
+        parser.error("--k and --kind belong to --setting d")
     if args.setting == "c":
         setting_c(parser, args)
         return
+    if args.setting == "d":
+        setting_d_main(parser, args)
+        return
     if args.role or args.sweep or args.data_seed is not None or args.tuning:
-        parser.error("--role, --sweep, --data_seed and --tuning belong to --setting c")
+        parser.error("--role, --sweep, --data_seed and --tuning belong to --setting c or d")
     runner = GridRunner(
         PROFILES[args.profile],
         args.output_dir,
@@ -141,6 +161,32 @@ def setting_c(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None
     if args.report_only and not summary["rows"]:
         parser.error(f"no finished evaluation in {runner.out}: nothing to report")
     print(report_c.markdown(summary))
+
+
+def setting_d_main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Setting (d): the selected arms, K and kinds of one role's grid, or its report."""
+    if args.role is None:
+        parser.error("--setting d needs --role dev|test")
+    if args.best_mode or args.eval_teacher or args.sweep:
+        parser.error("--best_mode, --eval_teacher and --sweep do not apply to --setting d")
+    given = {key: getattr(args, key) for key in protocol.TUNABLE if getattr(args, key) is not None}
+    try:
+        runner = SettingDRunner(
+            PROFILES[args.profile], args.output_dir, args.role, args.train_seeds,
+            args.tuning or args.output_dir / "dev" / "tuning.json", given, data_seed=args.data_seed,
+            eval_seed=args.eval_seed, zarr_path=None if args.simulate else args.zarr_path,
+            simulate=tuple(args.simulate) if args.simulate else None,
+            report_dirs=(args.results_dir,) if args.results_dir else (), workers=args.workers,
+        )  # fmt: skip
+        if args.report_only:
+            summary = runner.report()
+        else:
+            summary = runner.run_grid(args.only, args.k, args.kind)
+    except ValueError as e:
+        parser.error(str(e))
+    if args.report_only and not summary["rows"]:
+        parser.error(f"no finished evaluation in {runner.out}: nothing to report")
+    print(report_d.markdown(summary))
 
 
 if __name__ == "__main__":

@@ -11,6 +11,10 @@ inplace_*            setting (c), the paper's: every clean demo corrupted IN PLA
                      (`lerobot-contrastive-corrupt --p=...` of `clean`, no clean copy survives): p = 0.3 OU
                      (`inplace_ou30`, the headline), p = 0.5 OU, p = 0.3 held-bias; the ground truth is their
                      meta/corruption.json;
+scarce_<kind>_k<K>   setting (d), scarce good demos: exactly K of the clean demos, drawn by the data seed, stay
+                     intact and every other one is corrupted in place (`lerobot-contrastive-corrupt --keep_intact=K`
+                     of `clean`), kind `ou` or `bias`, K in SCARCE_K; the ground truth (which K are intact) is their
+                     meta/corruption.json (`DatasetRef.intact_episodes`, the oracle good-only arm's episodes);
 *_annotated          consensus labels (`lerobot-contrastive-annotate` with the recipe's flags), read by the
                      contrastive modes and good-only; `mixed_annotated_old` pins the old label defaults.
 
@@ -44,6 +48,12 @@ class DatasetRef:
     def good_episodes(self) -> list[int]:
         """Consensus-good episode indices written by `lerobot-contrastive-annotate`."""
         return json.loads((self.root / "meta" / "quality" / "good_episodes.json").read_text())
+
+    @property
+    def intact_episodes(self) -> list[int]:
+        """The episode indices `lerobot-contrastive-corrupt` left intact (its meta/corruption.json ground truth):
+        the oracle of `good_episodes`."""
+        return sorted(set(range(self.num_episodes())) - corrupted_episodes(self))
 
     def num_episodes(self) -> int:
         return json.loads((self.root / "meta" / "info.json").read_text())["total_episodes"]
@@ -85,18 +95,25 @@ class KeepSubset:
 
 @dataclass(frozen=True)
 class Corrupt:
-    """`source` with a fraction `p` of its episodes corrupted by `kind` noise and re-simulated."""
+    """`source` with a fraction `p` of its episodes corrupted by `kind` noise and re-simulated; with `keep_intact`
+    = K instead (and `p` None), every episode but K drawn by the seed."""
 
     source: str
-    p: float
+    p: float | None
     kind: str = "ou"
+    keep_intact: int | None = None
+
+    def __post_init__(self) -> None:
+        if (self.p is None) == (self.keep_intact is None):
+            raise ValueError(f"give exactly one of p and keep_intact, got p={self.p}, keep_intact={self.keep_intact}")
 
     def inputs(self) -> tuple[str, ...]:
         return (self.source,)
 
     def command(self, refs: dict[str, DatasetRef], out: DatasetRef, root: Path, seed: int) -> list[str]:
-        return ["lerobot-contrastive-corrupt", *_io(refs[self.source], out, root), f"--p={self.p}",
-                f"--kind={self.kind}", f"--seed={seed}"]  # fmt: skip
+        which = f"--p={self.p}" if self.keep_intact is None else f"--keep_intact={self.keep_intact}"
+        return ["lerobot-contrastive-corrupt", *_io(refs[self.source], out, root), which, f"--kind={self.kind}",
+                f"--seed={seed}"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -147,6 +164,19 @@ RECIPES = {
     "inplace_bias30": Corrupt("clean", 0.3, "bias"),
     "inplace_bias30_annotated": Annotate("inplace_bias30"),
 }
+# Setting (d): K intact demos among the corrupted others, per kind of corruption.
+SCARCE_K = (10, 20, 40, 80)
+SCARCE_KINDS = ("ou", "bias")
+
+
+def scarce(kind: str, k: int) -> str:
+    """Name of the setting-(d) dataset with `k` intact demos and the others corrupted by `kind` noise."""
+    return f"scarce_{kind}_k{k}"
+
+
+RECIPES.update({name: recipe for kind in SCARCE_KINDS for k in SCARCE_K for name, recipe in (
+    (scarce(kind, k), Corrupt("clean", None, kind, keep_intact=k)),
+    (f"{scarce(kind, k)}_annotated", Annotate(scarce(kind, k))))})  # fmt: skip
 # Mixed datasets and the corrupted copies appended to them (for the ground truth of the labels).
 MIXED_COPIES = {"mixed": "copies", "bias_mixed": "bias_copies"}
 

@@ -8,12 +8,11 @@ Layout under `<output_dir>/<role>/` as GridRunner's (`data/`, `logs/`, `runs/<ru
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from lerobot_contrastive_harness.experiments import chart_c, protocol, report_c, results, setting_c
 from lerobot_contrastive_harness.experiments.datasets import label_agreement_in_place
-from lerobot_contrastive_harness.experiments.runner import GridRunner
+from lerobot_contrastive_harness.experiments.role_grid import RoleGridRunner
 from lerobot_contrastive_harness.experiments.scheduler import Job
 from lerobot_contrastive_harness.experiments.variants import Profile, Variant, run_name
 from lerobot_contrastive_harness.run_info import machine_info
@@ -22,47 +21,23 @@ SOURCES = {"inplace_ou30_annotated": "inplace_ou30", "inplace_ou50_annotated": "
            "inplace_bias30_annotated": "inplace_bias30"}  # fmt: skip
 
 
-class SettingCRunner(GridRunner):
+class SettingCRunner(RoleGridRunner):
     """Setting (c) for one role (`protocol.ROLES`; `data_seed` / `eval_seed` override its seeds) with tuned values
     `given` (dev only) or read from `tuning_file`, once per training seed in `train_seeds`."""
 
     def __init__(self, profile: Profile, output_dir: Path, role: str, train_seeds: list[int],
                  tuning_file: Path, given: dict | None = None, data_seed: int | None = None,
                  eval_seed: int | None = None, **kwargs):  # fmt: skip
-        r = protocol.ROLES[role]
-        data_seed = r.data_seed if data_seed is None else data_seed
-        eval_seed = r.eval_seed if eval_seed is None else eval_seed
-        self.tuning_file = Path(tuning_file)
-        dev = protocol.read_tuning_file(self.tuning_file)["protocol"]
-        if role == "test":
-            protocol.check_test_seeds(data_seed, (eval_seed, eval_seed + profile.eval_episodes - 1), dev)
-        super().__init__(profile, Path(output_dir) / role, data_seed=data_seed, eval_seed=eval_seed, **kwargs)
-        self.suffix = ""  # the role's folder separates the seeds
-        if len(set(train_seeds)) != len(train_seeds) or not train_seeds:
-            raise ValueError(f"train_seeds must be distinct and at least one, got {train_seeds}")
-        self.role, self.train_seeds = role, list(train_seeds)
-        self.tuning = protocol.tuning(role, given or {}, self.tuning_file)
-        self._variants = setting_c.grid(self.tuning, self.train_seeds)
-        self._only: set[str] | None = None
+        super().__init__(profile, output_dir, role, train_seeds, tuning_file, given, data_seed, eval_seed, **kwargs)
         self._sweep: tuple | None = None
 
-    @property
-    def protocol_record(self) -> dict:
-        return {"role": self.role, "data_seed": self.data_seed,
-                "eval_seeds": [self.eval_seed, self.eval_seed + self.profile.eval_episodes - 1]}  # fmt: skip
+    def grid(self) -> list[tuple[str, Variant]]:
+        return setting_c.grid(self.tuning, self.train_seeds)
 
     def budget_variant(self, peer: Variant) -> Variant:
         return setting_c.variant("c_", "vanilla", self.tuning, peer.seed)
 
     # ------------------------------------------------------------------------------------------- grid
-    def selected(self) -> list[tuple[str, Variant]]:
-        """(group, variant) of the grid, restricted to `only` (base names, every seed)."""
-        return [(g, v) for g, v in self._variants if self._only is None or setting_c.base_name(v) in self._only]
-
-    def _expected(self) -> list[tuple[Variant, int | None, bool]]:
-        """Every evaluation of the whole grid (the report is partial until each exists, whatever `only` ran)."""
-        return [(v, n, False) for _, v in self._variants for n in v.decodings]
-
     def jobs(self, only: set[str] | None = None) -> list[Job]:
         """The chains of the selected variants (`only`: base names, or "headline") in grid order; the peer waits for
         c_vanilla's training (of its seed)."""
@@ -80,8 +55,7 @@ class SettingCRunner(GridRunner):
                 after = (f"train {budget.name}",)
                 if f"train {budget.name}" not in names:
                     jobs.append(Job(f"train {budget.name}", lambda b=budget: self.train(b)))
-            jobs += [Job(f"train {v.name}", lambda v=v: self.train(v), after),
-                     Job(f"eval {v.name}", lambda v=v: self.evaluate(v), (f"train {v.name}",))]  # fmt: skip
+            jobs += self.chain(v, after)
             names |= {f"train {v.name}"}
         return jobs
 
@@ -89,46 +63,23 @@ class SettingCRunner(GridRunner):
         return self.run_jobs(self.jobs(only))
 
     # ----------------------------------------------------------------------------------------- report
-    def _row(self, variant: Variant, n: int | None, teacher: bool = False) -> dict | None:
-        row = super()._row(variant, n, teacher)
-        if row is not None:
-            group = next((g for g, v in self._variants if v.name == variant.name), "sweep")
-            row.update(base=setting_c.base_name(variant), train_seed=variant.seed, grid=group,
-                       group="peer" if variant.is_peer else "main", flags=list(variant.flags))  # fmt: skip
-        return row
-
     def summary(self) -> dict:
-        p, rows = self.profile, self.rows()
-        expected = self._expected()
         made = self.data.made()
         labels = {name: label_agreement_in_place(made[name], made[src]) for name, src in SOURCES.items()
                   if name in made and src in made}  # fmt: skip
         peer_info = [self._trained(v) for _, v in self.selected() if v.is_peer
                      and (self.out / "runs" / v.name / "train.json").exists()]  # fmt: skip
-        floor_path = self.out / "random_floor.json"
-        return {
-            "setting": "c", "profile": p.name, "profile_settings": results.profile_dict(p),
-            "protocol": self.protocol_record, "train_seeds": self.train_seeds, "eval_episodes": p.eval_episodes,
-            "tuning": self.tuning.record(), "selection_rule": protocol.SELECTION_RULE,
-            "partial": len(rows) < len(expected), "progress": {"done": len(rows), "total": len(expected)},
-            "data": {name: {"root": str(ref.root), "episodes": ref.num_episodes()} for name, ref in made.items()},
-            "labels_vs_ground_truth": labels, "peer": peer_info[0]["budget"] if peer_info else None,
-            "random_floor": json.loads(floor_path.read_text()) if floor_path.exists() else None,
-            "rows": rows, "claims": report_c.claims(rows, self.tuning["best_recipe"]),
-        }  # fmt: skip
+        summary = self.role_summary("c")
+        return {**summary, "labels_vs_ground_truth": labels, "peer": peer_info[0]["budget"] if peer_info else None,
+                "claims": report_c.claims(summary["rows"], self.tuning["best_recipe"])}  # fmt: skip
 
     def report(self) -> dict:
-        """Rewrites setting_c.{json,md} (role folder and `report_dirs`, as setting_c_<role>.*) from disk; during a
+        """Rewrites setting_c.{json,md,png} (role folder and `report_dirs`, as setting_c_<role>.*) from disk; during a
         sweep, its record instead (`_write_sweep`)."""
         with self._report_lock:
             if self._sweep is not None:
                 return self._write_sweep()
-            summary = {**machine_info(), **self.summary()}
-            targets = [(self.out, "setting_c"), *((d, f"setting_c_{self.role}") for d in self.report_dirs)]
-            for target, stem in targets:
-                report_c.write(summary, target, stem)
-            results.write_copies([t / f"{stem}.png" for t, stem in targets], lambda tmp: chart_c.chart(summary, tmp))
-            return summary
+            return self.write_reports("setting_c", report_c.write, chart_c.chart)
 
     # ------------------------------------------------------------------------------------------ sweep
     def run_sweep(self, key: str, values: list, seeds: list[int] | None = None) -> dict:

@@ -88,10 +88,11 @@ def seed_cells(p: dict, seeds: list[int]) -> list[str]:
             if str(s) in p["per_seed"] else "-" for s in seeds]  # fmt: skip
 
 
-def markdown(summary: dict) -> str:
-    """The report of a setting-(c) grid (or sweep-free part of it) as markdown."""
-    seeds, prot, rows = summary["train_seeds"], summary["protocol"], summary["rows"]
-    title = f"# Push-T setting (c), `{summary['profile']}` profile, role `{prot['role']}`"
+def header_lines(summary: dict, setting: str) -> list[str]:
+    """The opening of a role grid's report (setting `setting`, e.g. "(c)"): title (with the PARTIAL marker), the
+    role's seeds, the budget and statistics, the tuned values and the labels against their ground truth."""
+    seeds, prot = summary["train_seeds"], summary["protocol"]
+    title = f"# Push-T setting {setting}, `{summary['profile']}` profile, role `{prot['role']}`"
     if summary.get("partial"):
         title += f" (PARTIAL: {summary['progress']['done']} of {summary['progress']['total']} evaluations)"
     p = summary["profile_settings"]
@@ -113,30 +114,43 @@ def markdown(summary: dict) -> str:
         lines += ["", f"Consensus labels of `{name}` vs its meta/corruption.json: {labels['labelled_bad']} of "
                   f"{labels['episodes']} demos labelled bad, {labels['corrupted']} corrupted; precision of 'bad' "
                   f"{_num(labels['bad_precision'])}, recall {_num(labels['bad_recall'])}."]  # fmt: skip
+    return lines
+
+
+def run_table(runs: dict[str, dict[int, dict]], keys: list[str], seeds: list[int]) -> list[str]:
+    """Markdown table of the pooled runs `keys` of `runs` (`by_run`): per-seed cells, pooled avg_max_reward and
+    pc_success with their intervals, training wall time and latency."""
+    seed_head = " | ".join(f"seed {s}" for s in seeds)
+    lines = [f"| run | label | {seed_head} | pooled avg_max_reward [95 % CI] | pooled pc_success % [95 % CI] | "
+             "train wall / seed | latency / chunk |", "|---|---|" + "---|" * len(seeds) + "---|---|---|---|"]  # fmt: skip
+    for key in keys:
+        p_ = pooled.pooled_run(runs[key])
+        any_row = next(iter(runs[key].values()))
+        walls = [r["train_wall_s"] for r in runs[key].values()]
+        latency = any_row.get("latency_ms_per_chunk")
+        lines.append(f"| {key} | {any_row['label']} | {" | ".join(seed_cells(p_, seeds))} | "
+                     f"{interval(p_['avg_max_reward'], p_['avg_max_reward_ci95'])} | "
+                     f"{interval(p_['pc_success'], p_['pc_success_ci95'], 1)} | "
+                     f"{sum(walls) / len(walls) / 60:.1f} min | "
+                     f"{'-' if latency is None else f'{latency:.1f} ms'} |")  # fmt: skip
+    return lines
+
+
+def markdown(summary: dict) -> str:
+    """The report of a setting-(c) grid (or sweep-free part of it) as markdown."""
+    seeds, rows = summary["train_seeds"], summary["rows"]
+    lines = header_lines(summary, "(c)")
     if summary.get("peer"):
         peer = summary["peer"]
         lines += ["", f"Peer: LeRobot `diffusion` for {peer['of']}'s {peer['budget_s'] / 60:.1f} min: "
                   f"{peer['steps']} steps ({peer['sampler']})."]  # fmt: skip
     runs = by_run(rows)
-    seed_head = " | ".join(f"seed {s}" for s in seeds)
     for prefix, (dataset, title_) in GRIDS.items():
         keys = [k for k in runs if k.startswith(prefix) and not any(k.startswith(o) for o in GRIDS if o != prefix
                                                                     and o.startswith(prefix))]  # fmt: skip
         if not keys:
             continue
-        lines += ["", f"## Setting (c), {title_}: `{dataset}`", "",
-                  f"| run | label | {seed_head} | pooled avg_max_reward [95 % CI] | pooled pc_success % [95 % CI] | "
-                  "train wall / seed | latency / chunk |", "|---|---|" + "---|" * len(seeds) + "---|---|---|---|"]  # fmt: skip
-        for key in keys:
-            p_ = pooled.pooled_run(runs[key])
-            any_row = next(iter(runs[key].values()))
-            walls = [r["train_wall_s"] for r in runs[key].values()]
-            latency = any_row.get("latency_ms_per_chunk")
-            lines.append(f"| {key} | {any_row['label']} | {" | ".join(seed_cells(p_, seeds))} | "
-                         f"{interval(p_['avg_max_reward'], p_['avg_max_reward_ci95'])} | "
-                         f"{interval(p_['pc_success'], p_['pc_success_ci95'], 1)} | "
-                         f"{sum(walls) / len(walls) / 60:.1f} min | "
-                         f"{'-' if latency is None else f'{latency:.1f} ms'} |")  # fmt: skip
+        lines += ["", f"## Setting (c), {title_}: `{dataset}`", "", *run_table(runs, keys, seeds)]
     found = summary["claims"]
     if found:
         lines += ["", "## Claims (a beats b): pooled paired differences and their targets", "",
@@ -155,11 +169,11 @@ def _num(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.2f}"
 
 
-def write(summary: dict, out_dir: Path, stem: str) -> None:
-    """`<stem>.json` and `<stem>.md` in `out_dir`."""
+def write(summary: dict, out_dir: Path, stem: str, render=None) -> None:
+    """`<stem>.json` and `<stem>.md` (`render(summary)`, default this setting's `markdown`) in `out_dir`."""
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json(out_dir / f"{stem}.json", summary)
-    write_atomic(out_dir / f"{stem}.md", lambda tmp: tmp.write_text(markdown(summary)))
+    write_atomic(out_dir / f"{stem}.md", lambda tmp: tmp.write_text((render or markdown)(summary)))
 
 
 def read(path: Path) -> dict:

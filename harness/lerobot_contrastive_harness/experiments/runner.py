@@ -225,6 +225,8 @@ class GridRunner:
     def _recipe(self, variant: Variant) -> dict:
         """What a trained variant depends on; a marker with another recipe is a stale output folder."""
         spec = asdict(variant)
+        if not spec["intact_only"]:  # absent from the markers written before the field existed: they stay valid
+            del spec["intact_only"]
         recipe = {"profile": results.profile_dict(self.profile), "variant": spec, "train_seed": spec.pop("seed")}
         return json.loads(json.dumps(recipe))  # as read back from a marker (tuples as lists)
 
@@ -267,7 +269,7 @@ class GridRunner:
         if (info := self._trained_under_another_name(variant)) is not None:
             return info
         ref = self.data.get(variant.dataset)
-        episodes = ref.good_episodes if variant.good_only else None
+        episodes = ref.intact_episodes if variant.intact_only else (ref.good_episodes if variant.good_only else None)
         run_dir = self.out / "runs" / variant.name
         info = {"variant": variant.name, "recipe": self._recipe(variant), "dataset": str(ref.root),
                 "episodes": episodes, "episodes_trained": len(episodes) if episodes else ref.num_episodes(),

@@ -15,8 +15,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from lerobot_contrastive_harness.experiments import recipes
 from lerobot_contrastive_harness.experiments.protocol import ROLES, TUNABLE, Tuning, tuning
-from lerobot_contrastive_harness.experiments.variants import DECODING_N, PROFILES, Profile, Variant, variant_sheet
+from lerobot_contrastive_harness.experiments.recipes import base_name, default_n  # noqa: F401  (this setting's API)
+from lerobot_contrastive_harness.experiments.variants import PROFILES, Profile, Variant, variant_sheet
 from lerobot_contrastive_harness.experiments.variants import command_sheet as variants_command_sheet
 
 # Grid prefix -> (dataset, title).
@@ -25,66 +27,27 @@ GRIDS = {
     "c_bias_": ("inplace_bias30_annotated", "p = 0.3, held-bias noise"),
     "c_p50_": ("inplace_ou50_annotated", "p = 0.5, OU noise"),
 }
-_BINARY = ("--policy.contrastive.mode=binary",)
-_NO_CONTRAST = (*_BINARY, "--policy.contrastive.contrast=none")
-
-
-def _ambient(t: Tuning) -> tuple[str, ...]:
-    return (*_NO_CONTRAST, "--policy.contrastive.label_conditioning=false",
-            f"--policy.contrastive.ambient_sigma_min={t['ambient_sigma_min']}")  # fmt: skip
-
-
-# Recipe -> (label, flags from the tuned values, good-only). Modes go through --policy.contrastive.mode here.
-RECIPES = {
-    "vanilla": ("vanilla BC (all demos)", lambda t: (), False),
-    "good_only": ("BC on consensus-good demos", lambda t: (), True),
-    "labels": ("label conditioning, no contrast", lambda t: _NO_CONTRAST, False),
-    "ambient": ("ambient: bad demos only at sigma >= sigma_min", _ambient, False),
-    "ambient_low": ("ambient + low-noise band",
-                    lambda t: (*_ambient(t), f"--policy.contrastive.ambient_sigma_max_low={t['ambient_sigma_max_low']}"),
-                    False),
-    "binary": ("contrastive binary (batch negatives)", lambda t: _BINARY, False),
-    "binary_noised": ("binary, same-state noised negatives",
-                      lambda t: (*_BINARY, "--policy.contrastive.negatives=noised",
-                                 f"--policy.contrastive.negative_noise_std={t['negative_noise_std']}"), False),
-    "binary_neighbours": ("binary, same-state neighbour negatives",
-                          lambda t: (*_BINARY, "--policy.contrastive.negatives=neighbours"), False),
-    "guided": ("binary, guided student (amateur branch)",
-               lambda t: (*_BINARY, f"--policy.contrastive.guidance_weight={t['guidance_weight']}"), False),
-    "clean_ceiling": ("vanilla BC on the uncorrupted demos (ceiling)", lambda t: (), False),
-}  # fmt: skip
+# The recipes of setting (c) (`recipes.RECIPES`: label, flags from the tuned values, episodes), in grid order.
+RECIPES = {name: recipes.RECIPES[name] for name in (
+    "vanilla", "good_only", "labels", "ambient", "ambient_low", "binary", "binary_noised", "binary_neighbours",
+    "guided", "clean_ceiling")}  # fmt: skip
 # Recipes trained on another dataset than their grid's: the ceiling learns from the same 206 demos before the
 # corruption, i.e. what any use of the bad demos could at best give back (no label, no noise).
 RECIPE_DATA = {"clean_ceiling": "clean"}
 CEILING = "clean_ceiling"
-CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided")
+CONTRASTIVE = tuple(r for r in recipes.CONTRASTIVE if r in RECIPES)
 PEER_NAME = "c_diffusion"
-
-
-def default_n(recipe: str) -> int:
-    """The N a recipe's student is judged at: the policy's default N with a contrast, else 1."""
-    return DECODING_N if recipe in CONTRASTIVE else 1
 
 
 def variant(prefix: str, recipe: str, t: Tuning, seed: int, name: str | None = None) -> Variant:
     """The Variant of `recipe` on grid `prefix`'s dataset with training seed `seed` (run `<name>_s<seed>`)."""
-    if recipe not in RECIPES:
-        raise ValueError(f"unknown setting-(c) recipe {recipe!r}; known: {sorted(RECIPES)}")
-    label, flags, good_only = RECIPES[recipe]
-    decodings = (1, DECODING_N) if recipe in CONTRASTIVE else (1,)
-    return Variant(f"{name or prefix + recipe}_s{seed}", "c", label, mode="binary" if flags(t) else "off",
-                   good_only=good_only, decodings=decodings, flags=tuple(f for f in flags(t) if f not in _BINARY),
-                   data=RECIPE_DATA.get(recipe, GRIDS[prefix][0]), seed=seed)  # fmt: skip
+    return recipes.variant(recipe, f"{name or prefix + recipe}_s{seed}", "c", t, seed,
+                           RECIPE_DATA.get(recipe, GRIDS[prefix][0]), RECIPES)  # fmt: skip
 
 
 def peer(seed: int) -> Variant:
     return Variant(f"{PEER_NAME}_s{seed}", "c", "LeRobot diffusion (c_vanilla's wall clock)", decodings=(None,),
                    policy_type="diffusion", data=GRIDS["c_"][0], seed=seed)  # fmt: skip
-
-
-def base_name(variant: Variant) -> str:
-    """A run's name without its training-seed suffix."""
-    return variant.name.rsplit("_s", 1)[0]
 
 
 def headline(best: str) -> tuple[str, ...]:

@@ -127,11 +127,12 @@ class Variant:
 
     `data`: key of the dataset it trains on when not the setting's (see `datasets.RECIPES`); `flags`: extra --policy.* flags of both
     stages; `policy_type` "diffusion" is LeRobot's peer (one stage, no decoding, `decodings` = (None,)); `seed`:
-    lerobot-train's `--seed` of every stage.
+    lerobot-train's `--seed` of every stage; `good_only`: trains on the consensus-good episodes of its dataset;
+    `intact_only`: on the truly intact ones (its meta/corruption.json), the oracle of good-only.
     """
 
     name: str
-    setting: str  # "a" (clean demos), "b" (demos + corrupted copies) or "c" (demos corrupted in place)
+    setting: str  # "a" (clean demos), "b" (demos + corrupted copies), "c" (demos corrupted in place), "d" (scarce good)
     label: str
     mode: str = "off"
     good_only: bool = False
@@ -140,6 +141,7 @@ class Variant:
     policy_type: str = "contrastive_consistency"
     data: str | None = None
     seed: int = TRAIN_SEED
+    intact_only: bool = False
 
     @property
     def dataset(self) -> str:
@@ -298,6 +300,16 @@ def good_episodes_arg(root: str) -> str:
     return f"--dataset.episodes=$(python -c \"import json;print(json.load(open('{path}')))\" | tr -d ' ')"
 
 
+def intact_episodes_arg(root: str) -> str:
+    """Shell text of the `--dataset.episodes` flag holding the intact episodes of dataset `root` (the ground truth
+    of `lerobot-contrastive-corrupt`, its meta/corruption.json)."""
+    path = f"{root}/meta/corruption.json"
+    return (
+        f"--dataset.episodes=$(python -c \"import json;print([e['episode_index'] for e in "
+        f"json.load(open('{path}'))['episodes'] if not e['corrupted']])\" | tr -d ' ')"
+    )
+
+
 def variant_sheet(variant: Variant, profile: Profile, data_dir: str, run_dir: str, eval_dir: str,
                   eval_seed: int = EVAL_SEED) -> list[str]:  # fmt: skip
     """Markdown lines (a heading and a bash block) of a variant's lerobot-train and lerobot-eval commands: runs in
@@ -313,7 +325,11 @@ def variant_sheet(variant: Variant, profile: Profile, data_dir: str, run_dir: st
                               None, path) for stage, path in (("teacher", None), ("distill", teacher))]  # fmt: skip
         checkpoint = f"{run_dir}/distill/checkpoints/last/pretrained_model"
     for cmd in cmds:
-        quoted = [shlex.quote(arg) for arg in cmd] + ([good_episodes_arg(root)] if variant.good_only else [])
+        quoted = (
+            [shlex.quote(arg) for arg in cmd]
+            + ([good_episodes_arg(root)] if variant.good_only else [])
+            + ([intact_episodes_arg(root)] if variant.intact_only else [])
+        )
         lines.append(" \\\n    ".join(quoted))
     for n in variant.decodings:
         cmd = eval_command(checkpoint, profile, n, f"{eval_dir}/{run_name(variant.name, n)}", eval_seed)

@@ -1,0 +1,87 @@
+"""The training recipes the role-based settings share ((c): the demos corrupted in place; (d): scarce good demos).
+
+A recipe is a label, the --policy.* flags it adds from the tuned values (`protocol.TUNABLE`) and the episodes it
+trains on: all of them, the consensus-good ones (good-only) or the truly intact ones (the oracle of good-only,
+read from the dataset's meta/corruption.json). `variant` turns a recipe into the grid's `Variant`; each setting
+picks the recipes it runs (`setting_c.RECIPES`, `setting_d.RECIPES`) and the dataset each trains on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from lerobot_contrastive_harness.experiments.protocol import Tuning
+from lerobot_contrastive_harness.experiments.variants import DECODING_N, Variant
+
+_MODE = "--policy.contrastive.mode="
+_BINARY = (f"{_MODE}binary",)
+_NO_CONTRAST = (*_BINARY, "--policy.contrastive.contrast=none")
+EPISODES = ("all", "good", "intact")
+
+
+def _ambient(t: Tuning) -> tuple[str, ...]:
+    return (*_NO_CONTRAST, "--policy.contrastive.label_conditioning=false",
+            f"--policy.contrastive.ambient_sigma_min={t['ambient_sigma_min']}")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """`flags(tuning)`: the recipe's flags (a `--policy.contrastive.mode=` flag among them sets the Variant's mode);
+    `episodes`: "all", "good" (consensus-good: good-only) or "intact" (the ground truth: oracle good-only)."""
+
+    label: str
+    flags: Callable[[Tuning], tuple[str, ...]]
+    episodes: str = "all"
+
+    def __post_init__(self) -> None:
+        if self.episodes not in EPISODES:
+            raise ValueError(f"episodes must be one of {EPISODES}, got {self.episodes!r}")
+
+
+RECIPES = {
+    "vanilla": Recipe("vanilla BC (all demos)", lambda t: ()),
+    "good_only": Recipe("BC on consensus-good demos", lambda t: (), "good"),
+    "oracle_good_only": Recipe("BC on the truly intact demos (oracle labels)", lambda t: (), "intact"),
+    "labels": Recipe("label conditioning, no contrast", lambda t: _NO_CONTRAST),
+    "ambient": Recipe("ambient: bad demos only at sigma >= sigma_min", _ambient),
+    "ambient_low": Recipe("ambient + low-noise band", lambda t: (
+        *_ambient(t), f"--policy.contrastive.ambient_sigma_max_low={t['ambient_sigma_max_low']}")),
+    "binary": Recipe("contrastive binary (batch negatives)", lambda t: _BINARY),
+    "continuous": Recipe("contrastive continuous scores (batch negatives)", lambda t: (f"{_MODE}continuous",)),
+    "binary_noised": Recipe("binary, same-state noised negatives", lambda t: (
+        *_BINARY, "--policy.contrastive.negatives=noised",
+        f"--policy.contrastive.negative_noise_std={t['negative_noise_std']}")),
+    "binary_neighbours": Recipe("binary, same-state neighbour negatives",
+                                lambda t: (*_BINARY, "--policy.contrastive.negatives=neighbours")),
+    "guided": Recipe("binary, guided student (amateur branch)",
+                     lambda t: (*_BINARY, f"--policy.contrastive.guidance_weight={t['guidance_weight']}")),
+    "clean_ceiling": Recipe("vanilla BC on the uncorrupted demos (ceiling)", lambda t: ()),
+}  # fmt: skip
+# Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.
+CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided", "continuous")
+
+
+def default_n(recipe: str) -> int:
+    """The N a recipe's student is judged at: the policy's default N with a contrast, else 1."""
+    return DECODING_N if recipe in CONTRASTIVE else 1
+
+
+def variant(recipe: str, name: str, setting: str, t: Tuning, seed: int, data: str,
+            known: dict[str, Recipe] = RECIPES) -> Variant:  # fmt: skip
+    """The Variant `name` of `recipe` (one of `known`, a setting's table) on dataset `data` with training seed
+    `seed`: its mode from its mode flag (else off), the other flags as they are."""
+    if recipe not in known:
+        raise ValueError(f"unknown setting-({setting}) recipe {recipe!r}; known: {sorted(known)}")
+    r = known[recipe]
+    flags = r.flags(t)
+    modes = [f.removeprefix(_MODE) for f in flags if f.startswith(_MODE)]
+    return Variant(name, setting, r.label, mode=modes[-1] if modes else "off", good_only=r.episodes == "good",
+                   decodings=(1, DECODING_N) if recipe in CONTRASTIVE else (1,),
+                   flags=tuple(f for f in flags if not f.startswith(_MODE)), data=data, seed=seed,
+                   intact_only=r.episodes == "intact")  # fmt: skip
+
+
+def base_name(variant: Variant) -> str:
+    """A run's name without its training-seed suffix."""
+    return variant.name.rsplit("_s", 1)[0]
