@@ -141,13 +141,7 @@ def setting_c(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None
         if args.sweep:
             key, *texts = args.sweep
             sweep = key, [protocol.parse_value(key, t) for t in texts]
-        runner = SettingCRunner(
-            PROFILES[args.profile], args.output_dir, args.role, args.train_seeds,
-            args.tuning or args.output_dir / "dev" / "tuning.json", given, data_seed=args.data_seed,
-            eval_seed=args.eval_seed, zarr_path=None if args.simulate else args.zarr_path,
-            simulate=tuple(args.simulate) if args.simulate else None,
-            report_dirs=(args.results_dir,) if args.results_dir else (), workers=args.workers,
-        )  # fmt: skip
+        runner = role_runner(SettingCRunner, args, given)
         if sweep:
             if args.only or args.report_only:
                 parser.error("--sweep runs its own candidates: drop --only / --report_only")
@@ -163,6 +157,17 @@ def setting_c(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None
     print(report_c.markdown(summary))
 
 
+def role_runner(runner_class, args: argparse.Namespace, given: dict):
+    """A setting (c) or (d) runner of the role, seeds, tuning, data and report folders the flags name."""
+    return runner_class(
+        PROFILES[args.profile], args.output_dir, args.role, args.train_seeds,
+        args.tuning or args.output_dir / "dev" / "tuning.json", given, data_seed=args.data_seed,
+        eval_seed=args.eval_seed, zarr_path=None if args.simulate else args.zarr_path,
+        simulate=tuple(args.simulate) if args.simulate else None,
+        report_dirs=(args.results_dir,) if args.results_dir else (), workers=args.workers,
+    )  # fmt: skip
+
+
 def setting_d_main(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Setting (d): the selected arms, K and kinds of one role's grid, or its report."""
     if args.role is None:
@@ -171,13 +176,7 @@ def setting_d_main(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
         parser.error("--best_mode, --eval_teacher and --sweep do not apply to --setting d")
     given = {key: getattr(args, key) for key in protocol.TUNABLE if getattr(args, key) is not None}
     try:
-        runner = SettingDRunner(
-            PROFILES[args.profile], args.output_dir, args.role, args.train_seeds,
-            args.tuning or args.output_dir / "dev" / "tuning.json", given, data_seed=args.data_seed,
-            eval_seed=args.eval_seed, zarr_path=None if args.simulate else args.zarr_path,
-            simulate=tuple(args.simulate) if args.simulate else None,
-            report_dirs=(args.results_dir,) if args.results_dir else (), workers=args.workers,
-        )  # fmt: skip
+        runner = role_runner(SettingDRunner, args, given)
         if args.report_only:
             summary = runner.report()
         else:
