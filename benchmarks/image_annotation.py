@@ -22,7 +22,7 @@ import numpy as np
 
 from lerobot_contrastive.annotation.annotate import AGENT, MODES, annotate_frames
 from lerobot_contrastive.annotation.pose_from_image import episode_states
-from lerobot_contrastive.annotation.pusht import goal_coverage, make_env, reward_from_coverage
+from lerobot_contrastive.pusht import goal_coverage, make_env, reward_from_coverage
 from lerobot_contrastive.annotation.scoring import REWARD, SIM_STATE
 from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes

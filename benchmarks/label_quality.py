@@ -37,7 +37,7 @@ from sklearn.metrics import roc_auc_score  # noqa: E402
 
 from lerobot_contrastive.annotation.annotate import MODES, OLD_DEFAULTS, annotate_dataset, annotate_frames  # noqa: E402
 from lerobot_contrastive.annotation.corruption import corrupt_episodes  # noqa: E402
-from lerobot_contrastive.annotation.pusht import GOAL_POSE, block_keypoints  # noqa: E402
+from lerobot_contrastive.pusht import GOAL_POSE, block_keypoints  # noqa: E402
 from lerobot_contrastive.annotation.scoring import (  # noqa: E402
     DEFAULT_K,
     DEFAULT_STATISTIC,

@@ -5,7 +5,7 @@ import pytest
 
 from lerobot_contrastive.annotation.annotate import annotate_frames
 from lerobot_contrastive.annotation.consensus import consensus, embed_trajectories
-from lerobot_contrastive.annotation.pusht import GOAL_POSE
+from lerobot_contrastive.pusht import GOAL_POSE
 
 
 def _similar_demos(n=12, outlier=True, seed=0):

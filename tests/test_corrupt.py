@@ -9,7 +9,7 @@ import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_contrastive.annotation.corruption import corrupt_episodes
-from lerobot_contrastive.annotation.pusht import goal_coverage, replay
+from lerobot_contrastive.pusht import goal_coverage, replay
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes
 from tests.processes import run_command

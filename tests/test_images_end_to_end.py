@@ -12,7 +12,7 @@ from safetensors import safe_open
 
 from lerobot_contrastive.annotation.annotate import annotate_dataset
 from lerobot_contrastive.annotation.pose_from_image import fit_block_pose
-from lerobot_contrastive.annotation.pusht import SUCCESS_COVERAGE, alignment_error_deg, goal_coverage
+from lerobot_contrastive.pusht import SUCCESS_COVERAGE, alignment_error_deg, goal_coverage
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import write_pusht_dataset
 from tests.test_lerobot_integration import SMALL, check_eval_info, run

@@ -111,6 +111,15 @@ def test_the_plugin_never_imports_the_harness():
     assert not offenders, f"the plugin imports the research harness: {offenders}"
 
 
+def test_the_plugins_modules_and_subpackages_have_no_import_cycle():
+    graph = import_graph(PLUGIN)
+    assert "lerobot_contrastive.pusht" in graph["lerobot_contrastive.data.zarr_import"]
+    assert not (cycle := find_cycle(graph)), f"import cycle between modules: {' -> '.join(cycle)}"
+    parts = subpackage_graph(graph, "lerobot_contrastive")
+    assert {"annotation", "data", "policy", "cli", "pusht"} <= set(parts) and "data" in parts["annotation"]
+    assert not (cycle := find_cycle(parts)), f"import cycle between subpackages: {' -> '.join(cycle)}"
+
+
 def test_the_harness_modules_and_subpackages_have_no_import_cycle():
     graph, h = import_graph(HARNESS), "lerobot_contrastive_harness"
     assert {f"{h}.experiments.runner", f"{h}.benchmarking.render", f"{h}.run_info"} <= set(graph)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from lerobot_contrastive.annotation import pusht as P
+from lerobot_contrastive import pusht as P
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes
 
 

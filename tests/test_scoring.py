@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from lerobot_contrastive.annotation.pusht import GOAL_POSE, block_keypoints
+from lerobot_contrastive.pusht import GOAL_POSE, block_keypoints
 from lerobot_contrastive.annotation.scoring import (
     STATISTICS,
     location_scale,

@@ -8,7 +8,7 @@ import pytest
 import zarr
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_contrastive.annotation.pusht import goal_coverage, reward_from_coverage
+from lerobot_contrastive.pusht import goal_coverage, reward_from_coverage
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import (
     import_zarr,

@@ -38,7 +38,7 @@ from lerobot_contrastive.annotation.consensus import (
     embed_trajectories,
 )
 from lerobot_contrastive.annotation.pose_from_image import states_from_images
-from lerobot_contrastive.annotation.pusht import block_pose_from_keypoints
+from lerobot_contrastive.pusht import block_pose_from_keypoints
 from lerobot_contrastive.annotation.scoring import (
     DEFAULT_K,
     CONSENSUS_STATISTIC,

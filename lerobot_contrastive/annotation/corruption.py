@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 
 from lerobot_contrastive.annotation.noise import NOISE_KINDS, held_bias_noise, ou_noise
-from lerobot_contrastive.annotation.pusht import make_env, replay
+from lerobot_contrastive.pusht import make_env, replay
 from lerobot_contrastive.data.zarr_import import Episode
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from gym_pusht.envs.pusht import PushTEnv
 from scipy.optimize import minimize
 
-from lerobot_contrastive.annotation.pusht import make_env, replay, set_state_exact
+from lerobot_contrastive.pusht import make_env, replay, set_state_exact
 
 WORLD = 512.0  # gym-pusht's table, px; frames are rendered at WORLD / image width px per pixel
 BLOCK_RGB = np.array([119.0, 136.0, 153.0])  # pygame's LightSlateGray, the block's colour

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.mixture import GaussianMixture
 
-from lerobot_contrastive.annotation.pusht import (
+from lerobot_contrastive.pusht import (
     SUCCESS_COVERAGE,
     alignment_error_deg,
     block_pose_from_keypoints,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lerobot_contrastive.annotation.pusht import GOAL_POSE, make_env, set_state_exact
+from lerobot_contrastive.pusht import GOAL_POSE, make_env, set_state_exact
 from lerobot_contrastive.data.zarr_import import Episode
 
 

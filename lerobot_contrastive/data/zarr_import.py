@@ -29,7 +29,7 @@ from lerobot.datasets import dataset_writer
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from tqdm import tqdm
 
-from lerobot_contrastive.annotation.pusht import (
+from lerobot_contrastive.pusht import (
     SUCCESS_COVERAGE,
     block_keypoints,
     block_pose_from_keypoints,
