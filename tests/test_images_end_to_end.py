@@ -26,8 +26,11 @@ def image_dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("images")
     episodes = simulate_episodes(4, 24, seed=0, images=True)
     write_pusht_dataset(episodes, "local/sim_image", root / "raw", schema="image")
+    # k = 0.5: the default labels these four scripted demos (coverage within 0.3 % of each other) all good, which
+    # the binary mode of the training test refuses; a tighter threshold labels the best one good, the rest bad.
     with pytest.warns(UserWarning, match="alignment is unavailable"):
-        result = annotate_dataset("local/sim_image", root / "raw", "local/sim_image_annotated", root / "annotated")
+        result = annotate_dataset("local/sim_image", root / "raw", "local/sim_image_annotated", root / "annotated",
+                                  k=0.5)  # fmt: skip
     return root, episodes, result
 
 
@@ -76,7 +79,7 @@ def test_image_dataset_trains_both_stages_and_evaluates_on_pixels(image_dataset,
     assert "ctm_loss" in log
     student = tmp_path / "distill/checkpoints/last/pretrained_model"
     with safe_open(str(student / "model.safetensors"), "pt") as f:
-        modules = {key.split(".")[0] for key in f.keys()}  # noqa: SIM118 - safe_open has no __iter__
+        modules = {key.split(".")[1] for key in f.keys()}  # noqa: SIM118 - safe_open has no __iter__; after "model."
     assert "observation_encoder" in modules and "ema_observation_encoder" not in modules  # one, frozen encoder
     config = json.loads((student / "config.json").read_text())
     assert config["input_features"]["observation.image"]["shape"] == [3, 96, 96]

@@ -1,7 +1,5 @@
 """The policy contract: shapes, learning, save/load, stages, and errors before any training step."""
 
-import logging
-
 import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -146,6 +144,27 @@ def test_mismatched_teacher_is_a_clear_error(tmp_path):
         ContrastiveConsistencyPolicy(make_config(stage="distill", teacher_path=str(tmp_path)))
 
 
+def test_loading_a_policy_and_reading_a_teacher_leave_the_temp_folder_as_they_found_it(tmp_path, monkeypatch):
+    """LeRobot's `PreTrainedConfig.from_pretrained` leaves its merged config in the temp folder (docs/upstream.md);
+    the plugin's own loads (`from_pretrained`, the distill teacher's config) leave nothing."""
+    import tempfile
+
+    from lerobot.configs import PreTrainedConfig
+
+    make_policy(stage="teacher", mode="binary").save_pretrained(tmp_path / "teacher")
+    temp = tmp_path / "tmp"  # the temp folder of this test, which no other process writes to
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    PreTrainedConfig.from_pretrained(tmp_path / "teacher")
+    (leftover,) = temp.iterdir()  # LeRobot's own load: one file left behind
+    assert leftover.suffix == ".json"
+    loaded = ContrastiveConsistencyPolicy.from_pretrained(tmp_path / "teacher")
+    config = make_config(stage="distill", mode="binary", teacher_path=str(tmp_path / "teacher"))
+    student = ContrastiveConsistencyPolicy(config)
+    assert loaded.config.stage == "teacher" and student.model.teacher is not None
+    assert list(temp.iterdir()) == [leftover] and tempfile.tempdir == str(temp)
+
+
 def test_a_distill_checkpoint_is_not_a_teacher(tmp_path):
     make_policy(stage="distill").save_pretrained(tmp_path)
     with pytest.raises(ValueError, match="not a contrastive_consistency teacher-stage"):
@@ -194,21 +213,26 @@ def test_contrastive_mode_on_an_unannotated_dataset_fails_before_training(tmp_pa
     assert not make_annotation_step(config).has_labels()  # off needs no labels
 
 
-def test_one_class_of_labels_warns_and_the_loss_stays_defined(tmp_path, monkeypatch, caplog):
-    from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
+def test_one_class_of_labels_stops_training_with_the_counts_and_the_loss_stays_defined(tmp_path):
+    """All demos good: an error before training that counts them by the quality the mode reads (a batch of one class
+    still has a finite loss)."""
+    import pandas as pd
 
-    table = {"index": torch.arange(4), "quality.label": torch.ones(4), "quality.score": torch.ones(4),
-             "quality.strength": torch.ones(4)}  # fmt: skip
-    monkeypatch.setattr(ConsensusAnnotationStep, "from_dataset_root", classmethod(lambda cls, root: cls(table=table)))
+    (tmp_path / "data" / "chunk-000").mkdir(parents=True)
+    frames = pd.DataFrame({"index": range(6), "episode_index": [0, 0, 1, 1, 2, 2], "quality.label": [1.0] * 6,
+                           "quality.score": [0.0, 0.0, 0.2, 0.2, 1.0, 1.0], "quality.strength": [1.0] * 6})  # fmt: skip
+    frames.to_parquet(tmp_path / "data" / "chunk-000" / "file-000.parquet")
 
     class Meta:
         root = tmp_path
 
     config = make_config(mode="binary")
     config._runtime_dataset_meta = Meta()
-    with caplog.at_level(logging.WARNING):
+    with pytest.raises(ValueError, match=r"all 3 demonstrations .* are good \(3 good, 0 bad by `quality.label`"):
         make_annotation_step(config)
-    assert "Only one class" in caplog.text
+    config = make_config(mode="continuous")  # reads quality.score: 2 bad, 1 good
+    config._runtime_dataset_meta = Meta()
+    assert make_annotation_step(config).has_labels()
     batch = make_batch(4)
     batch["quality.label"] = torch.ones(4)
     loss, _ = make_policy(mode="binary").forward(batch)

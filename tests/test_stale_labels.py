@@ -25,12 +25,13 @@ from lerobot_contrastive.policy.processor_contrastive_consistency import make_ne
 
 @pytest.fixture(scope="module")
 def datasets(tmp_path_factory) -> dict[str, Path]:
-    """Two annotated datasets whose frame indices overlap (both start at 0) and one without labels."""
+    """Two annotated datasets whose frame indices overlap (both start at 0) and one without labels. k = 1: each has
+    good and bad demos, which the binary mode needs (an error at the start of training otherwise)."""
     root = tmp_path_factory.mktemp("data")
     write_pusht_dataset(simulate_episodes(3, 30, seed=0), "local/a_raw", root / "a_raw")
-    annotate_dataset("local/a_raw", root / "a_raw", "local/a", root / "a")
+    annotate_dataset("local/a_raw", root / "a_raw", "local/a", root / "a", k=1.0)
     write_pusht_dataset(simulate_episodes(4, 25, seed=1), "local/b_raw", root / "b_raw")
-    annotate_dataset("local/b_raw", root / "b_raw", "local/b", root / "b")
+    annotate_dataset("local/b_raw", root / "b_raw", "local/b", root / "b", k=1.0)
     return {"local/a": root / "a", "local/b": root / "b", "local/b_raw": root / "b_raw"}
 
 

@@ -17,6 +17,11 @@ DataLoader workers are spawned: they unpickle the reader by its class, which imp
 in the worker. It is installed on import of the package (LeRobot's plugin discovery imports it in lerobot-train
 before the dataset is built), only for the LeRobot version it was written against, and
 `LEROBOT_CONTRASTIVE_FAST_READER=0` switches it off.
+
+The reader is also where the plugin first sees an episode selection (lerobot-train's `--dataset.episodes`): LeRobot
+0.6.1 only logs a warning for indices the dataset does not have, finds them missing from the local files and goes
+to the Hub for them (offline: "Cannot reach https://huggingface.co/api/datasets/<repo id>/refs"), so
+`CachedColumnReader` stops first with the indices and the dataset's range (`check_episodes`; docs/upstream.md).
 """
 
 import importlib.metadata
@@ -107,8 +112,29 @@ class _CachedRow:
         return getattr(self._hf_dataset, name)
 
 
+def check_episodes(meta, episodes: list[int] | None) -> None:
+    """A ValueError naming the `episodes` (a selection, None: all) that the dataset of `meta` does not have."""
+    if episodes is None:
+        return
+    total = meta.total_episodes
+    unknown = sorted({int(e) for e in episodes if not 0 <= int(e) < total})
+    if unknown:
+        shown = ", ".join(str(e) for e in unknown[:10]) + (", ..." if len(unknown) > 10 else "")
+        has = f"its {total} episodes are 0..{total - 1}" if total else "it has no episodes"
+        raise ValueError(
+            f"--dataset.episodes names episodes [{shown}] that the dataset {meta.repo_id} at {meta.root} does not "
+            f"have: {has}; pass indices in that range (lerobot-edit-dataset renumbers the episodes it keeps from 0, "
+            "so a list from before an edit names other demonstrations)."
+        )
+
+
 class CachedColumnReader(DatasetReader):
-    """`DatasetReader` with numeric columns read from tensors cached once (see the module docstring)."""
+    """`DatasetReader` with numeric columns read from tensors cached once (see the module docstring); an episode
+    selection the dataset does not have is an error (`check_episodes`)."""
+
+    def __init__(self, meta, root, episodes, *args, **kwargs):
+        check_episodes(meta, episodes)
+        super().__init__(meta, root, episodes, *args, **kwargs)
 
     def get_item(self, idx) -> dict:
         """The stock `get_item`, with the frame's own row read from the cached columns (same keys, order, values)."""

@@ -13,6 +13,11 @@ The frozen teacher of a distill run is read from `teacher_path` when the policy 
 (`load_teacher`); when a distill checkpoint is loaded (eval, resume; within `loading_checkpoint()`) its teacher
 weights come from the checkpoint itself, so `teacher_path` need not exist any more (e.g. on another machine).
 
+LeRobot's config loads (`PreTrainedConfig.from_pretrained`) leave the merged config behind in the temp folder
+(docs/upstream.md); the plugin's own loads (the policy's `from_pretrained`, the teacher's config) run within
+`private_tempdir()`, which removes it. A failed Hub push of lerobot-train's model is one line that says where the
+complete local checkpoint is and how to push it again (`push_failed`).
+
 The policy's weights sit under `model.` (`ContrastiveConsistencyPolicy.model`, policy/model.py) in every state dict.
 The functions here are what the policy's LeRobot hooks (`__init__`, `from_pretrained`, `_save_pretrained`,
 `_load_as_safetensor`, the Hub pushes, `train`) call.
@@ -21,14 +26,18 @@ The functions here are what the policy's LeRobot hooks (`__init__`, `from_pretra
 import contextlib
 import contextvars
 import logging
+import shutil
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
+import httpx
 import torch
 from huggingface_hub import snapshot_download
 from huggingface_hub.errors import HFValidationError, HfHubHTTPError, LocalEntryNotFoundError
 from huggingface_hub.utils import validate_repo_id
 from lerobot.configs import PreTrainedConfig
+from lerobot.utils.constants import CHECKPOINTS_DIR, LAST_CHECKPOINT_LINK, PRETRAINED_MODEL_DIR
 from lerobot.utils.device_utils import resolve_safetensors_device
 from safetensors import safe_open
 from safetensors.torch import load_file, load_model as load_model_as_safetensor
@@ -79,6 +88,22 @@ def loading_checkpoint() -> Iterator[None]:
 
 def is_loading_checkpoint() -> bool:
     return _LOADING_CHECKPOINT.get()
+
+
+@contextlib.contextmanager
+def private_tempdir() -> Iterator[None]:
+    """Within this block `tempfile` creates its files (LeRobot's config loads: a `NamedTemporaryFile(delete=False)`
+    each, never removed) in a private folder of the temp folder, removed at the end with what it holds, so the temp
+    folder is left as it was found. `tempfile.tempdir` is process-wide: a temp file another thread makes meanwhile
+    goes there too (and is removed with it); the plugin's config loads run before training starts any."""
+    previous = tempfile.tempdir
+    folder = tempfile.mkdtemp(prefix="lerobot_contrastive_")
+    tempfile.tempdir = folder
+    try:
+        yield
+    finally:
+        tempfile.tempdir = previous
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 # ------------------------------------------------------------------------------------------ saving and loading
@@ -159,6 +184,23 @@ def model_dir(path_or_repo_id: str) -> Path:
         ) from err
 
 
+# Hub errors of a push: an HTTP error answer, a dropped or refused connection, an offline client.
+HUB_ERRORS = (HfHubHTTPError, httpx.HTTPError, OSError)
+
+
+def push_failed(repo_id: str | None, train_cfg, err: BaseException) -> RuntimeError:
+    """The error of lerobot-train's failed model push (`--policy.push_to_hub=true`), on one line: the Hub's answer,
+    where the run's last checkpoint is (lerobot-train saves it before pushing) and the command that pushes it."""
+    reason = f"{type(err).__name__}: {(str(err).strip().splitlines() or [''])[0]}"
+    local = Path(train_cfg.output_dir) / CHECKPOINTS_DIR / LAST_CHECKPOINT_LINK / PRETRAINED_MODEL_DIR
+    if (local / "model.safetensors").exists():
+        kept = (f"nothing is lost: the run's last checkpoint is complete in {local}; push it once the Hub answers "
+                f"with `hf upload {repo_id} {local}` (the full checkpoint, which loads by repo id as the export does)")  # fmt: skip
+    else:
+        kept = f"no checkpoint was saved under {train_cfg.output_dir} (--save_checkpoint=false): run again to push"
+    return RuntimeError(f"Pushing the policy to the Hub repo {repo_id} failed ({reason}); {kept}.")
+
+
 # --------------------------------------------------------------------------------------------------- teacher
 def load_teacher(model: torch.nn.Module, teacher_path: str | None) -> None:
     """Loads a distill model's frozen teacher and warm-starts the student, EMA target and critic from it."""
@@ -191,7 +233,8 @@ def read_teacher(config: ContrastiveConsistencyConfig, teacher_path: str | None)
         )
     try:
         folder = model_dir(teacher_path)
-        teacher_cfg = PreTrainedConfig.from_pretrained(folder)
+        with private_tempdir():
+            teacher_cfg = PreTrainedConfig.from_pretrained(folder)
         state = load_file(folder / "model.safetensors")
     except Exception as err:  # noqa: BLE001 - any failure here means "no loadable teacher"
         raise ValueError(f"No loadable teacher at `teacher_path={teacher_path}`: {err}") from err
@@ -210,7 +253,11 @@ def read_teacher(config: ContrastiveConsistencyConfig, teacher_path: str | None)
         if mine != other:
             mismatches.append(f"feature {key}: teacher {other} vs student {mine}")
     if mismatches:
-        raise ValueError(f"Teacher at {teacher_path} does not match this policy: " + "; ".join(mismatches))
+        raise ValueError(
+            f"Teacher at {teacher_path} does not match this policy: " + "; ".join(mismatches) + ". Distil from a "
+            "teacher of this dataset's features and this run's architecture flags: train one with "
+            "`--policy.stage=teacher` on it and pass `--policy.teacher_path=<that run>/checkpoints/last/pretrained_model`."
+        )
     weights = {
         name: {k.removeprefix(f"{MODEL}{name}."): v for k, v in state.items() if k.startswith(f"{MODEL}{name}.")}
         for name in ("ema", "ema_observation_encoder", "critic")

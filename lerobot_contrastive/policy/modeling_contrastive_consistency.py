@@ -20,6 +20,7 @@ from torch import Tensor
 from lerobot_contrastive.annotation import provenance
 from lerobot_contrastive.policy import checkpointing
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
+from lerobot_contrastive.policy.dataset_features import check_dataset_provides
 from lerobot_contrastive.policy.model import ContrastiveConsistencyModel
 from lerobot_contrastive.policy.processor_contrastive_consistency import dataset_bound_steps
 from lerobot_contrastive.pusht_env import check_observation
@@ -34,6 +35,7 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
     def __init__(self, config: ContrastiveConsistencyConfig, **kwargs):
         super().__init__(config)
         config.validate_features()
+        check_dataset_provides(config)
         self.config = config
         # Built for training: a fresh teacher loads its pretrained vision weights, a student reads its teacher.
         # Loading a checkpoint does neither: the checkpoint's weights replace them.
@@ -46,10 +48,10 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
 
     @classmethod
     def from_pretrained(cls, *args, **kwargs):
-        """LeRobot's loading; with a training dataset (`make_policy`'s `dataset_meta`), the preprocessor loaded
-        next rebuilds its dataset-bound tables (quality labels, negatives) from that dataset when they came from
-        another (annotation/provenance.py)."""
-        with checkpointing.loading_checkpoint():
+        """LeRobot's loading, leaving no temporary config file behind; with a training dataset (`make_policy`'s
+        `dataset_meta`), the preprocessor loaded next rebuilds its dataset-bound tables (quality labels, negatives)
+        from that dataset when they came from another (annotation/provenance.py)."""
+        with checkpointing.loading_checkpoint(), checkpointing.private_tempdir():
             policy = super().from_pretrained(*args, **kwargs)
         if kwargs.get("dataset_meta") is not None:
             provenance.hand_over_training_dataset(dataset_bound_steps(policy.config))
@@ -104,10 +106,14 @@ class ContrastiveConsistencyPolicy(PreTrainedPolicy):
         """A full checkpoint (for `--resume`), or within `checkpointing.inference_export()` what inference reads."""
         super()._save_pretrained(save_directory, state_dict=checkpointing.saved_state(self, state_dict))
 
-    def push_model_to_hub(self, *args, **kwargs):
-        """LeRobot's push (lerobot-train's `--policy.push_to_hub=true`) of an inference export."""
+    def push_model_to_hub(self, cfg, *args, **kwargs):
+        """LeRobot's push (lerobot-train's `--policy.push_to_hub=true`) of an inference export; a failed push is one
+        line naming the complete local checkpoint and how to push it (`checkpointing.push_failed`)."""
         with checkpointing.inference_export():
-            return super().push_model_to_hub(*args, **kwargs)
+            try:
+                return super().push_model_to_hub(cfg, *args, **kwargs)
+            except checkpointing.HUB_ERRORS as err:
+                raise checkpointing.push_failed(self.config.repo_id, cfg, err) from err
 
     def push_to_hub(self, *args, **kwargs):
         """`HubMixin.push_to_hub` of an inference export."""

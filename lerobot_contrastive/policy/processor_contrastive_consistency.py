@@ -7,24 +7,27 @@ which LeRobot's `make_policy` records on the config as `_runtime_dataset_meta` b
 made; it is saved with the preprocessor, so `--resume` and evaluation need no dataset.
 """
 
-import logging
 from typing import Any
 
 import torch
 from lerobot.processor import PolicyAction, PolicyProcessorPipeline
 from lerobot.processor.factory import make_default_policy_processor_steps, make_policy_processor_pipelines
 
-from lerobot_contrastive.annotation.labels import GOOD_THRESHOLD
+from lerobot_contrastive.annotation import label_checks
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
 from lerobot_contrastive.policy.negatives import NearestBadChunksStep
 
 
 def make_annotation_step(config: ContrastiveConsistencyConfig) -> ConsensusAnnotationStep:
-    """The quality table of the training dataset; an error before training when a mode needs it and it is absent."""
+    """The quality table of the training dataset; an error before training when a mode needs labels and they are
+    absent or all of one class, or when the dataset's annotation record (`meta/quality/`) names other episodes
+    (annotation/label_checks.py)."""
+    meta = getattr(config, "_runtime_dataset_meta", None)
+    if meta is not None:
+        label_checks.check_quality_record(meta.root)
     if not config.uses_labels:  # labels would be ignored: don't read them or store them in the preprocessor
         return ConsensusAnnotationStep()
-    meta = getattr(config, "_runtime_dataset_meta", None)
     step = ConsensusAnnotationStep.from_dataset_root(meta.root) if meta is not None else ConsensusAnnotationStep()
     step.dataset_repo_id = getattr(meta, "repo_id", None)
     if not step.has_labels():
@@ -34,12 +37,7 @@ def make_annotation_step(config: ContrastiveConsistencyConfig) -> ConsensusAnnot
             "columns: annotate it with `lerobot-contrastive-annotate --repo_id=... --root=... --new_repo_id=... "
             "--new_root=...` and train on the new dataset."
         )
-    labels = step.table["quality.label"]
-    if labels.min() == labels.max():
-        logging.warning(
-            "Only one class in `quality.label` (all %s): the contrastive loss is defined but cannot "
-            "separate good from bad demonstrations.", "good" if labels[0] >= GOOD_THRESHOLD else "bad",
-        )  # fmt: skip
+    label_checks.check_both_classes(meta.root, config.quality_feature, config.contrastive.mode)
     return step
 
 

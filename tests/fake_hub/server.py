@@ -6,7 +6,9 @@ that `LeRobotDataset.push_to_hub`, LeRobot's model push, `snapshot_download`, `h
 file, so no LFS or Xet storage is needed), refs and tags, repo info, the recursive tree listing, file
 resolution (HEAD and GET) and the card's YAML validation. Every commit is an immutable snapshot, so a tag
 points at the files as they were when it was made. Anything else answers 404 with the unhandled route, so
-a client change shows up as a clear test failure.
+a client change shows up as a clear test failure. `hub.fail(action, how)` makes the requests of an API action
+(e.g. "commit") fail, as an upload interrupted by a Hub that is down: answered 500, or their connection dropped
+unanswered (huggingface_hub retries both, so a failure that should reach the caller must outlast its retries).
 
 Clients reach it through `huggingface_hub`'s own configuration: `HF_ENDPOINT=<hub.url>`, plus an HTTP client
 (`huggingface_hub.set_client_factory`) that sends the one hard-coded `https://huggingface.co` call (the card's
@@ -52,6 +54,7 @@ class FakeHub:
     def __init__(self):
         self.repos: dict[tuple[str, str], Repo] = {}
         self.requests: list[str] = []
+        self.failures: list[list] = []  # [API action, "500" | "drop", requests left to fail or None: all]
         self._lock = threading.Lock()
         hub = self
 
@@ -116,11 +119,45 @@ class FakeHub:
     def tags(self, repo_id: str, repo_type: str = "model") -> list[str]:
         return sorted(self.repos[(repo_type, repo_id)].tags)
 
+    def fail(self, action: str, how: str = "500", times: int | None = None) -> None:
+        """The next `times` requests (None: every one until `failures` is cleared) of API `action` (preupload,
+        commit, ...) of any repo fail: answered 500 ("500") or their connection closed with no answer ("drop");
+        nothing of them is applied."""
+        if how not in ("500", "drop"):
+            raise ValueError(f"how must be '500' or 'drop', got {how!r}")
+        with self._lock:
+            self.failures.append([action, how, times])
+
     # ----------------------------------------------------------------------------------------- handling
+    def _failure(self, path: str) -> str | None:
+        """How the request of `path` fails (counting it against its failure), or None."""
+        match = _API.match(path)
+        with self._lock:
+            for failure in self.failures:
+                action, how, left = failure
+                if match and match.group(3) == action:
+                    if left is not None:
+                        failure[2] = left - 1
+                        if failure[2] == 0:
+                            self.failures.remove(failure)
+                    return how
+        return None
+
     def _handle(self, req: BaseHTTPRequestHandler, method: str) -> None:
         url = urlparse(req.path)
         body = req.rfile.read(int(req.headers.get("Content-Length") or 0)) if method in ("POST", "DELETE") else b""
         self.requests.append(f"{method} {url.path}")
+        if (how := self._failure(url.path)) == "drop":
+            req.close_connection = True  # no status line, no body: the client sees the connection end
+            return
+        if how == "500":
+            data = json.dumps({"error": "fake hub: internal error (injected)"}).encode()
+            req.send_response(500)
+            req.send_header("Content-Type", "application/json")
+            req.send_header("Content-Length", str(len(data)))
+            req.end_headers()
+            req.wfile.write(data)
+            return
         try:
             with self._lock:
                 status, payload, headers = self._route(method, url.path, parse_qs(url.query), body)
