@@ -118,11 +118,11 @@ def test_the_default_finds_a_bad_majority_that_centres_from_the_median_label_goo
         assert (~threshold(values, statistic=statistic).good & bad).sum() < 0.5 * bad.sum()
 
 
-def test_top_cluster_without_a_cluster_at_the_top_is_an_error_not_an_all_good_labelling():
-    # Two demonstrations: no group of MIN_CLUSTER demos can agree (the other statistics label them both good).
-    with pytest.raises(ValueError, match=r"top_cluster found no cluster of good demonstrations .*\(2 of 2 agree"):
-        threshold(np.array([1.7, 1.8]))
-    assert threshold(np.array([1.7, 1.8]), statistic="clipped").good.all()
+@pytest.mark.parametrize("n", [2, 3, 8])
+def test_top_cluster_on_a_few_demos_starts_from_all_of_them_as_clipped_does(n):
+    values = np.linspace(1.2, 1.9, n)
+    top, clipped = threshold(values), threshold(values, statistic="clipped")
+    assert (top.mu, top.sigma) == pytest.approx((clipped.mu, clipped.sigma)) and np.array_equal(top.good, clipped.good)
 
 
 def test_zero_mad_with_an_outlier_labels_it_bad():

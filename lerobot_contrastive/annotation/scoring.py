@@ -13,7 +13,8 @@ one of ``STATISTICS``, each an estimate of the good demonstrations' center and s
   the top ``TOP_START`` of the values (at least ``TOP_START_MIN``) until no value changes side. A window narrower than the cluster holds
   values spread nearly evenly across it, whose std exceeds the window's scale, so the window grows to the
   cluster's own spread and stops at the gap below it: it needs no good majority (from a handful of good demos
-  among many bad ones to none bad). Fewer than ``MIN_CLUSTER`` demos in it is an error, not a labelling;
+  among many bad ones to none bad). With at most ``TOP_START_MIN`` demos the top is all of them, as in ``clipped``
+  (a labelled training run refuses labels of one class: ``label_checks``);
 - ``clipped``: the same iteration from the median and the normal-consistent MAD of all values (assumes most
   demonstrations are good: with a bad majority its center is a bad demo's and it labels nearly all good);
 - ``median_mad``: median and 1.4826 x median absolute deviation (breakdown point 50 %: a good majority too);
@@ -53,7 +54,6 @@ CLIP = 3.0
 MAD_TO_STD = 1.4826  # MAD of a normal distribution x 1.4826 = its std
 TOP_START = 0.05  # top_cluster starts from the top 5 % of the values, at least TOP_START_MIN of them
 TOP_START_MIN = 8  # (a median and MAD of fewer values can start a window too narrow to grow)
-MIN_CLUSTER = 3  # top_cluster: fewer demos than this in the good cluster cannot be told from chance
 
 
 @dataclass(frozen=True)
@@ -165,24 +165,17 @@ def location_scale(values: np.ndarray, statistic: str = DEFAULT_STATISTIC) -> tu
         top = np.sort(values)[-max(TOP_START_MIN, int(np.ceil(TOP_START * len(values)))) :]
         center = float(np.median(top))
         scale = MAD_TO_STD * float(np.median(np.abs(top - center))) or float(top.std())  # std: tied top values
-        center, scale, kept = _clipped(values, center, scale)
-        if kept < MIN_CLUSTER:
-            raise ValueError(
-                f"top_cluster found no cluster of good demonstrations at the top of the values ({kept} of "
-                f"{len(values)} agree, fewer than {MIN_CLUSTER}): label with another --statistic, or check the scores "
-                "in meta/quality"
-            )
-        return center, scale
+        return _clipped(values, center, scale)
     center = float(np.median(values))
     scale = MAD_TO_STD * float(np.median(np.abs(values - center)))
     if statistic == "median_mad":
         return center, scale
-    return _clipped(values, center, scale)[:2]
+    return _clipped(values, center, scale)
 
 
-def _clipped(values: np.ndarray, center: float, scale: float) -> tuple[float, float, int]:
+def _clipped(values: np.ndarray, center: float, scale: float) -> tuple[float, float]:
     """Mean and std of the values within CLIP scales of the center, iterated from (center, scale) until no value
-    changes side; with the number of values kept.
+    changes side.
 
     Written by hand: scipy.stats.sigmaclip starts from the mean and std, which the outliers have already
     dragged; the start is what makes the clipping robust.
@@ -194,7 +187,7 @@ def _clipped(values: np.ndarray, center: float, scale: float) -> tuple[float, fl
         if (now == kept).all():
             break
         kept = now
-    return center, scale, int(kept.sum())
+    return center, scale
 
 
 def _mixture(values: np.ndarray) -> tuple[float, float]:

@@ -39,6 +39,11 @@ OLD_LABEL_FLAGS = ("--mode=score", "--rule=lower_outliers", "--statistic=mean_st
                    "--exclude_same_start=false")  # fmt: skip
 
 
+# Scripted (simulated) demos spread their scores evenly, with no cluster of good ones: the default k = 3 labels them
+# all good, which the labelled modes refuse. One scale below the center labels the worst of them bad.
+SIMULATED_LABEL_FLAGS = ["--k=1"]
+
+
 @dataclass(frozen=True)
 class DatasetRef:
     repo_id: str
@@ -209,7 +214,10 @@ class Datasets:
                 shutil.rmtree(partial, ignore_errors=True)
                 partial.parent.mkdir(parents=True, exist_ok=True)
                 if recipe is not None:
-                    self.run(recipe.command(self.refs, ref, partial, self.seed), f"data_{name}")
+                    command = recipe.command(self.refs, ref, partial, self.seed)
+                    if isinstance(recipe, Annotate) and self.simulate is not None and not recipe.flags:
+                        command += SIMULATED_LABEL_FLAGS
+                    self.run(command, f"data_{name}")
                 else:
                     self._make_source(ref, partial)
                 partial.rename(ref.root)
