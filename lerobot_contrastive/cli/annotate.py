@@ -37,7 +37,7 @@ class AnnotateConfig:
     # Binary rule: lower_outliers (good iff value >= center - k scale) | paper_upper (value > center + k scale).
     rule: str = "lower_outliers"
     # Center and scale of the rule: top_cluster (the cluster at the top of the values: 3-scale-clipped mean / std
-    # iterated from the top 5 %; no good majority needed) | clipped (the same from the median / MAD of all) |
+    # iterated from the top 5 percent; no good majority needed) | clipped (the same from the median / MAD of all) |
     # median_mad | mixture (higher component of a 2-Gaussian mixture) | mean_std (the paper's mu / sigma).
     # null: top_cluster with --mode=score, clipped with --mode=consensus|combined.
     statistic: str | None = None
