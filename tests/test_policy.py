@@ -283,3 +283,32 @@ def assert_same_chunks(policy: ContrastiveConsistencyPolicy, loaded: Contrastive
     expected = policy.predict_action_chunk(batch)
     torch.manual_seed(5)
     assert torch.equal(loaded.predict_action_chunk(batch), expected)
+
+
+def test_private_tempdirs_of_several_threads_do_not_remove_each_others_files():
+    """The grid runner loads policies in several threads of one process: each load's temp file must survive it."""
+    import tempfile
+    import threading
+    import time
+
+    from lerobot_contrastive.policy import checkpointing
+
+    errors = []
+
+    def load():
+        try:
+            with checkpointing.private_tempdir():
+                with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as f:
+                    f.write("{}")
+                time.sleep(0.2)  # another thread's block would start (and end) meanwhile without the lock
+                assert open(f.name).read() == "{}"
+        except Exception as err:  # noqa: BLE001 - collected for the assertion below
+            errors.append(err)
+
+    threads = [threading.Thread(target=load) for _ in range(4)]
+    for t in threads:
+        t.start()
+        time.sleep(0.05)
+    for t in threads:
+        t.join()
+    assert not errors, errors

@@ -28,6 +28,7 @@ import contextvars
 import logging
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -90,20 +91,26 @@ def is_loading_checkpoint() -> bool:
     return _LOADING_CHECKPOINT.get()
 
 
+# `tempfile.tempdir` is process-wide: one swap at a time (loads in several threads of one process, as the grid
+# runner's jobs, would otherwise nest one folder in another and remove it under the other's feet).
+_TEMPDIR_LOCK = threading.RLock()
+
+
 @contextlib.contextmanager
 def private_tempdir() -> Iterator[None]:
     """Within this block `tempfile` creates its files (LeRobot's config loads: a `NamedTemporaryFile(delete=False)`
     each, never removed) in a private folder of the temp folder, removed at the end with what it holds, so the temp
-    folder is left as it was found. `tempfile.tempdir` is process-wide: a temp file another thread makes meanwhile
-    goes there too (and is removed with it); the plugin's config loads run before training starts any."""
-    previous = tempfile.tempdir
-    folder = tempfile.mkdtemp(prefix="lerobot_contrastive_")
-    tempfile.tempdir = folder
-    try:
-        yield
-    finally:
-        tempfile.tempdir = previous
-        shutil.rmtree(folder, ignore_errors=True)
+    folder is left as it was found. Such blocks run one at a time in a process (a lock); a temp file that a thread
+    outside any such block makes meanwhile goes to the private folder too (and is removed with it)."""
+    with _TEMPDIR_LOCK:
+        previous = tempfile.tempdir
+        folder = tempfile.mkdtemp(prefix="lerobot_contrastive_")
+        tempfile.tempdir = folder
+        try:
+            yield
+        finally:
+            tempfile.tempdir = previous
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 # ------------------------------------------------------------------------------------------ saving and loading
