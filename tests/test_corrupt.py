@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_contrastive.annotation.corruption import corrupt_episodes
+from lerobot_contrastive.annotation.corruption import corrupt, corrupt_episodes, departure_px
+from lerobot_contrastive.annotation.noise import ou_noise
 from lerobot_contrastive.pusht import goal_coverage, replay
+from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes
 from tests.processes import run_command
@@ -30,6 +32,49 @@ def test_corruption_is_resimulated_and_physically_consistent(episodes, kind):
         np.testing.assert_array_equal(ep.states[0], old.states[0])
         assert np.abs(ep.actions - old.actions).mean() > 5.0  # the noise is there (px)
         np.testing.assert_allclose(replay(ep.states[0], ep.actions), ep.states, atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["ou", "bias"])
+def test_window_marks_the_noised_frames_and_the_later_departure_not_the_prefix(episodes, kind):
+    result = corrupt(episodes, p=1.0, seed=2, kind=kind, magnitude=40.0, window=8)
+    departed_later = 0
+    for old, ep, (start, stop), marked in zip(episodes, result.episodes, result.windows, result.frames, strict=True):
+        assert stop - start == 8 and marked.shape == (len(old.actions),)
+        np.testing.assert_array_equal(ep.actions[:start], old.actions[:start])  # untouched prefix ...
+        np.testing.assert_array_equal(ep.actions[stop:], old.actions[stop:])  # ... and suffix actions
+        np.testing.assert_allclose(ep.states[: start + 1], old.states[: start + 1], atol=0.05)  # px
+        assert not marked[:start].any() and marked[start:stop].all()
+        gap = departure_px(old.states.astype(np.float64), ep.states.astype(np.float64))
+        np.testing.assert_array_equal(marked[stop:], gap[stop:] > 5.0)  # the effect after re-simulation
+        departed_later += int(marked[stop:].any())
+    assert departed_later >= 3  # pushed blocks stay where the noise left them
+
+
+def test_departure_tolerance_and_whole_episode_marks(episodes):
+    strict = corrupt(episodes, p=1.0, seed=2, kind="bias", window=8, departure_tol=1e9)
+    assert all(m.sum() == 8 for m in strict.frames)  # nothing departs by 1e9 px: the window alone
+    whole = corrupt(episodes, p=0.5, seed=7)
+    for bad, window, marked in zip(whole.corrupted, whole.windows, whole.frames, strict=True):
+        assert marked.all() if bad else not marked.any()
+        assert window == ((0, len(marked)) if bad else None)
+
+
+def test_whole_episode_noise_draws_are_unchanged(episodes):
+    """Without a window the seed gives the same datasets as before windows existed (the grids' data seeds)."""
+    new, corrupted = corrupt_episodes(episodes, p=0.5, seed=7)
+    rng = np.random.default_rng(7)
+    flags = rng.random(len(episodes)) < 0.5
+    np.testing.assert_array_equal(corrupted, flags)
+    for old, ep, bad in zip(episodes, new, flags, strict=True):
+        expected = np.clip(old.actions + ou_noise(len(old.actions), rng), 0, 512) if bad else old.actions
+        np.testing.assert_allclose(ep.actions, expected, atol=1e-4)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [({"window": 0}, "window must be"),
+                                               ({"departure_tol": -1.0}, "departure_tol must be")])  # fmt: skip
+def test_bad_window_or_tolerance_is_an_error(episodes, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        corrupt(episodes, p=1.0, seed=0, **kwargs)
 
 
 def test_noise_is_temporally_correlated(episodes):
@@ -116,3 +161,14 @@ def test_cli_import_then_corrupt_end_to_end(pusht_zarr, tmp_path):
     assert report["config"]["kind"] == "bias"
     src_ds = LeRobotDataset("local/src", root=src)
     assert not np.allclose(ds[10]["action"].numpy(), src_ds[10]["action"].numpy())
+    windowed = tmp_path / "windowed"
+    run_cli("lerobot-contrastive-corrupt", "--repo_id=local/src", f"--root={src}", "--new_repo_id=local/windowed",
+            f"--new_root={windowed}", "--p=1.0", "--seed=0", "--kind=bias", "--window=20")  # fmt: skip
+    report = json.loads((windowed / "meta" / "corruption.json").read_text())
+    columns = read_columns(windowed, ["episode_index", "quality.corrupted"])
+    for e in report["episodes"]:
+        flags = columns["quality.corrupted"][columns["episode_index"] == e["episode_index"]].reshape(-1)
+        start, stop = e["window"]
+        assert stop - start == 20 and flags.sum() == e["corrupted_frames"]
+        assert not flags[:start].any() and flags[start:stop].all()
+
