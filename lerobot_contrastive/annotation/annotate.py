@@ -2,6 +2,9 @@
 
 Every frame gets float32 shape-(1,) ``quality.label`` (1 good / 0 bad), ``quality.score`` (min-max
 normalised consensus score of its demonstration) and ``quality.strength`` (trajectory consensus strength).
+``quality.label`` is its demonstration's label, or with ``segments`` 0 only on the departure of a bad demonstration
+(``segments.departures``: from the margin before its most surprising stretch of actions to its end) and 1 on its
+frames before; ``quality.score`` and ``quality.strength`` stay per demonstration.
 The new dataset's ``meta/quality/`` holds ``episodes.parquet`` (per-episode table), ``good_episodes.json``
 (for ``lerobot-train --dataset.episodes=[...]``), ``histogram.png`` and ``summary.txt``.
 
@@ -38,6 +41,7 @@ from lerobot_contrastive.annotation.consensus import (
     embed_trajectories,
 )
 from lerobot_contrastive.annotation.pose_from_image import states_from_images
+from lerobot_contrastive.annotation.segments import DEFAULT_MARGIN, DEFAULT_OFFSET, departures
 from lerobot_contrastive.pusht import block_pose_from_keypoints
 from lerobot_contrastive.annotation.scoring import (
     DEFAULT_K,
@@ -167,6 +171,9 @@ def annotate_dataset(
     tail: float = DEFAULT_TAIL,
     exclude_same_start: bool = True,
     pose_from_images: bool = False,
+    segments: bool = False,
+    segment_offset: float = DEFAULT_OFFSET,
+    segment_margin: int = DEFAULT_MARGIN,
 ) -> AnnotationResult:
     """Annotate the dataset at ``root`` into a new dataset at ``new_root`` (must not exist).
 
@@ -175,6 +182,8 @@ def annotate_dataset(
     ``lerobot-edit-dataset``; ``new_repo_id`` defaults to ``<repo_id>_annotated``.
     ``pose_from_images``: a dataset without block pose (the hub's image schemas) is scored from the block pose
     fitted to its frames (``pose_from_image.states_from_images``) instead of from ``next.reward`` alone.
+    ``segments``: per-frame labels within bad demonstrations (``segment_labels``); the per-episode table gains
+    ``departure_start`` (first bad frame of the episode, -1 when good) and ``departure_evidence`` (nats).
     """
     new_repo_id = new_repo_id or f"{repo_id}_annotated"
     root = (Path(root) if root else HF_LEROBOT_HOME / repo_id).resolve()
@@ -203,12 +212,16 @@ def annotate_dataset(
     steps.set_postfix_str("score")
     table, thr = annotate_frames(frames, mode, rule, k, frame, n_neighbors, length, statistic, tail, exclude_same_start)
     row = pd.Index(table["episode_index"]).get_indexer(frames["episode_index"])
+    label = table["label"].to_numpy(np.float32)[row]
+    summary = _summary(table, thr, mode, source=source)
+    if segments:
+        label, table = segment_labels(frames, table, segment_offset, segment_margin)
+        summary += "\n" + _segment_summary(table, label, row)
     per_frame = {
-        "quality.label": table["label"].to_numpy(np.float32)[row],
+        "quality.label": label,
         "quality.score": table["score_norm"].to_numpy(np.float32)[row],
         "quality.strength": table["strength"].to_numpy(np.float32)[row],
     }
-    summary = _summary(table, thr, mode, source=source)
     steps.update()
 
     tmp = new_root.parent / f".{new_root.name}.partial-{uuid.uuid4().hex[:8]}"
@@ -236,6 +249,27 @@ def annotate_dataset(
     steps.update()
     steps.close()
     return AnnotationResult(new_repo_id, new_root, table, thr, mode, summary)
+
+
+def segment_labels(
+    frames: dict[str, np.ndarray], table: pd.DataFrame, offset: float = DEFAULT_OFFSET, margin: int = DEFAULT_MARGIN
+) -> tuple[np.ndarray, pd.DataFrame]:
+    """Per-frame labels (N,) float32 of ``frames`` (``episode_index``, ``action`` (N, 2) px) from the per-episode
+    ``table`` of ``annotate_frames``: 0 on the departure of each bad demonstration, 1 elsewhere; and the table with
+    ``departure_start`` / ``departure_evidence`` columns (``segments.departures``)."""
+    if "action" not in frames:
+        raise KeyError("segment labels need the per-frame 'action' column")
+    row = pd.Index(table["episode_index"]).get_indexer(frames["episode_index"])
+    found = departures(frames["episode_index"], frames["action"], table["label"].to_numpy()[row] == 0, offset, margin)
+    where = pd.Index(found.episode_index).get_indexer(table["episode_index"])
+    table = table.assign(departure_start=found.start[where], departure_evidence=found.evidence[where])
+    return (~found.bad).astype(np.float32), table
+
+
+def _segment_summary(table: pd.DataFrame, label: np.ndarray, row: np.ndarray) -> str:
+    in_bad = table["label"].to_numpy()[row] == 0
+    return (f"segments: {int((label == 0).sum())} of the {int(in_bad.sum())} frames of bad demonstrations labelled "
+            f"bad, {int((table['departure_start'] > 0).sum())} bad demonstrations keep a good prefix")  # fmt: skip
 
 
 def score_source(frames: dict[str, np.ndarray]) -> str:

@@ -7,6 +7,10 @@ Example (the defaults: the center / scale of the top cluster of scores, k = 3, l
 
 The old label defaults (the paper's mu / sigma with k = 1.6, whole-trajectory consensus with twins):
 ``--statistic=mean_std --k=1.6 --tail=1.0 --exclude_same_start=false``.
+
+Segment labels (``--segments=true``): within each bad demonstration only its departure from the good ones (from
+``--segment_margin`` frames before its most surprising stretch of actions to its end) is labelled bad in
+``quality.label``, the frames before it good.
 """
 
 import logging
@@ -17,6 +21,7 @@ from lerobot.configs import parser
 from lerobot_contrastive.annotation.annotate import MODES, annotate_dataset, train_episodes_flag
 from lerobot_contrastive.annotation.consensus import DEFAULT_LENGTH, DEFAULT_NEIGHBORS, DEFAULT_TAIL
 from lerobot_contrastive.annotation.scoring import DEFAULT_K, FRAMES, RULES, STATISTICS
+from lerobot_contrastive.annotation.segments import DEFAULT_MARGIN, DEFAULT_OFFSET
 from lerobot_contrastive.flags import check, check_choice
 
 
@@ -54,6 +59,13 @@ class AnnotateConfig:
     # Datasets without block pose (the hub's lerobot/pusht, lerobot/pusht_image): fit it to the frames
     # (gym-pusht's renderer; ~2-3 s per episode on CPU) instead of scoring coverage from next.reward alone.
     pose_from_images: bool = False
+    # Segment labels: in a bad demonstration only the frames from its departure on are bad (quality.label 0), its
+    # frames before stay good; the departure is its stretch of actions with the largest sum of (surprise of the
+    # action jerk among good demonstrations' frames, nats, minus --segment_offset), widened by --segment_margin
+    # frames before (14: the policy's action chunk reaches 14 frames ahead).
+    segments: bool = False
+    segment_offset: float = DEFAULT_OFFSET
+    segment_margin: int = DEFAULT_MARGIN
 
     def __post_init__(self) -> None:
         check_choice("mode", self.mode, MODES)
@@ -65,6 +77,8 @@ class AnnotateConfig:
         check("tail", self.tail, 0 < self.tail <= 1, "a number in (0, 1]")
         check("n_neighbors", self.n_neighbors, self.n_neighbors >= 1, "an integer >= 1")
         check("length", self.length, self.length >= 2, "an integer >= 2")
+        check("segment_offset", self.segment_offset, self.segment_offset >= 0, "a number of nats >= 0")
+        check("segment_margin", self.segment_margin, self.segment_margin >= 0, "an integer number of frames >= 0")
 
 
 @parser.wrap()
@@ -85,6 +99,9 @@ def annotate(cfg: AnnotateConfig) -> None:
         tail=cfg.tail,
         exclude_same_start=cfg.exclude_same_start,
         pose_from_images=cfg.pose_from_images,
+        segments=cfg.segments,
+        segment_offset=cfg.segment_offset,
+        segment_margin=cfg.segment_margin,
     )
     print(result.summary)
     print(f"annotated dataset: {result.root} ({result.repo_id}); reports in {result.root / 'meta/quality'}")
