@@ -30,26 +30,30 @@ from lerobot_contrastive.policy.modeling_contrastive_consistency import Contrast
 
 STATE_DIM, ENV_DIM, ACTION_DIM, BATCH = 2, 16, 2, 6
 TEACHERS = {
-    "teacher_binary_generator": {"mode": "binary"},
+    # Same-state negatives: a bad row's push over batch negatives no longer moves the other chunks (on purpose,
+    # tests/test_minority_good.py), and noised negatives keep the rest of the binary contrast comparable.
+    "teacher_binary_generator": {"mode": "binary", "contrastive": {"negatives": "noised"}},
     "teacher_binary_critic": {"mode": "binary", "contrastive": {"contrast": "critic", "critic_sampled_negatives": 2}},
-    "teacher_guidance": {"mode": "binary", "contrastive": {"guidance_weight": 1.0}},
+    "teacher_guidance": {"mode": "binary", "contrastive": {"guidance_weight": 1.0, "negatives": "noised"}},
     # quality_weighted_loss is left out: its weights are normalised by their batch mean since the move (a change of
-    # behaviour on purpose, tests/test_losses.py).
+    # behaviour on purpose, tests/test_losses.py). The critic is left out of the continuous case: its push over the
+    # batch changed on purpose (tests/test_minority_good.py).
     "teacher_continuous_noised": {
-        "mode": "continuous", "score": "both",
-        "contrastive": {"contrast": "both", "negatives": "noised", "generator_negatives": 2},
+        "mode": "continuous", "score": "generator", "contrastive": {"negatives": "noised", "generator_negatives": 2},
     },
     # The frozen reference is snapshot after the first update, so the second forward trains the contrast.
     "teacher_infonce_frozen": {"mode": "infonce", "contrastive": {"reference_warmup_steps": 1}},
 }  # fmt: skip
-# Students, each of the saved checkpoint of a teacher above.
+# Students, each of the saved checkpoint of a teacher above. A student now distils its "good" map on every sample,
+# whatever its label, and a guided student's DSM regresses onto the guided teacher (on purpose,
+# tests/test_minority_good.py): the binary student is probed on good labels without dropout, where that is what it
+# did before, and the guided student with its own contrast is left out.
 STUDENTS = {
-    "distill_binary": ("teacher_binary_generator", {"mode": "binary"}),
-    "distill_guidance_own_contrast": (
-        "teacher_guidance", {"mode": "binary", "contrastive": {"guidance_weight": 1.0, "distill_generator_weight": 0.1}}
-    ),
+    "distill_binary": ("teacher_binary_generator", {"mode": "binary", "contrastive": {"label_dropout": 0.0}}),
     "distill_infonce_frozen": ("teacher_infonce_frozen", {"mode": "infonce"}),
 }  # fmt: skip
+# Cases trained on a batch labelled all good: with bad rows, the critic's push over the batch changed on purpose.
+ALL_GOOD = {"teacher_binary_critic", "distill_binary"}
 
 
 def config(stage: str, mode: str, score: str | None = None, contrastive: dict | None = None, **kwargs):
@@ -64,13 +68,13 @@ def config(stage: str, mode: str, score: str | None = None, contrastive: dict | 
     )  # fmt: skip
 
 
-def batch() -> dict[str, torch.Tensor]:
+def batch(all_good: bool = False) -> dict[str, torch.Tensor]:
     g = torch.Generator().manual_seed(0)
     return {
         "observation.state": torch.rand(BATCH, 2, STATE_DIM, generator=g) * 2 - 1,
         "observation.environment_state": torch.rand(BATCH, 2, ENV_DIM, generator=g) * 2 - 1,
         "action": torch.rand(BATCH, 16, ACTION_DIM, generator=g) * 2 - 1,
-        "quality.label": (torch.arange(BATCH) % 2).float(),
+        "quality.label": torch.ones(BATCH) if all_good else (torch.arange(BATCH) % 2).float(),
         "quality.score": torch.linspace(0, 1, BATCH),
         "quality.strength": torch.linspace(1, 0, BATCH),
     }
@@ -86,7 +90,7 @@ def record_training(policy, out: dict, case: str, step: str, seed: int) -> None:
     names = {id(p): name(n) for n, p in policy.named_parameters()}
     policy.zero_grad(set_to_none=True)
     torch.manual_seed(seed)
-    loss, logs = policy.forward(batch())
+    loss, logs = policy.forward(batch(all_good=case.split("/")[0] in ALL_GOOD))
     loss.backward()
     out[f"{case}/{step}/loss"] = loss.detach()
     for key, value in logs.items():

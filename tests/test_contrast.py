@@ -52,9 +52,9 @@ def test_same_state_loss_never_pulls_a_negative_up():
     assert bool((grad[:, 1:] >= 0).all())  # descent lowers (or keeps) every negative
     assert bool((grad[1, 1:] == 0).all()) and grad[1, 0] > 0  # bad: the own chunk pushed down, alone
     assert grad[0, 0] < 0  # good: the own chunk pulled up
-    # The batch form instead pulls other states' chunks up under a bad sample's observation.
+    # The batch form's push, too, leaves the other candidates alone under a bad sample's observation.
     (batch_grad,) = torch.autograd.grad(quality_contrastive_loss(logits, quality, torch.zeros(3).long()).sum(), logits)
-    assert bool((batch_grad[1, 1:] < 0).all())
+    assert bool((batch_grad[1, 1:] == 0).all()) and batch_grad[1, 0] > 0
 
 
 def test_noised_negatives_reach_the_generators_loss():
@@ -76,7 +76,8 @@ def test_nearest_bad_chunks_are_other_episodes_bad_frames_at_the_nearest_state(t
                                "observation.environment_state"])  # fmt: skip
     label, episode = cols["quality.label"].reshape(-1), cols["episode_index"].reshape(-1)
     assert 0 < (label < 0.5).sum() < len(label)
-    state = np.concatenate([cols["observation.state"], cols["observation.environment_state"]], axis=1)
+    # each group scaled by 1 / sqrt(its dims): agent and block weigh the same
+    state = np.concatenate([cols["observation.state"] / 2**0.5, cols["observation.environment_state"] / 4], axis=1)
     good = np.flatnonzero(label >= 0.5)[:5]
     index = torch.as_tensor(cols["index"][good])
     out = step(create_transition(action=torch.zeros(5, 16, 2), complementary_data={"index": index}))
@@ -257,7 +258,8 @@ def test_the_guided_denoiser_is_good_plus_w_times_good_minus_bad():
 
 def test_without_guidance_both_distill_terms_equal_separate_passes_draw_for_draw():
     """w = 0: the distill terms, whose DSM pass and student jump are one batched generator pass, equal DSM and CTM
-    computed with a pass each (student, EMA target and teacher all under the samples' own conditions)."""
+    computed with a pass each (DSM under the samples' own conditions; the CTM's student, EMA target and teacher
+    all under "good", bad-labelled samples too)."""
     policy = make_policy(stage="distill", mode="binary")
     policy.eval()  # no label dropout draw
     batch = make_batch(4)
@@ -276,9 +278,10 @@ def test_without_guidance_both_distill_terms_equal_separate_passes_draw_for_draw
     times = policy.model.schedule.sample_ctm_triplet(4 * k, "uniform")
     x_t = noised(x0_k, times[0])
     dsm = dsm_loss(policy.model.generator(x_sigma, sigma, sigma, obs_k, cond), x0_k, sigma, policy.model.huber_c, policy.model.schedule)
+    good = torch.ones(4 * k, 2)
     ctm = ctm_loss(
-        policy.model.generator(x_t, times[0], times[2], obs_k, cond), x_t, lambda x, t, s: policy.model.ema(x, t, s, obs_k, cond),
-        lambda x, s: policy.model.teacher(x, s, s, obs_k, cond), times, policy.model.schedule, policy.model.huber_c,
+        policy.model.generator(x_t, times[0], times[2], obs_k, good), x_t, lambda x, t, s: policy.model.ema(x, t, s, obs_k, good),
+        lambda x, s: policy.model.teacher(x, s, s, obs_k, good), times, policy.model.schedule, policy.model.huber_c,
         policy.config.ctm_teacher_steps,
     )  # fmt: skip
     assert torch.allclose(terms["dsm_loss"], dsm.reshape(4, k).mean(1), rtol=1e-5, atol=1e-7)
@@ -296,10 +299,10 @@ def test_the_ctm_target_solves_the_guided_teacher_ode():
         losses[weight] = policy.model.imitation_terms(policy.model.observation(batch), batch["action"], batch["quality.label"])
     guided = [cond for w, cond in calls if w == 2.0]
     n = 4 * make_config().noise_samples_per_item
-    assert len(guided) == 2 * make_config().ctm_teacher_steps and all(c.shape[0] == 2 * n for c in guided)
-    assert bool((guided[0][:n] == 1).all()) and bool((guided[0][n:, 0] == 0).all())  # good rows, then bad rows
+    # the DSM target (tests/test_minority_good.py), then two calls per Heun step, each over both branches
+    assert len(guided) == 1 + 2 * make_config().ctm_teacher_steps and all(c.shape[0] == 2 * n for c in guided)
+    assert bool((guided[1][:n] == 1).all()) and bool((guided[1][n:, 0] == 0).all())  # good rows, then bad rows
     assert not torch.allclose(losses[0.0]["ctm_loss"], losses[2.0]["ctm_loss"])
-    assert torch.equal(losses[0.0]["dsm_loss"], losses[2.0]["dsm_loss"])  # the denoising term is unguided
 
 
 def test_the_teachers_sampler_is_guided():

@@ -67,10 +67,14 @@ def test_flipping_labels_flips_the_gradient_sign_of_the_critics_last_layer():
     for labels, sign in ((torch.ones(5), -1), (torch.zeros(5), 1)):
         (grad,) = torch.autograd.grad(quality_contrastive_loss(logits, labels).sum(), logits)
         assert bool((grad.diagonal().sign() == sign).all())
-    # While f is constant over the candidates (zero last layer), push is exactly pull with f -> -f.
+    # While f is constant over the candidates (zero last layer), push is pull with f -> -f on the own pairs alone:
+    # it leaves f on the other candidates (other states' chunks), which pull lowers.
     torch.nn.init.zeros_(critic.net[-1].weight)
-    good, bad = last_layer_grad(torch.ones(5)), last_layer_grad(torch.zeros(5))
-    assert torch.allclose(good, -bad, atol=1e-6) and good.abs().sum() > 0
+    logits, ones = critic(obs, candidates).detach().requires_grad_(True), torch.ones(5)
+    good, bad = (torch.autograd.grad(quality_contrastive_loss(logits, q).sum(), logits)[0] for q in (ones, 0 * ones))
+    own = torch.eye(5, dtype=torch.bool)
+    assert torch.allclose(bad, -good * own, atol=1e-6) and bool((good[~own] > 0).all())
+    assert last_layer_grad(torch.zeros(5)).abs().sum() > 0
 
 
 def test_ctm_term_changes_the_student_weights():

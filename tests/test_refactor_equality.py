@@ -8,11 +8,11 @@ chunks (`predict_action_chunk`, `select_action`) with N = 1 and N = 4 candidates
 inference exports and what the policies loaded back from them sample. Every tensor must be equal (`torch.equal`):
 the state-dict keys differ only by the `model.` prefix, which the probe drops.
 
-Cases: teacher binary generator contrast (amateur reference), binary critic (with sampled negatives), guidance,
-continuous with both contrasts, quality-weighted loss and noised negatives, infonce with the frozen snapshot; and
-students distilled from three of those saved teachers (the default binary student scored by its teacher's f; a
-guided student training its own contrast, whose export drops the teacher and reads it again to train; an infonce
-student against its teacher as frozen reference).
+Cases: teacher binary generator contrast (amateur reference, noised negatives), binary critic (with sampled
+negatives, good labels), guidance, continuous with noised negatives, infonce with the frozen snapshot; and students
+distilled from two of those saved teachers (the default binary student scored by its teacher's f, on good labels;
+an infonce student against its teacher as frozen reference). What changed on purpose since is left out
+(tests/refactor_probe.py says which and why).
 """
 
 import json
@@ -71,4 +71,4 @@ def test_losses_gradients_and_chunks_are_bitwise_those_before_the_refactor(tmp_p
     differ = [key for key in sorted(old) if not torch.equal(old[key], new[key])]
     assert not differ, f"{len(differ)} of {len(old)} tensors differ, e.g. {differ[:10]}"
     cases = {key.split("/")[0] for key in old}
-    assert len(cases) == 8 and sum(key.split("/")[2] == "grad" for key in old if "/step" in key) > 100
+    assert len(cases) == 7 and sum(key.split("/")[2] == "grad" for key in old if "/step" in key) > 100

@@ -111,11 +111,14 @@ class ContrastiveConfig:
     generator_negatives: int = 1
     # Where the negatives of observation s_i come from, and the loss form:
     #   batch       the chunks of the next samples of the (shuffled) batch, i.e. of other states; eq. 3.5's softmax
-    #               over [own, negatives]: a good own chunk is pulled above them, a bad one pushed below them (which
-    #               pulls the other states' chunks up under s_i).
+    #               over [own, negatives]: a good own chunk is pulled above them (which pushes them down under s_i),
+    #               a bad one pushed below them (the gradient of the push stops at the other chunks: it lowers the
+    #               bad own chunk alone).
     #   noised      same-state: the own chunk plus temporally correlated noise (`negative_noise`), made on the fly;
-    #   neighbours  same-state: the chunks of bad-labelled demonstrations (other episodes) at the observations nearest
-    #               to s_i (an index built once per dataset by the `nearest_bad_chunks` processor step).
+    #   neighbours  same-state: the chunks of bad demonstrations of other episodes at the observations nearest to s_i,
+    #               each input group (agent position, block keypoints) weighing the same in the distance (an index
+    #               built once per dataset by the `nearest_bad_chunks` processor step); when every bad frame is in
+    #               one episode, its frames get noised negatives (a logged warning).
     #   With same-state negatives every negative is bad, so the loss is q * pull + (1 - q) * push_own with
     #   pull = -log softmax(f(s_i, [own, negatives]))_own (the own chunk above its bad negatives, which are pushed
     #   down) and push_own = -log sigmoid(-f(s_i, own)) (a bad own chunk pushed below the reference alone): no term
@@ -151,9 +154,9 @@ class ContrastiveConfig:
 
     # ------------------------------------------------------------------------------------------------ guidance
     # Guidance weight w >= 0 of the amateur branch: D = D(x, sigma | good) + w (D(x, sigma | good) - D(x, sigma |
-    # bad)), in the teacher's Heun sampler and in the distill stage's CTM target (the teacher ODE), where the student
-    # and its EMA target are then conditioned on "good": the one-step student carries the guidance at no decoding
-    # cost. 0 = off. Needs label conditioning.
+    # bad)), in the teacher's Heun sampler and in the distill stage, whose student distils its "good" map from the
+    # guided teacher ODE (CTM) and regresses it onto the guided D (DSM) at every sample: the one-step student
+    # carries the guidance at no decoding cost. 0 = off. Needs label conditioning.
     guidance_weight: float = 0.0
 
     def __post_init__(self):

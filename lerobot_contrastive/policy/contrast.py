@@ -217,7 +217,8 @@ class Contrast:
 
 def _labels(config: ContrastiveConsistencyConfig, quality: Tensor | None) -> Tensor | None:
     """Whether each sample is labelled good (quality >= GOOD_THRESHOLD), (B,) bool; None when the mode reads no
-    labels."""
+    labels. `quality` is what the mode reads (`config.quality_feature`), as for the ambient baseline, the logs and
+    the index of neighbour negatives (policy/negatives.py): one split into good and bad."""
     return None if quality is None or config.contrastive.mode == "infonce" else quality >= GOOD_THRESHOLD
 
 

@@ -85,14 +85,18 @@ def quality_contrastive_loss(logits: Tensor, quality: Tensor, positive: Tensor |
     """Binary / continuous contrastive loss of paper eq. 3.5; logits[i, j] = f(s_i, a_j), positive a_i at
     column positive[i] (default: j = i, the batch's own chunks as candidates).
 
-    loss_i = -[q_i log softmax(+f(s_i, .))_i + (1 - q_i) log softmax(-f(s_i, .))_i]
-    q = 1 (good) pulls f(s_i, a_i) above the other candidates, q = 0 (bad) pushes it below; continuous q
+    loss_i = -[q_i log softmax(f(s_i, .))_i + (1 - q_i) log softmax(-f~_i)_i], f~_i = f(s_i, .) with its gradient
+    stopped at every candidate but a_i. q = 1 (good) pulls f(s_i, a_i) above the other candidates and pushes them
+    down; q = 0 (bad) pushes f(s_i, a_i) below them and leaves them where they are: without the stop, the push's
+    gradient -softmax(-f(s_i, .))_j would raise f of the other candidates (other states' chunks, or sampled ones)
+    under s_i, most of the contrast's gradient when most samples are bad. The value is eq. 3.5's; continuous q
     weights both terms. logits: (B, M); quality: (B,) in [0, 1]; positive: (B,) long. Returns (B,).
     """
     if positive is None:
         positive = torch.arange(logits.shape[0], device=logits.device)
+    own = torch.zeros_like(logits, dtype=torch.bool).scatter_(1, positive[:, None], True)
     pull = F.cross_entropy(logits, positive, reduction="none")
-    push = F.cross_entropy(-logits, positive, reduction="none")
+    push = F.cross_entropy(-torch.where(own, logits, logits.detach()), positive, reduction="none")
     return quality * pull + (1 - quality) * push
 
 
@@ -107,4 +111,3 @@ def same_state_contrastive_loss(logits: Tensor, quality: Tensor) -> Tensor:
     pull = F.cross_entropy(logits, torch.zeros_like(quality, dtype=torch.long), reduction="none")
     push = F.softplus(logits[:, 0])
     return quality * pull + (1 - quality) * push
-

@@ -42,11 +42,12 @@ from lerobot_contrastive.policy.contrast import (
     ambient_weight,
     fixed_condition,
     guided_denoiser,
+    reference_condition,
     reward_logs,
     sample_weights,
     training_condition,
 )
-from lerobot_contrastive.policy.karras import KarrasSchedule, ctm_transition, heun_step
+from lerobot_contrastive.policy.karras import Denoiser, KarrasSchedule, ctm_transition, heun_step
 from lerobot_contrastive.policy.losses import ctm_loss, dsm_loss, noised
 from lerobot_contrastive.policy.negatives import NEGATIVES_KEY
 from lerobot_contrastive.policy.networks import ConditionalDenoiser, Critic
@@ -150,9 +151,16 @@ class ContrastiveConsistencyModel(nn.Module):
     def imitation_terms(self, obs: Tensor, x0: Tensor, quality: Tensor | None) -> dict[str, Tensor]:
         """The DSM loss and, in distillation, the CTM loss, (B,) each, averaged over `noise_samples_per_item` noise
         levels per loaded sample (the batch is repeated); the ambient baseline drops a bad sample's levels outside
-        its range. With `guidance_weight` > 0 the CTM target solves the guided teacher ODE and the student and its
-        EMA target are conditioned on "good". In distillation the DSM pass and the student's CTM jump are one
-        generator pass over both inputs (batch 2 B k)."""
+        its range.
+
+        Distillation trains each of the student's maps that is read (`distilled_maps`) on every sample, whatever
+        its label: the teacher's ODE of a condition is defined at every state. CTM: toward the teacher's ODE of the
+        map's condition (the "good" map's guided by `guidance_weight`), the EMA target under the same condition.
+        DSM: unguided, on the sample's own condition (its label, or none when dropped), against its data, as the
+        teacher was trained (the regression onto the data of a label is that label's denoiser); guided, the good
+        map's denoiser is the teacher's guided D(x | good) + w (D(x | good) - D(x | bad)), which has no data of its
+        own, so each map regresses onto its teacher denoiser at every sample, consistent with the ODE its CTM
+        target solves. The DSM pass and the student's CTM jumps are one generator pass over all inputs."""
         config = self.config
         b, k = x0.shape[0], config.noise_samples_per_item
         cond = training_condition(config, quality, b, x0.device, self.training)
@@ -164,30 +172,52 @@ class ContrastiveConsistencyModel(nn.Module):
         if config.stage != "distill":
             denoised = self.generator(x_sigma, sigma, sigma, obs_k, cond_k)
             return {"dsm_loss": self._dsm_term(denoised, x0_k, sigma, quality_k).reshape(b, k).mean(1)}
-        guidance = config.contrastive.guidance_weight
-        cond_ctm = cond_k if guidance == 0 else fixed_condition(config, 1.0, b * k, x0.device)
-        times = self.schedule.sample_ctm_triplet(b * k, config.ctm_jump, device=x0.device)
+        n, maps = b * k, self.distilled_maps(obs_k)
+        m = len(maps)
+        times = self.schedule.sample_ctm_triplet(n, config.ctm_jump, device=x0.device)
         t, _, s = times
         x_t = noised(x0_k, t)
-        # The same network on two inputs: one pass of batch 2 B k costs less than two of B k on CPU (per-op overhead).
-        denoised, jump = self.generator(
-            torch.cat([x_sigma, x_t]), torch.cat([sigma, t]), torch.cat([sigma, s]), obs_k.repeat(2, 1),
-            torch.cat([cond_k, cond_ctm]),
-        ).chunk(2)  # fmt: skip
-
-        def target(x, t, s):
-            return self.ema(x, t, s, obs_k, cond_ctm)
-
-        if guidance == 0:
-
-            def teacher(x, sigma):
-                return self.teacher(x, sigma, sigma, obs_k, cond_k)
-
-        else:
-            teacher = guided_denoiser(config, self.teacher, obs_k, guidance)
-        ctm = ctm_loss(jump, x_t, target, teacher, times, self.schedule, self.huber_c, config.ctm_teacher_steps)
-        return {"dsm_loss": self._dsm_term(denoised, x0_k, sigma, quality_k).reshape(b, k).mean(1),
+        if config.contrastive.guidance_weight == 0:  # each sample under its own condition, against its data
+            x_dsm, sigma_dsm, cond_dsm, target_dsm, quality_dsm = x_sigma, sigma, cond_k, x0_k, quality_k
+        else:  # every map at every sample, against its teacher denoiser
+            with torch.no_grad():
+                target_dsm = torch.cat([teacher(x_sigma, sigma) for _, teacher in maps])
+            x_dsm, sigma_dsm, cond_dsm = x_sigma.repeat(m, 1, 1), sigma.repeat(m), torch.cat([c for c, _ in maps])
+            quality_dsm = None if quality_k is None else quality_k.repeat(m)
+        # The same network on all inputs: one pass costs less than several on CPU (per-op overhead).
+        out = self.generator(
+            torch.cat([x_dsm, x_t.repeat(m, 1, 1)]), torch.cat([sigma_dsm, t.repeat(m)]),
+            torch.cat([sigma_dsm, s.repeat(m)]), obs_k.repeat(x_dsm.shape[0] // n + m, 1),
+            torch.cat([cond_dsm, *(c for c, _ in maps)]),
+        )  # fmt: skip
+        denoised, jumps = out[: x_dsm.shape[0]], out[x_dsm.shape[0] :].chunk(m)
+        ctm = sum(
+            ctm_loss(jump, x_t, self._ema_target(obs_k, condition), teacher, times, self.schedule, self.huber_c,
+                     config.ctm_teacher_steps)
+            for jump, (condition, teacher) in zip(jumps, maps, strict=True)
+        ) / m  # fmt: skip
+        dsm_term = self._dsm_term(denoised, target_dsm, sigma_dsm, quality_dsm).reshape(-1, n).mean(0)
+        return {"dsm_loss": dsm_term.reshape(b, k).mean(1),
                 "ctm_loss": (ctm * ambient_weight(config, t, quality_k)).reshape(b, k).mean(1)}  # fmt: skip
+
+    def distilled_maps(self, obs: Tensor) -> list[tuple[Tensor, Denoiser]]:
+        """The student's maps that are read, each as (its condition (N, 2), the teacher denoiser whose ODE it is
+        distilled from), for observations obs (N, D): the "good" map inference samples with (unconditioned when the
+        generator is), from the teacher's guided good ODE (`guided_denoiser`); and, when the student trains its own
+        contrast against a self reference (its f is then read against that branch), the reference's map, from the
+        teacher's unguided ODE under `reference_condition`."""
+        config = self.config
+        n = obs.shape[0]
+        good = fixed_condition(config, 1.0, n, obs.device)
+        maps = [(good, guided_denoiser(config, self.teacher, obs, config.contrastive.guidance_weight))]
+        if config.generator_contrast_weight > 0 and scoring_choice(config).training.reference == "scored":
+            reference = reference_condition(config, n, obs.device)
+            maps.append((reference, lambda x, sigma: self.teacher(x, sigma, sigma, obs, reference)))
+        return maps
+
+    def _ema_target(self, obs: Tensor, condition: Tensor):
+        """The CTM target network G_ema(x, t, s | condition) of observations obs (N, D)."""
+        return lambda x, t, s: self.ema(x, t, s, obs, condition)
 
     def _dsm_term(self, denoised: Tensor, x0: Tensor, sigma: Tensor, quality: Tensor | None) -> Tensor:
         """The DSM loss of g(x_sigma, sigma, sigma) = `denoised`, (B k,), with the ambient baseline's mask."""
