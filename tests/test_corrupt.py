@@ -171,4 +171,3 @@ def test_cli_import_then_corrupt_end_to_end(pusht_zarr, tmp_path):
         start, stop = e["window"]
         assert stop - start == 20 and flags.sum() == e["corrupted_frames"]
         assert not flags[:start].any() and flags[start:stop].all()
-

@@ -85,7 +85,7 @@ def test_annotator_writes_a_good_prefix_then_the_departure_per_frame(tmp_path):
     for e, label in enumerate(labels):
         start = table.loc[e, "departure_start"]
         if table.loc[e, "label"] == 1:
-            assert start == -1 and label.all()
+            assert start == -1 and label.all() and not table.loc[e, "departure_located"]
         else:
             assert (label[:start] == 1).all() and (label[start:] == 0).all() and start < len(label)
     assert len(np.unique(columns["quality.score"])) > 1  # the scores stay per demonstration
@@ -97,6 +97,7 @@ def test_annotator_finds_where_the_noise_begins_in_real_demos(pusht_zarr, tmp_pa
     located = [e for e, w in enumerate(made.windows) if w is not None and table.loc[e, "label"] == 0]
     assert len(located) >= 5
     for e in located:
+        assert table.loc[e, "departure_located"]
         assert abs(table.loc[e, "departure_start"] - made.windows[e][0]) <= 1  # where the noise begins
         assert labels[e][: made.windows[e][0] - 1].all() and not labels[e][made.windows[e][1] :].any()
 

@@ -183,7 +183,8 @@ def annotate_dataset(
     ``pose_from_images``: a dataset without block pose (the hub's image schemas) is scored from the block pose
     fitted to its frames (``pose_from_image.states_from_images``) instead of from ``next.reward`` alone.
     ``segments``: per-frame labels within bad demonstrations (``segment_labels``); the per-episode table gains
-    ``departure_start`` (first bad frame of the episode, -1 when good) and ``departure_evidence`` (nats).
+    ``departure_start`` (first bad frame of the episode, -1 when good), ``departure_evidence`` (nats) and
+    ``departure_located`` (False for good demos and for bad ones labelled bad whole).
     """
     new_repo_id = new_repo_id or f"{repo_id}_annotated"
     root = (Path(root) if root else HF_LEROBOT_HOME / repo_id).resolve()
@@ -256,20 +257,23 @@ def segment_labels(
 ) -> tuple[np.ndarray, pd.DataFrame]:
     """Per-frame labels (N,) float32 of ``frames`` (``episode_index``, ``action`` (N, 2) px) from the per-episode
     ``table`` of ``annotate_frames``: 0 on the departure of each bad demonstration, 1 elsewhere; and the table with
-    ``departure_start`` / ``departure_evidence`` columns (``segments.departures``)."""
+    ``departure_start`` / ``departure_evidence`` / ``departure_located`` columns (``segments.departures``)."""
     if "action" not in frames:
         raise KeyError("segment labels need the per-frame 'action' column")
     row = pd.Index(table["episode_index"]).get_indexer(frames["episode_index"])
     found = departures(frames["episode_index"], frames["action"], table["label"].to_numpy()[row] == 0, offset, margin)
     where = pd.Index(found.episode_index).get_indexer(table["episode_index"])
-    table = table.assign(departure_start=found.start[where], departure_evidence=found.evidence[where])
+    located = (found.start >= 0) & (found.evidence > found.threshold)
+    table = table.assign(departure_start=found.start[where], departure_evidence=found.evidence[where],
+                         departure_located=located[where])  # fmt: skip
     return (~found.bad).astype(np.float32), table
 
 
 def _segment_summary(table: pd.DataFrame, label: np.ndarray, row: np.ndarray) -> str:
     in_bad = table["label"].to_numpy()[row] == 0
     return (f"segments: {int((label == 0).sum())} of the {int(in_bad.sum())} frames of bad demonstrations labelled "
-            f"bad, {int((table['departure_start'] > 0).sum())} bad demonstrations keep a good prefix")  # fmt: skip
+            f"bad; departures located in {int(table['departure_located'].sum())} of {int((table['label'] == 0).sum())} "
+            "bad demonstrations (the others stay bad whole)")  # fmt: skip
 
 
 def score_source(frames: dict[str, np.ndarray]) -> str:

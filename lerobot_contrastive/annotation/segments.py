@@ -5,17 +5,17 @@ surprise against the good-labelled demonstrations' frames, s_t = -ln P_good(jerk
 tail with one pseudo-count, so at most ln(F + 1) for F good frames; it averages 1 nat over good frames). The
 departure of a bad demo is its stretch of largest total evidence sum(s_t - offset) (one max-subarray pass), and its
 frames from `margin` before that stretch to the episode's end are bad. To the end: after a departure the block is
-not where the demonstrator's later actions were meant for (on the real demos, a held bias or OU noise in a 30-step
-window moves the re-simulated block more than 5 px for the rest of the episode in ~90 % of the frames after it,
-`benchmarks/segment_labels.py`). The default margin, 14 frames, is the policy's default chunk reach (horizon 16
+not where the demonstrator's later actions were meant for (on the real demos, after a held bias or OU noise in a
+30-step window, 83-90 % of the later frames stay more than 5 px from the original, `benchmarks/segment_labels.py`). The default margin, 14 frames, is the policy's default chunk reach (horizon 16
 minus 2 observation steps): a frame whose action chunk holds a departed action is bad too. A bad demo whose
 strongest stretch is no stronger than a typical good demo's (the median over good demos of their own strongest
 stretch) has nothing to locate, e.g. one stopped early with smooth actions: it stays bad as a whole.
 
 Why jerk: a good human demonstration's mouse target moves smoothly at 10 Hz; OU noise adds steps of ~10 px per axis
-every frame and a held bias jumps by ~30 px at each redraw. On the real demos, the actions of good demos at
-matching states (nearest neighbours in agent and block pose) vary too much across demonstrators to show a 25 px
-offset (frame ROC-AUC ~0.5-0.6 against intact frames), while the jerk surprise separates OU frames at ~0.92.
+every frame and a held bias jumps by ~30 px at each redraw. On the real demos, the next 8 actions of intact demos at
+matching states (nearest frames in agent and block pose) vary too much across demonstrators to show the noise
+(frame ROC-AUC 0.60-0.63, noised against intact frames), while the jerk surprise separates OU frames at 0.92; a
+held bias shows only at its jumps (0.59), so many held-bias departures are not located.
 
 Written by hand: change-point libraries (ruptures) fit a cost model to one signal's own segments; here the
 evidence is each frame's rarity among other demonstrations' frames, and the search is a 10-line max-subarray.
