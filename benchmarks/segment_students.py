@@ -1,0 +1,129 @@
+"""Students trained on segment labels against whole-demo labels: held-bias noise in one window per demo, K intact.
+
+    PYTHONPATH=$PWD OMP_NUM_THREADS=1 .venv/bin/python benchmarks/segment_students.py            # the commands
+    PYTHONPATH=$PWD OMP_NUM_THREADS=1 .venv/bin/python benchmarks/segment_students.py --run      # run them
+
+Data (stock console scripts, dev role: data seed 1): the 206 real demos (`lerobot-contrastive-import`), K of them
+intact and every other one corrupted with held-bias noise in one 30-step window (`lerobot-contrastive-corrupt
+--keep_intact=K --kind=bias --window=30 --seed=1`), labelled twice by `lerobot-contrastive-annotate`: its defaults
+(whole-demo labels) and `--segments=true`. Arms: setting (d)'s `binary` recipe (contrastive binary, batch
+negatives; the cpu profile's EDM teacher of 1000 steps, then a one-step student of 1000 CTM steps) on each labelled
+copy, per training seed; each student evaluated by stock lerobot-eval with N = 1 and N = 4 on the dev env seeds
+(200000..200099). About 14 min of CPU per training stage on two cores. Resumable: a finished dataset, checkpoint or
+evaluation is kept; an unfinished training run starts again. `--run` writes
+`benchmarks/results/segment_students.{json,md}` once every evaluation exists.
+"""
+
+import argparse
+import json
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from benchmarks.label_quality import ZARR  # noqa: E402
+from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results  # noqa: E402
+from lerobot_contrastive_harness.experiments.protocol import ROLES, TUNABLE, Tuning  # noqa: E402
+from lerobot_contrastive_harness.experiments.recipes import variant  # noqa: E402
+from lerobot_contrastive_harness.experiments.variants import PROFILES, eval_command, run_name, train_command  # noqa: E402
+
+ROLE = ROLES["dev"]
+WINDOW = 30
+LABELS = {"whole": (), "segments": ("--segments=true",)}
+DEFAULT_TUNING = Tuning({k: v[0] for k, v in TUNABLE.items()}, {k: "default" for k in TUNABLE})
+
+
+def data_steps(out: Path, k: int) -> list[tuple[Path, list[str]]]:
+    """(dataset root, the command that makes it) of the source, the corrupted set and its two labelled copies."""
+    clean, noisy = out / "data" / "clean", out / "data" / f"window_bias_k{k}"
+    steps = [(clean, ["lerobot-contrastive-import", f"--zarr_path={ZARR}", "--repo_id=local/seg_clean",
+                      f"--root={clean}"]),
+             (noisy, ["lerobot-contrastive-corrupt", "--repo_id=local/seg_clean", f"--root={clean}",
+                      f"--new_repo_id=local/{noisy.name}", f"--new_root={noisy}", f"--keep_intact={k}",
+                      "--kind=bias", f"--window={WINDOW}", f"--seed={ROLE.data_seed}"])]  # fmt: skip
+    for labels, flags in LABELS.items():
+        root = noisy.with_name(f"{noisy.name}_{labels}")
+        steps.append((root, ["lerobot-contrastive-annotate", f"--repo_id=local/{noisy.name}", f"--root={noisy}",
+                             f"--new_repo_id=local/{root.name}", f"--new_root={root}", *flags]))  # fmt: skip
+    return steps
+
+
+def arm_steps(out: Path, k: int, seed: int) -> list[tuple[str, Path, list[str]]]:
+    """(kind, what it makes, command) of each arm's teacher, student and evaluations."""
+    profile, steps = PROFILES["cpu"], []
+    for labels in LABELS:
+        root = out / "data" / f"window_bias_k{k}_{labels}"
+        arm = variant("binary", f"seg_{labels}_k{k}_s{seed}", "d", DEFAULT_TUNING, seed, root.name)
+        run = out / "runs" / arm.name
+        teacher = run / "teacher" / "checkpoints" / "last" / "pretrained_model"
+        student = run / "distill" / "checkpoints" / "last" / "pretrained_model"
+        for stage, made, path in (("teacher", teacher, None), ("distill", student, str(teacher))):
+            cmd = train_command(arm, profile, f"local/{root.name}", str(root), str(run / stage), stage, None, path)
+            steps.append(("train", made / "model.safetensors", cmd))
+        for n in arm.decodings:
+            ev = out / "evals" / run_name(arm.name, n)
+            steps.append(("eval", ev / "eval_info.json", eval_command(str(student), profile, n, str(ev),
+                                                                      ROLE.eval_seed)))  # fmt: skip
+    return steps
+
+
+def execute(cmd: list[str], made: Path, log: Path, output_dir: Path | None = None) -> None:
+    """Runs `cmd` unless `made` exists (an unfinished `output_dir` is removed first); stderr+stdout to `log`."""
+    if made.exists():
+        return
+    if output_dir is not None:
+        shutil.rmtree(output_dir, ignore_errors=True)
+    log.parent.mkdir(parents=True, exist_ok=True)
+    print(f"running {shlex.join(cmd[:2])} ... (log {log})", flush=True)
+    with log.open("w") as f:
+        if subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode != 0:
+            raise SystemExit(f"failed: {shlex.join(cmd)} (see {log})")
+
+
+def report(out: Path, k: int, seeds: list[int]) -> None:
+    rows, payload = [], []
+    for labels in LABELS:
+        for seed in seeds:
+            for n in (1, 4):
+                info = out / "evals" / f"seg_{labels}_k{k}_s{seed}_N{n}" / "eval_info.json"
+                overall = json.loads(info.read_text())["overall"]
+                payload.append({"labels": labels, "seed": seed, "N": n, "avg_max_reward": overall["avg_max_reward"],
+                                "pc_success": overall["pc_success"]})  # fmt: skip
+                rows.append([labels, seed, n, f"{overall['avg_max_reward']:.3f}", f"{overall['pc_success']:.1f}"])
+    table = markdown_table(["labels", "training seed", "N", "avg_max_reward", "pc_success"], rows)
+    write_results(REPO / "benchmarks" / "results", "segment_students", {"k": k, "window": WINDOW, "rows": payload},
+                  "Students on segment labels against whole-demo labels (held-bias in a window)", table)  # fmt: skip
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--k", type=int, default=20, help="intact demos of the 206")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1000], help="training seeds")
+    parser.add_argument("--out", type=Path, default=REPO / "outputs" / "segment_students")
+    parser.add_argument("--run", action="store_true", help="run the commands (else print them)")
+    args = parser.parse_args(argv)
+    if not 0 < args.k < 206:
+        raise SystemExit(f"--k={args.k}: the intact demos must be between 1 and 205")
+    data = data_steps(args.out, args.k)
+    arms = [s for seed in args.seeds for s in arm_steps(args.out, args.k, seed)]
+    if not args.run:
+        print("\n".join(shlex.join(cmd) for _, cmd in data))
+        print("\n".join(shlex.join(cmd) for _, _, cmd in arms))
+        return
+    start = time.perf_counter()
+    for root, cmd in data:
+        execute(cmd, root, args.out / "logs" / f"data_{root.name}.log")
+    for kind, made, cmd in arms:
+        name = made.parent.name if kind == "eval" else f"{made.parents[4].name}_{made.parents[3].name}"
+        execute(cmd, made, args.out / "logs" / f"{name}.log", made.parents[3] if kind == "train" else None)
+    report(args.out, args.k, args.seeds)
+    print(f"done in {time.perf_counter() - start:.0f} s: benchmarks/results/segment_students.md")
+
+
+if __name__ == "__main__":
+    main()
