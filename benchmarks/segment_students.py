@@ -5,8 +5,8 @@
 
 Data (stock console scripts, dev role: data seed 1): the 206 real demos (`lerobot-contrastive-import`), K of them
 intact and every other one corrupted with held-bias noise in one 30-step window (`lerobot-contrastive-corrupt
---keep_intact=K --kind=bias --window=30 --seed=1`), labelled twice by `lerobot-contrastive-annotate`: its defaults
-(whole-demo labels) and `--segments=true`. Arms: setting (d)'s `binary` recipe (contrastive binary, batch
+--keep_intact=K --kind=bias --window=30 --seed=1`), labelled twice by `lerobot-contrastive-annotate
+--statistic=mixture` (`DEMO_LABEL_FLAGS`): whole-demo labels, and with `--segments=true`. Arms: setting (d)'s `binary` recipe (contrastive binary, batch
 negatives; the cpu profile's EDM teacher of 1000 steps, then a one-step student of 1000 CTM steps) on each labelled
 copy, per training seed; each student evaluated by stock lerobot-eval with N = 1 and N = 4 on the dev env seeds
 (200000..200099). About 14 min of CPU per training stage on two cores. Resumable: a finished dataset, checkpoint or
@@ -34,7 +34,10 @@ from lerobot_contrastive_harness.experiments.variants import PROFILES, eval_comm
 
 ROLE = ROLES["dev"]
 WINDOW = 30
-LABELS = {"whole": (), "segments": ("--segments=true",)}
+# Demo labels of both arms: on this set the annotator's default statistic labels 3 of the 186 corrupted demos bad
+# (their final scores spread down from the intact cluster with no gap), mixture 101 (benchmarks/segment_labels.md).
+DEMO_LABEL_FLAGS = ("--statistic=mixture",)
+LABELS = {"whole": DEMO_LABEL_FLAGS, "segments": (*DEMO_LABEL_FLAGS, "--segments=true")}
 DEFAULT_TUNING = Tuning({k: v[0] for k, v in TUNABLE.items()}, {k: "default" for k in TUNABLE})
 
 
