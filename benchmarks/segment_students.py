@@ -83,8 +83,10 @@ def execute(cmd: list[str], made: Path, log: Path, output_dir: Path | None = Non
         shutil.rmtree(output_dir, ignore_errors=True)
     log.parent.mkdir(parents=True, exist_ok=True)
     print(f"running {shlex.join(cmd[:2])} ... (log {log})", flush=True)
+    local = Path(sys.executable).with_name(cmd[0])  # this environment's console script, else the one on PATH
     with log.open("w") as f:
-        if subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode != 0:
+        if subprocess.run([str(local) if local.exists() else cmd[0], *cmd[1:]], stdout=f,
+                          stderr=subprocess.STDOUT).returncode != 0:  # fmt: skip
             raise SystemExit(f"failed: {shlex.join(cmd)} (see {log})")
 
 
