@@ -10,17 +10,21 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 PUSHT_ZARR = REPO_ROOT.parent / "shared" / "data" / "pusht" / "pusht_cchi_v7_replay.zarr"
 
 # scripts/test.sh runs the suite in pytest-xdist workers, one test module at a time per worker (`--dist loadscope
-# --no-loadscope-reorder`), in the order below: the modules of the longest end-to-end runs first, those tests first
-# in their module (benchmarks/results/test_suite.json), so that they overlap instead of ending the run one after
-# another; then the other modules in file order. A prefix names a test or a whole module.
+# --no-loadscope-reorder`), in the order below: the modules of the longest runs first, those tests first in their
+# module, so that they overlap instead of ending the run one after another (the interrupted Hub pushes mostly wait on
+# huggingface_hub's retries, beside the other worker's training); then the other modules in file order. A prefix
+# names a test or a whole module. Order by the durations of the slowest tests and modules (`--durations`) once the
+# end-to-end runs went through the script server (tests/script_server.py).
 START_FIRST = (
-    "tests/test_experiments.py::test_micro_grid_end_to_end_and_resume",
     "tests/test_grid_setting_c.py::test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume",
+    "tests/test_experiments.py::test_micro_grid_end_to_end_and_resume",
+    "tests/test_bad_inputs.py::test_an_interrupted_push_fails_on_one_line_and_keeps_the_checkpoint",
     "tests/test_benchmarks.py::test_distillation_micro",
     "tests/test_examples.py",
-    "tests/test_hub.py",
-    "tests/test_multiprocess.py",
     "tests/test_lerobot_integration.py",
+    "tests/test_multiprocess.py",
+    "tests/test_hub.py",
+    "tests/test_grid_setting_d.py",
     "tests/test_images_end_to_end.py",
 )
 
@@ -47,6 +51,17 @@ def pusht_zarr() -> Path:
     if not PUSHT_ZARR.exists():
         pytest.skip(f"real Push-T demonstrations not found at {PUSHT_ZARR} (shared data is absent)")
     return PUSHT_ZARR
+
+
+@pytest.fixture(scope="session")
+def script_server(tmp_path_factory):
+    """A python (`.python`) and a bin/ (`.bin`) whose LeRobot and dataset console scripts are forks of one process
+    that imported them (tests/script_server.py): the grid, benchmark and example runs start ~60 of them, each of
+    which would spend ~10 s of a core importing LeRobot for a few training steps. One per pytest worker."""
+    from tests.script_server import ScriptServer
+
+    with ScriptServer(tmp_path_factory.mktemp("script_server")) as server:
+        yield server
 
 
 def annotated_simulation(root: Path, episodes: int, steps: int) -> Path:
