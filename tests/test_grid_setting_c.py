@@ -4,9 +4,6 @@ sweep and its tuning file, pooled paired claims; with fake console scripts, then
 
 import dataclasses
 import json
-import sys
-import threading
-import zlib
 from pathlib import Path
 
 import matplotlib.image as plt_image
@@ -16,53 +13,14 @@ from scipy import stats
 
 from lerobot_contrastive_harness.experiments import chart_c, pooled, protocol, report_c, results, setting_c
 from lerobot_contrastive_harness.experiments.config_files import flags_to_config
-from lerobot_contrastive_harness.experiments.datasets import Datasets
 from lerobot_contrastive_harness.experiments.grid_c import SettingCRunner
 from lerobot_contrastive_harness.experiments.variants import PROFILES, train_command
 
 from .conftest import REPO_ROOT
+from tests.grid_helpers import FakeScripts, fake_runner, spread_rewards, train_calls
 from tests.processes import run_command
 
 MICRO = PROFILES["micro"]
-
-
-def _rewards(mean: float, key: str, n: int) -> list[float]:
-    noise = np.random.default_rng(zlib.crc32(key.encode())).uniform(-0.1, 0.1, n)
-    return (mean + noise - noise.mean()).tolist()
-
-
-class FakeScripts:
-    """Stands in for GridRunner.run: writes what each console script would write (datasets of 10 episodes, the
-    first 3 corrupted and labelled bad; eval rewards from `reward(run name)`); records the calls."""
-
-    def __init__(self, out: Path, reward, episodes: int = 10):
-        self.out, self.reward, self.episodes, self.calls, self.lock = out, reward, episodes, [], threading.Lock()
-
-    def __call__(self, cmd, log_name=None, label="", trace=None):
-        args = dict(a[2:].split("=", 1) for a in cmd[1:] if a.startswith("--") and "=" in a)
-        with self.lock:
-            self.calls.append(cmd)
-        if cmd[0] == "lerobot-train":
-            (Path(args["output_dir"]) / "checkpoints/last/pretrained_model").mkdir(parents=True)
-            (self.out / "logs").mkdir(parents=True, exist_ok=True)
-            (self.out / "logs" / f"{log_name}.log").write_text("INFO step:2 smpl:16 loss:1.000 dsm_loss:0.500\n")
-            if trace is not None:
-                trace += [(10.0, 1), (11.0, 3)]
-        elif cmd[0] == "lerobot-eval":
-            run = args["policy.path"].split("/runs/")[1].split("/")[0]
-            n = args.get("policy.decoding.num_candidates")
-            rewards = _rewards(self.reward(run, n), f"{run}_{n}", self.episodes)
-            Path(args["output_dir"]).mkdir(parents=True)
-            (Path(args["output_dir"]) / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": {
-                "max_rewards": rewards, "successes": [r > 0.6 for r in rewards], "video_paths": []}}]}))  # fmt: skip
-        else:
-            root = Path(args.get("new_root") or args["root"])
-            (root / "meta" / "quality").mkdir(parents=True)
-            (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": 10}))
-            (root / "meta" / "quality" / "good_episodes.json").write_text(json.dumps(list(range(3, 10))))
-            flags = [{"episode_index": i, "corrupted": i < 3} for i in range(10)]
-            (root / "meta" / "corruption.json").write_text(json.dumps({"config": {}, "episodes": flags}))
-        return 60.0
 
 
 def _reward(run: str, n: str | None) -> float:
@@ -74,19 +32,9 @@ def _reward(run: str, n: str | None) -> float:
 
 
 def _runner(tmp_path, monkeypatch, role, seeds=(1000,), given=None, **kwargs):
-    monkeypatch.setattr(results, "random_floor", lambda n, seed, cache: {"avg_max_reward": 0.05})
-    monkeypatch.setattr(results, "chunk_latency_ms", lambda checkpoint, n: 1.0)
     profile = dataclasses.replace(MICRO, eval_episodes=10, peer_max_steps=None)
-    runner = SettingCRunner(profile, tmp_path, role, list(seeds), tmp_path / "dev" / "tuning.json", given,
-                            zarr_path=Path("fake.zarr"), **kwargs)  # fmt: skip
-    fake = FakeScripts(runner.out, _reward)
-    runner.run = fake
-    runner.data = Datasets(runner.out / "data", fake, Path("fake.zarr"), seed=runner.data_seed)
-    return runner, fake
-
-
-def _train_calls(fake, name):
-    return [c for c in fake.calls if c[0] == "lerobot-train" and any(f"/runs/{name}/" in a for a in c)]
+    return fake_runner(SettingCRunner, FakeScripts, _reward, profile, tmp_path, monkeypatch, role, seeds, given,
+                       **kwargs)  # fmt: skip
 
 
 def test_every_recipe_builds_a_valid_config():
@@ -151,7 +99,7 @@ def test_selection_rule():
 
 
 def _row(reward, key, n=10):
-    rewards = _rewards(reward, key, n)
+    rewards = spread_rewards(reward, key, n)
     return {"max_rewards": rewards, "successes": [r > reward for r in rewards],
             "avg_max_reward": float(np.mean(rewards)), "pc_success": 100 * float(np.mean([r > reward for r in rewards]))}  # fmt: skip
 
@@ -188,9 +136,7 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
     evals = [c for c in fake.calls if c[0] == "lerobot-eval"]
     assert len(evals) == 2 and all("--seed=200000" in c for c in evals)  # dev env seeds, default N (1) only
     assert any("--seed=1" in c for c in fake.calls if c[0] == "lerobot-contrastive-corrupt")  # dev data seed
-    assert (
-        "--policy.contrastive.ambient_sigma_min=0.1" in _train_calls(fake, "c_ambient_ambient_sigma_min_0.1_s1000")[0]
-    )
+    assert "--policy.contrastive.ambient_sigma_min=0.1" in train_calls(fake, "c_ambient_ambient_sigma_min_0.1_s1000")[0]
     saved = json.loads((tmp_path / "dev" / "tuning.json").read_text())
     assert saved["protocol"] == {"role": "dev", "data_seed": 1, "eval_seeds": [200_000, 200_009]}
     assert saved["choices"]["ambient_sigma_min"]["value"] == 0.5 and saved["choices"]["ambient_sigma_min"]["commit"]
@@ -202,8 +148,8 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
     test, fake = _runner(tmp_path, monkeypatch, "test", seeds=(1000, 1001), report_dirs=[tmp_path / "published"])
     assert test.tuning.sources["ambient_sigma_min"].startswith("dev sweep")
     summary = test.run_grid({"c_vanilla", "c_good_only", "c_ambient", "c_binary", "c_labels"})
-    assert "--policy.contrastive.ambient_sigma_min=0.5" in _train_calls(fake, "c_ambient_s1001")[0]
-    assert "--seed=1001" in _train_calls(fake, "c_vanilla_s1001")[0] and _train_calls(fake, "c_labels_s1001") == []
+    assert "--policy.contrastive.ambient_sigma_min=0.5" in train_calls(fake, "c_ambient_s1001")[0]
+    assert "--seed=1001" in train_calls(fake, "c_vanilla_s1001")[0] and train_calls(fake, "c_labels_s1001") == []
     assert all("--seed=300000" in c for c in fake.calls if c[0] == "lerobot-eval")
     assert any("--seed=7" in c for c in fake.calls if c[0] == "lerobot-contrastive-corrupt")
     assert str(tmp_path / "test" / "data") in " ".join(fake.calls[0])  # its own folder, its own data
@@ -244,10 +190,10 @@ def test_dev_sweep_then_test_grid_reads_its_choice(tmp_path, monkeypatch):
 def test_a_sweep_reuses_a_finished_run_of_the_same_recipe(tmp_path, monkeypatch):
     dev, fake = _runner(tmp_path, monkeypatch, "dev")
     w = dev.run_sweep("guidance_weight", [1.0, 2.0])["value"]
-    assert len(_train_calls(fake, f"c_guided_guidance_weight_{w}_s1000")) == 2  # teacher, distill
+    assert len(train_calls(fake, f"c_guided_guidance_weight_{w}_s1000")) == 2  # teacher, distill
     again, fake = _runner(tmp_path, monkeypatch, "dev")
     again.run_sweep("best_recipe", ["binary", "guided"])
-    assert _train_calls(fake, "c_guided_s1000") == [] and len(_train_calls(fake, "c_binary_s1000")) == 2
+    assert train_calls(fake, "c_guided_s1000") == [] and len(train_calls(fake, "c_binary_s1000")) == 2
     marker = json.loads((tmp_path / "dev" / "runs" / "c_guided_s1000" / "train.json").read_text())
     assert marker["same_recipe_as"] == f"c_guided_guidance_weight_{w}_s1000" and marker["variant"] == "c_guided_s1000"
     evals = [c for c in fake.calls if c[0] == "lerobot-eval"]
@@ -255,7 +201,7 @@ def test_a_sweep_reuses_a_finished_run_of_the_same_recipe(tmp_path, monkeypatch)
     # Another recipe (another training seed) is not reused; the reused marker itself is valid on resume.
     other, fake = _runner(tmp_path, monkeypatch, "dev")
     other.run_sweep("best_recipe", ["binary", "guided"], seeds=[1001])
-    assert len(_train_calls(fake, "c_guided_s1001")) == 2
+    assert len(train_calls(fake, "c_guided_s1001")) == 2
     assert again._trained(setting_c.variant("c_", "guided", again.tuning, 1000))["same_recipe_as"]
 
 
@@ -266,7 +212,7 @@ def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
                                                                            "binary")]  # fmt: skip
     summary = runner.run_grid()
     assert not summary["partial"] and summary["peer"]["of"] == "c_vanilla_s1000"
-    peer = _train_calls(fake, "c_diffusion_s1000")
+    peer = train_calls(fake, "c_diffusion_s1000")
     assert len(peer) == 2 and "--policy.type=diffusion" in peer[1]
     claims = {c["claim"]: c for c in summary["claims"]}
     targets = {c: v["target"] for c, v in claims.items() if v["target"] is not None}
@@ -274,7 +220,7 @@ def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
     assert targets["(c) guided student, N=1 vs good-only"] == 0.03
     assert claims["(held-bias) best contrastive (binary), default N vs ambient"]["train_seeds"] == [1000]
     assert report_c.markdown(summary).count("## Setting (c)") == 3
-    ceiling = _train_calls(fake, "c_clean_ceiling_s1000")[0]  # its teacher
+    ceiling = train_calls(fake, "c_clean_ceiling_s1000")[0]  # its teacher
     assert f"--dataset.root={tmp_path / 'test' / 'data' / 'clean'}" in ceiling and not any(
         a.startswith("--dataset.episodes") for a in ceiling)  # fmt: skip
     assert claims["(c) clean-data ceiling vs good-only (the most the bad demos can add)"]["train_seeds"] == [1000, 1001]
@@ -282,10 +228,11 @@ def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume(tmp_path):
+def test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume(tmp_path, script_server):
     """A dev sweep of ambient_sigma_min, then the test grid's vanilla and ambient with two training seeds, through
     every console script on 6 scripted episodes; the test run reads the dev choice, a rerun runs nothing."""
-    base = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
+    python = str(script_server.python_script)  # the runner and its scripts as forks of one process (conftest.py)
+    base = [python, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
             f"--output_dir={tmp_path}", "--simulate", "6", "40", "--setting", "c"]  # fmt: skip
     sweep = run_command([*base, "--role", "dev", "--sweep", "ambient_sigma_min", "0.2", "1.0"], 900)
     assert sweep.returncode == 0, sweep.stdout[-3000:] + sweep.stderr[-3000:]

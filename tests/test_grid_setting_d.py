@@ -5,7 +5,6 @@ micro profile (scripted gym-pusht episodes, the real console scripts)."""
 
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import matplotlib.image as plt_image
@@ -19,8 +18,8 @@ from lerobot_contrastive_harness.experiments.grid_d import SettingDRunner
 from lerobot_contrastive_harness.experiments.variants import PROFILES, variant_sheet
 
 from .conftest import REPO_ROOT
+from tests.grid_helpers import FakeScripts, fake_runner, spread_rewards, train_calls
 from tests.processes import run_command
-from tests.test_grid_setting_c import FakeScripts, _rewards
 
 MICRO = PROFILES["micro"]
 EPISODES = 100
@@ -72,19 +71,9 @@ def _reward(run: str, n: str | None) -> float:
 
 
 def _runner(tmp_path, monkeypatch, role="dev", seeds=(1000,), **kwargs):
-    monkeypatch.setattr(results, "random_floor", lambda n, seed, cache: {"avg_max_reward": 0.05})
-    monkeypatch.setattr(results, "chunk_latency_ms", lambda checkpoint, n: 1.0)
     profile = dataclasses.replace(MICRO, eval_episodes=10)
-    runner = SettingDRunner(profile, tmp_path, role, list(seeds), tmp_path / "dev" / "tuning.json",
-                            zarr_path=Path("fake.zarr"), **kwargs)  # fmt: skip
-    fake = ScarceFakeScripts(runner.out, _reward)
-    runner.run = fake
-    runner.data = Datasets(runner.out / "data", fake, Path("fake.zarr"), seed=runner.data_seed)
-    return runner, fake
-
-
-def _train_calls(fake, name):
-    return [c for c in fake.calls if c[0] == "lerobot-train" and any(f"/runs/{name}/" in a for a in c)]
+    return fake_runner(SettingDRunner, ScarceFakeScripts, _reward, profile, tmp_path, monkeypatch, role, seeds,
+                       **kwargs)  # fmt: skip
 
 
 @pytest.mark.parametrize("role", ["dev", "test"])
@@ -124,8 +113,8 @@ def test_oracle_episodes_come_from_corruption_json(tmp_path, monkeypatch):
     intact = runner.data.get("scarce_ou_k10").intact_episodes
     good = runner.data.get("scarce_ou_k10_annotated").good_episodes
     assert len(intact) == 10 and intact != good  # the fake labels err on two demos
-    (oracle_teacher, _) = _train_calls(fake, "d_k10_oracle_good_only_s1000")
-    (good_teacher, _) = _train_calls(fake, "d_k10_good_only_s1000")
+    (oracle_teacher, _) = train_calls(fake, "d_k10_oracle_good_only_s1000")
+    (good_teacher, _) = train_calls(fake, "d_k10_good_only_s1000")
     assert f"--dataset.episodes=[{','.join(map(str, intact))}]" in oracle_teacher
     assert f"--dataset.root={runner.out / 'data' / 'scarce_ou_k10'}" in oracle_teacher  # where the ground truth is
     assert f"--dataset.episodes=[{','.join(map(str, good))}]" in good_teacher
@@ -168,7 +157,7 @@ def test_grid_run_names_arms_and_one_ceiling_per_seed():
 def _rows(run: str, seeds: dict[int, float], n: int = 1) -> list[dict]:
     out = []
     for seed, mean in seeds.items():
-        rewards = _rewards(mean, f"{run}{seed}", 12)
+        rewards = spread_rewards(mean, f"{run}{seed}", 12)
         successes = [r > mean + 0.03 for r in rewards]
         out.append({"base": run, "decoding_n": n, "policy_stage": "student", "train_seed": seed, "label": run,
                     "max_rewards": rewards, "successes": successes, "avg_max_reward": float(np.mean(rewards)),
@@ -230,7 +219,7 @@ def test_baseline_sweep_trains_the_ceiling_once_reports_partial_and_resumes(tmp_
     with pytest.raises(ValueError, match=r"unknown setting-\(d\) arms \['nope'\]"):
         runner.jobs(["nope"])
     summary = runner.run_grid(list(setting_d.BASELINES), [10, 20], ["ou"])
-    assert len(_train_calls(fake, "d_clean_ceiling_s1000")) == 2  # teacher, distill: once for both K
+    assert len(train_calls(fake, "d_clean_ceiling_s1000")) == 2  # teacher, distill: once for both K
     assert {c[0] for c in fake.calls} >= {"lerobot-contrastive-corrupt", "lerobot-contrastive-annotate"}
     assert all("--seed=1" in c for c in fake.calls if c[0] == "lerobot-contrastive-corrupt")  # the dev data seed
     assert all("--seed=200000" in c for c in fake.calls if c[0] == "lerobot-eval")
@@ -268,14 +257,15 @@ def test_baseline_sweep_trains_the_ceiling_once_reports_partial_and_resumes(tmp_
     test.run_grid(["clean_ceiling", "vanilla"], [10], ["bias"])
     assert all("--seed=7" in c for c in fake.calls if c[0] == "lerobot-contrastive-corrupt")
     assert all("--seed=300000" in c for c in fake.calls if c[0] == "lerobot-eval")
-    assert _train_calls(fake, "d_bias_k10_vanilla_s1000") and not _train_calls(fake, "d_k10_vanilla_s1000")
+    assert train_calls(fake, "d_bias_k10_vanilla_s1000") and not train_calls(fake, "d_k10_vanilla_s1000")
 
 
 @pytest.mark.slow
-def test_micro_setting_d_oracle_and_ceiling_end_to_end_and_resume(tmp_path):
+def test_micro_setting_d_oracle_and_ceiling_end_to_end_and_resume(tmp_path, script_server):
     """The ceiling and the oracle good-only at K = 10 of 12 scripted episodes, through every console script (the
     oracle's episodes from the corruption CLI's own meta/corruption.json); a rerun runs nothing."""
-    cmd = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
+    python = str(script_server.python_script)  # the runner and its scripts as forks of one process (conftest.py)
+    cmd = [python, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
            f"--output_dir={tmp_path}", "--simulate", "12", "40", "--setting", "d", "--role", "dev", "--k", "10",
            "--kind", "ou", "--only", "oracle_good_only", "clean_ceiling", f"--results_dir={tmp_path / 'published'}"]  # fmt: skip
     first = run_command(cmd, 600)
