@@ -3,6 +3,8 @@
 Each case runs the real console scripts (lerobot-train, lerobot-edit-dataset, hf) on a tiny dataset made in gym-pusht
 and checks that the last line of the output names the problem and the fix, that the run stopped before any training
 step where the input is at fault, and that every file of the input dataset and checkpoint is byte for byte as it was.
+lerobot-train and lerobot-edit-dataset run as forks of a process that imported them (tests/script_server.py), the
+interrupted pushes as the installed scripts (the fake Hub's sitecustomize must be imported at their start).
 """
 
 import hashlib
@@ -11,9 +13,6 @@ import os
 import shutil
 from pathlib import Path
 
-import pyarrow as pa
-import pyarrow.compute  # noqa: F401  (registers pa.compute)
-import pyarrow.parquet as pq
 import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -21,15 +20,15 @@ from lerobot.datasets.dataset_tools import delete_episodes, remove_feature
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_contrastive.annotation import label_checks
-from lerobot_contrastive.data.parquet_columns import data_files
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import write_pusht_dataset
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.conftest import REPO_ROOT, annotated_simulation
+from tests.dataset_helpers import relabel_episode
 from tests.fake_hub.server import FakeHub, install_client
 from tests.policy_helpers import make_config
-from tests.processes import run_command
-from tests.test_lerobot_integration import BIN, SMALL, run, train_args
+from tests.processes import check_run, run_command
+from tests.test_lerobot_integration import BIN, SMALL, train_args
 
 FAKE_HUB = Path(__file__).parent / "fake_hub"
 
@@ -43,31 +42,39 @@ def tree_hash(folder: Path) -> dict[str, str]:
     }
 
 
-def last_line(script: str, *args: str, env: dict | None = None) -> str:
-    """Runs a console script that must fail; its last non-empty output line (stdout and stderr together)."""
+def last_line(script: str, *args: str, env: dict | None = None, bin_dir: Path = BIN) -> str:
+    """Runs a console script of `bin_dir` that must fail; its last non-empty output line (stdout and stderr
+    together)."""
     full_env = os.environ | {"HF_HUB_OFFLINE": "1"} | (env or {})
-    proc = run_command([str(BIN / script), *args], 300, merge_stderr=True, env=full_env)
+    proc = run_command([str(bin_dir / script), *args], 300, merge_stderr=True, env=full_env)
     assert proc.returncode != 0, f"{script} succeeded:\n{proc.stdout[-3000:]}"
     line = [line for line in proc.stdout.splitlines() if line.strip()][-1]
     print(line)  # shown with pytest -rA
     return line
 
 
-def train_fails(dataset: Path, out: Path, *extra: str, repo_id: str = "local/sim_annotated", recipe=None) -> str:
-    """lerobot-train on `dataset` (with the small test network, or from the config file `recipe`) that must stop
-    before its first step: its last line; nothing changed in the dataset and no checkpoint written."""
-    before = tree_hash(dataset)
-    common = ["--steps=2", "--policy.push_to_hub=false", *extra]
-    if recipe is None:
-        args = [a if not a.startswith("--dataset.repo_id=") else f"--dataset.repo_id={repo_id}"
-                for a in train_args(dataset, out, *common)]  # fmt: skip
-    else:
-        args = [f"--config_path={recipe}", f"--dataset.repo_id={repo_id}", f"--dataset.root={dataset}",
-                f"--output_dir={out}", *SMALL, *common]  # fmt: skip
-    line = last_line("lerobot-train", *args)
-    assert tree_hash(dataset) == before
-    assert not (out / "checkpoints").exists()
-    return line
+@pytest.fixture
+def train_fails(script_server):
+    """`train_fails(dataset, out, *extra, repo_id=..., recipe=None)`: lerobot-train on `dataset` (with the small test
+    network, or from the config file `recipe`) that must stop before its first step: its last line; nothing changed
+    in the dataset and no checkpoint written. The script is a fork of a process that imported it (the script server,
+    tests/script_server.py): what it prints and leaves is lerobot-train's own."""
+
+    def fails(dataset: Path, out: Path, *extra: str, repo_id: str = "local/sim_annotated", recipe=None) -> str:
+        before = tree_hash(dataset)
+        common = ["--steps=2", "--policy.push_to_hub=false", *extra]
+        if recipe is None:
+            args = [a if not a.startswith("--dataset.repo_id=") else f"--dataset.repo_id={repo_id}"
+                    for a in train_args(dataset, out, *common)]  # fmt: skip
+        else:
+            args = [f"--config_path={recipe}", f"--dataset.repo_id={repo_id}", f"--dataset.root={dataset}",
+                    f"--output_dir={out}", *SMALL, *common]  # fmt: skip
+        line = last_line("lerobot-train", *args, bin_dir=script_server.bin)
+        assert tree_hash(dataset) == before
+        assert not (out / "checkpoints").exists()
+        return line
+
+    return fails
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +99,8 @@ def kept(annotated: Path, drop: list[int], root: Path) -> Path:
      ([1, 2, 4, 5], "continuous", "0 good, 2 bad by `quality.score`", "bad")],
     ids=["all_good_binary", "all_bad_continuous"],
 )  # fmt: skip
-def test_labels_all_of_one_class_stop_training_with_the_counts(annotated, tmp_path, drop, mode, counts, side):
+def test_labels_all_of_one_class_stop_training_with_the_counts(annotated, tmp_path, train_fails, drop, mode, counts,
+                                                              side):  # fmt: skip
     dataset = kept(annotated, drop, tmp_path / "one_class")
     line = train_fails(dataset, tmp_path / "run", f"--policy.contrastive.mode={mode}")
     assert line.startswith("ValueError: ") and f"are {side} ({counts} >= 0.5)" in line, line
@@ -103,13 +111,14 @@ def test_labels_all_of_one_class_stop_training_with_the_counts(annotated, tmp_pa
 
 # ------------------------------------------------------------------------------ a record of other episodes
 @pytest.mark.slow
-def test_an_annotation_record_copied_onto_an_edited_dataset_stops_training(annotated, tmp_path):
+def test_an_annotation_record_copied_onto_an_edited_dataset_stops_training(annotated, tmp_path, script_server,
+                                                                           train_fails):  # fmt: skip
     """lerobot-edit-dataset keeps the per-frame labels with their frames but writes no meta/quality/; the record
     copied back from the unedited dataset labels 6 episodes of a dataset that has 4."""
     edited = tmp_path / "edited"
-    run("lerobot-edit-dataset", "--repo_id=local/sim_annotated", f"--root={annotated}",
+    check_run([str(script_server.bin / "lerobot-edit-dataset"), "--repo_id=local/sim_annotated", f"--root={annotated}",
         "--new_repo_id=local/sim_edited", f"--new_root={edited}", "--operation.type=delete_episodes",
-        "--operation.episode_indices=[0,1]")  # fmt: skip
+        "--operation.episode_indices=[0,1]"], 300)  # fmt: skip
     assert not (edited / "meta/quality").exists()
     shutil.copytree(annotated / "meta/quality", edited / "meta/quality")
     line = train_fails(edited, tmp_path / "run", "--policy.contrastive.mode=binary", repo_id="local/sim_edited")
@@ -123,13 +132,7 @@ def test_an_annotation_record_of_other_labels_is_an_error_naming_the_episodes(an
     """Same episodes, other labels (a quality folder of another dataset): the episodes that differ are named."""
     other = tmp_path / "other"
     shutil.copytree(annotated, other)
-    path = data_files(other)[0]
-    table = pq.read_table(path)
-    col = table.schema.get_field_index("quality.label")
-    relabel = pa.compute.equal(table.column("episode_index"), 0)  # episode 0: good in the record, bad here
-    field = table.schema.field(col)
-    labels = pa.compute.if_else(relabel, pa.scalar(0.0, field.type), table.column(col))
-    pq.write_table(table.set_column(col, field, labels), path)
+    relabel_episode(other, 0, 0.0)  # episode 0: good in the record, bad here
     before = tree_hash(other)
     with pytest.raises(ValueError) as info:
         label_checks.check_quality_record(other)
@@ -144,7 +147,7 @@ def test_an_annotation_record_of_other_labels_is_an_error_naming_the_episodes(an
 
 # --------------------------------------------------------------------- image-only data, state-only recipe
 @pytest.mark.slow
-def test_a_state_only_recipe_on_an_image_only_dataset_names_the_missing_features(annotated, tmp_path):
+def test_a_state_only_recipe_on_an_image_only_dataset_names_the_missing_features(annotated, tmp_path, train_fails):
     """A recipe whose input features are fixed to a state dataset's (as in a state run's train_config.json) on a
     dataset of cameras only: stopped before the first step (it used to be `KeyError: 'observation.state'` there)."""
     write_pusht_dataset(simulate_episodes(2, 16, seed=0, images=True), "local/sim_image", tmp_path / "image",
@@ -167,7 +170,7 @@ def test_a_state_only_recipe_on_an_image_only_dataset_names_the_missing_features
 
 # ----------------------------------------------------------------------------- episodes that do not exist
 @pytest.mark.slow
-def test_dataset_episodes_the_dataset_does_not_have_stop_before_the_hub_is_asked(annotated, tmp_path):
+def test_dataset_episodes_the_dataset_does_not_have_stop_before_the_hub_is_asked(annotated, tmp_path, train_fails):
     line = train_fails(annotated, tmp_path / "run", "--dataset.episodes=[0,6,99]")
     assert line.startswith("ValueError: --dataset.episodes names episodes [6, 99]") and str(annotated) in line, line
     assert "its 6 episodes are 0..5" in line and "huggingface.co" not in line
@@ -175,7 +178,7 @@ def test_dataset_episodes_the_dataset_does_not_have_stop_before_the_hub_is_asked
 
 # ------------------------------------------------------------------------ a teacher of another action size
 @pytest.mark.slow
-def test_a_teacher_of_another_action_dimension_names_action_and_both_shapes(annotated, tmp_path):
+def test_a_teacher_of_another_action_dimension_names_action_and_both_shapes(annotated, tmp_path, train_fails):
     config = make_config(stage="teacher")  # the student's architecture (SMALL) and inputs, a 3-d action
     config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (3,))}
     teacher = tmp_path / "teacher"

@@ -67,15 +67,17 @@ def test_pose_fit_names_a_frame_without_the_block():
 
 
 @pytest.mark.slow
-def test_image_dataset_trains_both_stages_and_evaluates_on_pixels(image_dataset, tmp_path):
-    root = image_dataset[0]
+def test_image_dataset_trains_both_stages_and_evaluates_on_pixels(image_dataset, tmp_path, script_server):
+    """The scripts as forks of a process that imported them (tests/script_server.py); the state-input policy through
+    the installed scripts: tests/test_lerobot_integration.py."""
+    root, scripts = image_dataset[0], script_server.bin
     dataset = ["--dataset.repo_id=local/sim_image_annotated", f"--dataset.root={root / 'annotated'}"]
     common = ["--policy.type=contrastive_consistency", *dataset, *SMALL, *IMAGE_FLAGS, "--steps=2", "--save_freq=2"]
-    log = run("lerobot-train", *common, f"--output_dir={tmp_path / 'teacher'}")
+    log = run("lerobot-train", *common, f"--output_dir={tmp_path / 'teacher'}", bin_dir=scripts)
     assert "dsm_loss" in log
     teacher = tmp_path / "teacher/checkpoints/last/pretrained_model"
     log = run("lerobot-train", *common, f"--output_dir={tmp_path / 'distill'}", "--policy.stage=distill",
-              f"--policy.teacher_path={teacher}")  # fmt: skip
+              f"--policy.teacher_path={teacher}", bin_dir=scripts)  # fmt: skip
     assert "ctm_loss" in log
     student = tmp_path / "distill/checkpoints/last/pretrained_model"
     with safe_open(str(student / "model.safetensors"), "pt") as f:
@@ -86,5 +88,5 @@ def test_image_dataset_trains_both_stages_and_evaluates_on_pixels(image_dataset,
     # lerobot-eval's default Push-T observations (obs_type=pixels_agent_pos).
     run("lerobot-eval", f"--policy.path={student}", "--env.type=pusht", "--env.episode_length=30",
         "--eval.n_episodes=1", "--eval.batch_size=1", "--policy.device=cpu",
-        "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path / 'eval'}")  # fmt: skip
+        "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path / 'eval'}", bin_dir=scripts)  # fmt: skip
     check_eval_info(tmp_path / "eval" / "eval_info.json", n_episodes=1, seed=1000, max_steps=30)  # lerobot's seed

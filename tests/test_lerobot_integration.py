@@ -12,15 +12,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.compute  # noqa: F401  (registers pa.compute)
-import pyarrow.parquet as pq
 import pytest
 import torch
 
-from lerobot_contrastive.data.parquet_columns import data_files
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive_harness.experiments.results import episode_metrics
+from tests.dataset_helpers import relabel_episode
 from tests.conftest import annotated_simulation
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.policy_helpers import make_batch, make_policy
@@ -32,12 +29,13 @@ SMALL = ["--policy.down_dims=[16,32]", "--policy.diffusion_step_embed_dim=16", "
          "--wandb.enable=false", "--log_freq=1"]  # fmt: skip
 
 
-def run(script: str, *args: str, env: dict | None = None, timeout: float = 300) -> str:
-    """Runs an installed console script; returns its combined output, failing the test with it on error. Past
-    `timeout` seconds (a hang, not a busy machine) the script's whole process group is killed (`accelerate launch`
-    workers included, which would otherwise keep the cores) and the test fails with the output so far."""
+def run(script: str, *args: str, env: dict | None = None, timeout: float = 300, bin_dir: Path = BIN) -> str:
+    """Runs an installed console script (of `bin_dir`: the script server's runs it as a fork, tests/script_server.py);
+    returns its combined output, failing the test with it on error. Past `timeout` seconds (a hang, not a busy
+    machine) the script's whole process group is killed (`accelerate launch` workers included, which would otherwise
+    keep the cores) and the test fails with the output so far."""
     full_env = os.environ | {"HF_HUB_OFFLINE": "1"} | (env or {})
-    return check_run([str(BIN / script), *args], timeout, env=full_env).stdout
+    return check_run([str(bin_dir / script), *args], timeout, env=full_env).stdout
 
 
 @pytest.mark.parametrize("own_session", [False, True], ids=["in_its_group", "in_a_session_of_its_own"])
@@ -126,12 +124,7 @@ def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained,
 def test_a_label_flipped_in_the_dataset_changes_the_loss(annotated, tmp_path):
     flipped = tmp_path / "flipped"
     shutil.copytree(annotated, flipped)
-    path = data_files(flipped)[0]
-    table = pq.read_table(path)
-    col = table.schema.get_field_index("quality.label")
-    episode = pa.compute.equal(table.column("episode_index"), 0)
-    labels = pa.compute.if_else(episode, pa.compute.subtract(1.0, table.column(col)), table.column(col))
-    pq.write_table(table.set_column(col, table.schema.field(col), labels.cast(table.schema.field(col).type)), path)
+    table = relabel_episode(flipped, 0)  # episode 0's labels flipped
     first = table.column("episode_index").to_pylist().index(0)
 
     index = table.column("index").to_pylist()[first : first + 4]
