@@ -28,10 +28,13 @@ THROUGHPUT_ROWS = {"cc teacher, k=4", "cc teacher, k=1", "cc distill, k=4", "cc 
                    "cc distill, k=1, binary, DSM and CTM jump as two passes (before)"}  # fmt: skip
 
 
-def _run(script: str, out: Path) -> dict:
+def _run(script_server, script: str, out: Path) -> dict:
+    """`benchmarks/<script> --quick` run as a fork of the script server, which imported torch and LeRobot
+    (tests/script_server.py); its JSON result."""
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     # One thread: a smoke run on a busy CI box, not a measurement.
-    cmd = [sys.executable, str(REPO / "benchmarks" / script), "--quick", "--threads", "1", "--out", str(out)]
+    cmd = [str(script_server.python_script), str(REPO / "benchmarks" / script), "--quick", "--threads", "1", "--out",
+           str(out)]  # fmt: skip
     check_run(cmd, 120, cwd=REPO, env=env)
     return json.loads((out / script.replace(".py", ".json")).read_text())
 
@@ -52,8 +55,8 @@ def _check(out: Path, result: dict, rows: set[str], markdown: str) -> None:
     assert all(f"| {row} |" in text for row in rows)
 
 
-def test_latency_quick(tmp_path):
-    result = _run("latency.py", tmp_path)
+def test_latency_quick(tmp_path, script_server):
+    result = _run(script_server, "latency.py", tmp_path)
     _check(tmp_path, result, LATENCY_ROWS, "latency.md")
     assert (tmp_path / "latency.png").read_bytes().startswith(b"\x89PNG")
     assert set(result["results"]["cpu"]["targets"]) == {
@@ -70,16 +73,17 @@ def test_latency_quick(tmp_path):
     assert "Roofline of decoding" in (tmp_path / "latency.md").read_text()
 
 
-def test_train_throughput_quick(tmp_path):
-    result = _run("train_throughput.py", tmp_path)
+def test_train_throughput_quick(tmp_path, script_server):
+    result = _run(script_server, "train_throughput.py", tmp_path)
     _check(tmp_path, result, THROUGHPUT_ROWS, "train_throughput.md")
     assert all(row["samples_per_s"] > 0 for row in result["results"]["cpu"]["rows"].values())
 
 
-def test_distillation_micro(tmp_path, pusht_zarr):
+def test_distillation_micro(tmp_path, pusht_zarr, script_server):
     """The CTM-target benchmark end to end on the real demos at the micro budget: flags reach lerobot-train/eval."""
     results = tmp_path / "results"
-    cmd = [sys.executable, str(REPO / "benchmarks" / "distillation.py"), "--profile=micro", "--distill_steps=2",
+    python = str(script_server.python_script)  # the benchmark and its scripts as forks of one process (conftest.py)
+    cmd = [python, str(REPO / "benchmarks" / "distillation.py"), "--profile=micro", "--distill_steps=2",
            f"--zarr_path={pusht_zarr}", f"--output_dir={tmp_path / 'out'}", f"--results_dir={results}",
            "--targets", "neighbour:1", "uniform:3"]  # fmt: skip
     check_run(cmd, 600, cwd=REPO, env={**os.environ, "HF_HUB_OFFLINE": "1"})
@@ -97,8 +101,8 @@ def test_distillation_micro(tmp_path, pusht_zarr):
     assert "| student_uniform_3 | 1 |" in (results / "distillation.md").read_text()
 
 
-def test_main_job_steps_quick(tmp_path):
-    result = _run("main_job_steps.py", tmp_path)
+def test_main_job_steps_quick(tmp_path, script_server):
+    result = _run(script_server, "main_job_steps.py", tmp_path)
     rows = result["rows"]
     assert list(rows) == ["teacher, noise_samples_per_item=4", "teacher, noise_samples_per_item=2",
                           "teacher, noise_samples_per_item=1", "distill, ctm_teacher_steps=2",
@@ -112,8 +116,8 @@ def test_main_job_steps_quick(tmp_path):
 
 
 @pytest.mark.slow
-def test_image_policy_quick(tmp_path):
-    result = _run("image_policy.py", tmp_path)
+def test_image_policy_quick(tmp_path, script_server):
+    result = _run(script_server, "image_policy.py", tmp_path)
     assert {"cc teacher, k=1", "cc distill, k=1", "diffusion (DDPM)"} <= set(result["train"])
     assert {"cc 1 step, N=1", "cc 1 step, N=4", "diffusion DDIM 10"} <= set(result["latency"])
     assert 1e9 < result["flops"]["vision_fwd_bwd_per_sample"] < 1e10  # ResNet18 on 2 frames of 84x84

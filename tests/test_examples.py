@@ -15,9 +15,10 @@ EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "pusht_end_to_end.s
 PRINTED = re.compile(r"Push-T, (\d+) episodes: pc_success ([\d.]+) %, avg_max_reward ([\d.]+)")
 
 
-def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_zarr, tmp_path):
+def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_zarr, tmp_path, script_server):
     env = os.environ | {
-        "PATH": f"{Path(sys.executable).parent}:{os.environ['PATH']}",
+        # The console scripts as forks of one process that imported them (tests/conftest.py's script_server).
+        "PATH": f"{script_server.bin}:{Path(sys.executable).parent}:{os.environ['PATH']}",
         "ZARR": str(pusht_zarr), "OUT": str(tmp_path / "out"), "TEACHER_STEPS": "2", "DISTILL_STEPS": "2",
         "EVAL_EPISODES": "2", "CANDIDATES": "4", "ACTION_STEPS": "2", "SEED": "7", "TEACHER_SEED": "8",
         # Extra flags of each stage; the distillation's overrides the example's own --policy.ema_decay=0.9.

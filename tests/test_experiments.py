@@ -10,7 +10,6 @@ then a resumed rerun.
 import dataclasses
 import json
 import subprocess
-import sys
 import threading
 import time
 import zlib
@@ -487,10 +486,11 @@ def test_report_paired_differences_and_partial_title(tmp_path):
 
 
 @pytest.mark.slow
-def test_micro_grid_end_to_end_and_resume(tmp_path):
+def test_micro_grid_end_to_end_and_resume(tmp_path, script_server):
     """b_binary and the diffusion peer (with b_vanilla's training) through every console script on 6 scripted
     episodes, two at a time; a rerun trains and evaluates nothing."""
-    cmd = [sys.executable, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
+    python = str(script_server.python_script)  # the runner and its scripts as forks of one process (conftest.py)
+    cmd = [python, str(REPO_ROOT / "examples" / "run_pusht_comparison.py"), "--profile=micro",
            f"--output_dir={tmp_path}", "--simulate", "6", "40", "--only", "b_binary", "b_diffusion",
            "--eval_teacher"]  # fmt: skip
     first = run_command(cmd, 2400)  # a hang, not a busy machine
@@ -550,10 +550,10 @@ def test_micro_grid_end_to_end_and_resume(tmp_path):
     # by side: each reads the grid and writes its own folders. b_vanilla (trained for the peer's budget, never
     # evaluated) is not a row of the grid, so student_gap refuses it.
     res = tmp_path / "curve_results"
-    curve = [sys.executable, str(REPO_ROOT / "benchmarks" / "decoding_curve.py"), f"--grid_dir={tmp_path}",
+    curve = [python, str(REPO_ROOT / "benchmarks" / "decoding_curve.py"), f"--grid_dir={tmp_path}",
              f"--output_dir={tmp_path / 'decoding'}", "--profile=micro", "--distill_steps=2", "--candidates", "1", "4",
              f"--results_dir={res}"]  # fmt: skip
-    gap = [sys.executable, str(REPO_ROOT / "benchmarks" / "student_gap.py"), f"--grid_dir={tmp_path}",
+    gap = [python, str(REPO_ROOT / "benchmarks" / "student_gap.py"), f"--grid_dir={tmp_path}",
            f"--output_dir={tmp_path / 'gap'}", "--profile=micro", "--heun_steps=3", f"--results_dir={res}"]  # fmt: skip
     refused = run_command([*gap, "--distill", "b_vanilla=--policy.ctm_teacher_steps=1"], 300)
     assert refused.returncode == 2 and "b_vanilla is not an evaluated variant" in refused.stderr
