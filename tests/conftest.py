@@ -57,10 +57,11 @@ def pusht_zarr() -> Path:
 def script_server(tmp_path_factory):
     """A python (`.python`) and a bin/ (`.bin`) whose LeRobot and dataset console scripts are forks of one process
     that imported them (tests/script_server.py): the grid, benchmark and example runs start ~60 of them, each of
-    which would spend ~10 s of a core importing LeRobot for a few training steps. One per pytest worker."""
-    from tests.script_server import ScriptServer
+    which would spend ~10 s of a core importing LeRobot for a few training steps. One per pytest worker. With
+    FRESH_SCRIPTS=1 (or outside a virtual environment): the installed scripts, each a fresh process."""
+    from tests.script_server import script_runner
 
-    with ScriptServer(tmp_path_factory.mktemp("script_server")) as server:
+    with script_runner(tmp_path_factory.mktemp("script_server")) as server:
         yield server
 
 

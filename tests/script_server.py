@@ -198,6 +198,21 @@ def serve(path: str) -> None:
         conn.close()
 
 
+class InstalledScripts:
+    """In place of a ScriptServer (same attributes): the installed scripts and this python, each a fresh process."""
+
+    python = python_script = Path(sys.executable)
+    bin = Path(sys.executable).parent
+
+
+def script_runner(folder: Path):
+    """A ScriptServer in `folder`, or InstalledScripts where this python is not a virtual environment's (the server's
+    folder copies one) or FRESH_SCRIPTS=1 is set (to rule the server out when a served run fails)."""
+    if os.environ.get("FRESH_SCRIPTS") == "1" or not (Path(sys.prefix) / "pyvenv.cfg").exists():
+        return contextlib.nullcontext(InstalledScripts())
+    return ScriptServer(folder)
+
+
 class ScriptServer:
     """The server and the environment folder whose bin/ runs SCRIPTS through it (a context manager).
 
