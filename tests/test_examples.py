@@ -66,12 +66,14 @@ def test_end_to_end_example_imports_annotates_trains_evaluates_and_prints(pusht_
     again = json.loads((out / "main_job.json").read_text())
     assert again["skipped"] == ["import", "annotate", "teacher", "distill"] and again["result"] == job["result"]
     # Another run folder reuses the demos and the teacher (as benchmarks/main_job_dev.py does) and evaluates the
-    # teacher itself (DISTILL_STEPS=0) on one episode of other env seeds: nothing is imported or trained.
+    # teacher itself (DISTILL_STEPS=0) on one episode of other env seeds: nothing is imported or trained. 8 actions
+    # per chunk: a quarter of the teacher's chunks (4 Heun steps each) over the episode's 300 steps.
     other = tmp_path / "other"
     reuse = run_command(["bash", str(EXAMPLE)], 1200, env=env | {
         "OUT": str(other), "DATA": str(out / "data"), "TEACHER": str(out / "teacher"), "DISTILL_STEPS": "0",
-        "EVAL_SEED": "5000", "EVAL_EPISODES": "1"})  # fmt: skip
+        "EVAL_SEED": "5000", "EVAL_EPISODES": "1", "ACTION_STEPS": "8"})  # fmt: skip
     assert reuse.returncode == 0, reuse.stdout[-3000:] + reuse.stderr[-3000:]
     assert "Start offline training" not in reuse.stdout + reuse.stderr and "'seed': 5000" in reuse.stderr
     assert sorted(p.name for p in other.iterdir()) == ["eval", "main_job.json", "stage_times.txt"]
-    assert json.loads((other / "main_job.json").read_text())["result"]["n_episodes"] == 1
+    result = json.loads((other / "main_job.json").read_text())["result"]
+    assert (result["n_episodes"], result["n_action_steps"]) == (1, 8)
