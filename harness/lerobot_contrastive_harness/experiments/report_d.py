@@ -44,7 +44,8 @@ def _ratio(num: float, den: float) -> float | None:
 def recovery(arm: dict[int, dict], good: dict[int, dict], ceiling: dict[int, dict]) -> dict | None:
     """arm - good-only paired over the seeds all three runs share, the headroom over the same seeds, and R (on
     avg_max_reward and on pc_success) with the numerator's interval divided by that headroom; None without a
-    shared seed."""
+    shared seed. R on pc_success is None unless its headroom is above 0 beyond its interval (a ratio over a
+    headroom of a point or two of successes says nothing)."""
     seeds = set(arm) & set(good) & set(ceiling)
     if not seeds:
         return None
@@ -53,7 +54,7 @@ def recovery(arm: dict[int, dict], good: dict[int, dict], ceiling: dict[int, dic
     r = _ratio(num["diff"], h["diff"])
     return {"vs_good_only": num, "headroom": h["diff"], "headroom_success": h["success_diff"], "R": r,
             "R_ci95": None if r is None else [num["ci95"][0] / h["diff"], num["ci95"][1] / h["diff"]],
-            "R_success": _ratio(num["success_diff"], h["success_diff"])}  # fmt: skip
+            "R_success": _ratio(num["success_diff"], h["success_diff"]) if h["success_ci95"][0] > 0 else None}  # fmt: skip
 
 
 def headroom(rows: list[dict], ks: tuple[int, ...] = K_VALUES, kinds: tuple[str, ...] = tuple(KINDS)) -> list[dict]:
@@ -109,7 +110,8 @@ def markdown(summary: dict) -> str:
     lines += ["", "Setting (d), scarce good demos: K of the demos intact (drawn by the data seed), every other one "
               "corrupted in place. H(K) = clean ceiling - good-only, paired by episode and training seed; "
               "R = (arm - good-only) / H over the seeds the three runs share, its interval the paired interval of "
-              "the numerator divided by H (n/a where H <= 0). The ceiling (`d_clean_ceiling`) is one run per "
+              "the numerator divided by H (n/a where H <= 0; on pc_success, n/a unless its H is above 0 beyond its "
+              "interval). The ceiling (`d_clean_ceiling`) is one run per "
               "training seed, the same for every K and kind."]  # fmt: skip
     for kind, (_, title) in KINDS.items():
         mine = [e for e in entries if e["kind"] == kind]
