@@ -64,9 +64,17 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 # The client, `bin/<script>` (no site: it only needs the standard library, and starts in ~20 ms).
 CLIENT = """#!{python} -IS
 import json, os, signal, socket, sys
+closed = []
+for fd in (0, 1, 2):  # a closed stdin, stdout or stderr is closed in the script too; /dev/null holds its number here
+    try:
+        os.fstat(fd)
+    except OSError:
+        closed.append(fd)
+        os.dup2(os.open(os.devnull, os.O_RDWR), fd)  # before the socket would take the number
 s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
 s.connect({socket!r})
-request = json.dumps({{"script": {name!r}, "argv": sys.argv, "env": dict(os.environ), "cwd": os.getcwd()}}).encode()
+request = json.dumps({{"script": {name!r}, "argv": sys.argv, "env": dict(os.environ), "cwd": os.getcwd(),
+                      "closed": closed}}).encode()
 socket.send_fds(s, [len(request).to_bytes(8, "little")], [0, 1, 2])
 s.sendall(request)
 for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):  # the socket closes, the server kills the script
@@ -108,6 +116,9 @@ def _run_script(request: dict, fds: list[int], functions: dict) -> None:
     for fd in fds:
         if fd > 2:
             os.close(fd)
+    for fd in request["closed"]:  # closed in the caller: closed here, and None in sys, as Python starts then
+        os.close(fd)
+        setattr(sys, ("stdin", "stdout", "stderr")[fd], None)
     for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
         signal.signal(sig, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.default_int_handler)

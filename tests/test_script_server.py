@@ -2,6 +2,7 @@
 the script's status, and dies with its caller (a test's timeout)."""
 
 import os
+import subprocess
 import time
 
 import psutil
@@ -11,7 +12,8 @@ from tests.processes import run_command
 
 SCRIPT = """
 import os, sys, time
-print("argv", sys.argv[1:], "cwd", os.getcwd(), "env", os.environ.get("SERVED_VALUE"), flush=True)
+print("argv", sys.argv[1:], "cwd", os.getcwd(), "env", os.environ.get("SERVED_VALUE"), "stdin", repr(sys.stdin and sys.stdin.read()),
+      flush=True)
 print("to stderr", file=sys.stderr, flush=True)
 if sys.argv[1] == "sleep":  # and a child, as the grid runner starts its scripts
     import subprocess
@@ -26,9 +28,13 @@ def test_a_served_script_runs_as_its_own_process_would(script_server, tmp_path):
     script = tmp_path / "script.py"
     script.write_text(SCRIPT)
     env = os.environ | {"SERVED_VALUE": "42"}
-    proc = run_command([str(script_server.python_script), str(script), "3", "x y"], 60, cwd=tmp_path, env=env)
+    proc = run_command([str(script_server.python_script), str(script), "3", "x y"], 60, cwd=tmp_path, env=env,
+                       stdin=subprocess.DEVNULL)  # fmt: skip
     assert proc.returncode == 3 and proc.stderr == "to stderr\n"
-    assert proc.stdout == f"argv ['3', 'x y'] cwd {tmp_path} env 42\n"
+    assert proc.stdout == f"argv ['3', 'x y'] cwd {tmp_path} env 42 stdin ''\n"
+    # A caller without a stdin: none in the script either (nor the client's socket, which would take fd 0).
+    closed = run_command(["bash", "-c", 'exec "$0" "$1" 0 0<&-', str(script_server.python_script), str(script)], 60)
+    assert closed.returncode == 0 and closed.stdout.endswith("stdin None\n")
     # A console script: its own argument parser, its exit status on a bad flag.
     bad = run_command([str(script_server.bin / "lerobot-contrastive-corrupt"), "--nope=1"], 60)
     assert bad.returncode == 2 and "unrecognized arguments: --nope=1" in bad.stderr
