@@ -18,10 +18,10 @@ PUSHT_ZARR = REPO_ROOT.parent / "shared" / "data" / "pusht" / "pusht_cchi_v7_rep
 START_FIRST = (
     "tests/test_grid_setting_c.py::test_micro_setting_c_dev_sweep_test_grid_two_seeds_and_resume",
     "tests/test_experiments.py::test_micro_grid_end_to_end_and_resume",
+    "tests/test_lerobot_integration.py",
     "tests/test_bad_inputs.py::test_an_interrupted_push_fails_on_one_line_and_keeps_the_checkpoint",
     "tests/test_benchmarks.py::test_distillation_micro",
     "tests/test_examples.py",
-    "tests/test_lerobot_integration.py",
     "tests/test_multiprocess.py",
     "tests/test_hub.py",
     "tests/test_grid_setting_d.py",

@@ -206,6 +206,9 @@ def test_a_sweep_reuses_a_finished_run_of_the_same_recipe(tmp_path, monkeypatch)
 
 
 def test_full_grid_peer_budget_and_every_target(tmp_path, monkeypatch):
+    # The chart is redrawn after each of the ~35 evaluations (~10 s of matplotlib): not drawn here, its panels and
+    # image are checked in test_dev_sweep_then_test_grid_reads_its_choice.
+    monkeypatch.setattr(chart_c, "chart", lambda summary, path: Path(path).write_bytes(b""))
     runner, fake = _runner(tmp_path, monkeypatch, "test", seeds=(1000, 1001))
     headline = [j.name for j in runner.jobs({"headline"}) if j.name.startswith("train")]
     assert headline == [f"train c_{r}_s{s}" for s in (1000, 1001) for r in ("vanilla", "good_only", "ambient", "guided",

@@ -1,5 +1,6 @@
 """The plugin through stock LeRobot console scripts: both training stages, resume, eval (hub: test_hub.py; discovery:
-test_clean_start.py).
+test_clean_start.py). The resume and the evaluation (with LeRobot's async envs) start the installed scripts; the two
+trainings they start from are forks of the script server (tests/script_server.py).
 
 Runs on a tiny dataset made on the fly in gym-pusht (no ../shared data needed).
 """
@@ -64,16 +65,17 @@ def train_args(dataset: Path, out: Path, *extra: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def trained(annotated, tmp_path_factory) -> Path:
-    """Teacher (4 steps) then distill (4 steps) through lerobot-train, contrastive binary mode."""
-    out = tmp_path_factory.mktemp("runs")
+def trained(annotated, tmp_path_factory, script_server) -> Path:
+    """Teacher (4 steps) then distill (4 steps) through lerobot-train, contrastive binary mode: forks of the script
+    server (tests/script_server.py); the resume and the evaluation below start the installed scripts."""
+    out, scripts = tmp_path_factory.mktemp("runs"), script_server.bin
     log = run("lerobot-train", *train_args(annotated, out / "teacher", "--steps=4", "--save_freq=4",
-              "--policy.contrastive.mode=binary", "--policy.push_to_hub=false"))  # fmt: skip
+              "--policy.contrastive.mode=binary", "--policy.push_to_hub=false"), bin_dir=scripts)  # fmt: skip
     assert "dsm_loss" in log and "generator_contrast_loss" in log and "reward_bad" in log
     teacher = out / "teacher/checkpoints/last/pretrained_model"
     log = run("lerobot-train", *train_args(annotated, out / "distill", "--steps=4", "--save_freq=2",
               "--policy.contrastive.mode=binary", "--policy.stage=distill", f"--policy.teacher_path={teacher}",
-              "--policy.push_to_hub=false"))  # fmt: skip
+              "--policy.push_to_hub=false"), bin_dir=scripts)  # fmt: skip
     assert "ctm_loss" in log
     return out
 
