@@ -8,20 +8,13 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_contrastive.annotation.corruption import corrupt, departure_px
+from lerobot_contrastive.annotation.corruption import corrupt, corrupt_episodes, departure_px
 from lerobot_contrastive.annotation.noise import ou_noise
 from lerobot_contrastive.pusht import goal_coverage, replay
 from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes
 from tests.processes import run_command
-
-
-def corrupt_episodes(*args, **kwargs):
-    """(new episodes, corrupted (N,) bool) of `corrupt`."""
-    result = corrupt(*args, **kwargs)
-    return result.episodes, result.corrupted
-
 
 BIN = Path(__file__).resolve().parents[1] / ".venv" / "bin"
 
