@@ -25,6 +25,7 @@ tests/test_lerobot_integration.py, test_clean_start.py, test_multiprocess.py, te
 
 import atexit
 import contextlib
+import importlib
 import json
 import os
 import runpy
@@ -57,6 +58,9 @@ SCRIPTS = (
 # `bin/python-script FILE ARGS...` runs a Python file as `python FILE ARGS...` would (runpy, as __main__), in a fork
 # of the server: a harness (grid runner, benchmark) without its own start and imports (LeRobot's, torch's, gym's).
 PYTHON_SCRIPT = "python-script"
+# Imported by the server too, that the scripts import on their own later: LeRobot's video decoder (every training's
+# dataset, ~0.5 s) and pyplot (every report a harness writes, ~1 s).
+PRELOAD = ("torchcodec.decoders", "matplotlib.pyplot")
 # Environment the server imports under (what the runner gives every script: read at import by torch and the hub).
 SERVER_ENV = {"OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -180,6 +184,9 @@ def serve(path: str) -> None:
     ready = os.dup(1)
     os.dup2(2, 1)
     functions = {name: _entry(name).load() for name in SCRIPTS}
+    for module in PRELOAD:
+        with contextlib.suppress(Exception):  # one that fails to import is left to fail in the script, as it would
+            importlib.import_module(module)
     # pyarrow's jemalloc starts a background thread at import, which Python 3.12 warns of at each fork; jemalloc
     # forks safely (its pthread_atfork handlers), as in every fork-started DataLoader worker after a dataset import.
     warnings.filterwarnings("ignore", "This process .* is multi-threaded", DeprecationWarning)

@@ -31,6 +31,7 @@ from tests.processes import check_run, run_command
 from tests.test_lerobot_integration import BIN, SMALL, train_args
 
 FAKE_HUB = Path(__file__).parent / "fake_hub"
+HUB_NO_WAIT = Path(__file__).parent / "hub_no_wait"
 
 
 def tree_hash(folder: Path) -> dict[str, str]:
@@ -197,10 +198,11 @@ def test_an_interrupted_push_fails_on_one_line_and_keeps_the_checkpoint(annotate
     """lerobot-train saves its last checkpoint, then pushes; the Hub fails the upload's commit (an error answer, or
     the connection dropped). The checkpoint loads, and the command the error gives pushes it, loadable by repo id."""
     with FakeHub() as hub:
-        path = os.pathsep.join([str(FAKE_HUB), str(REPO_ROOT), os.environ.get("PYTHONPATH", "")])
+        # huggingface_hub's retries without their waits (tests/hub_no_wait), then the fake Hub's client.
+        path = os.pathsep.join([str(HUB_NO_WAIT), str(FAKE_HUB), str(REPO_ROOT), os.environ.get("PYTHONPATH", "")])
         env = hub.env() | {"PYTHONPATH": path, "HF_HOME": str(tmp_path / "hf"), "HF_LEROBOT_HOME": str(tmp_path / "lr")}
         before = tree_hash(annotated)
-        hub.fail("commit", how)  # every attempt: huggingface_hub's retries (1 + 2 + 4 + 8 + 8 s) fail too
+        hub.fail("commit", how)  # every attempt: huggingface_hub's 5 retries fail too
         out = tmp_path / "run"
         line = last_line("lerobot-train", *train_args(annotated, out, "--steps=2", "--save_freq=2",
                          "--policy.push_to_hub=true", "--policy.repo_id=me/interrupted"), env=env)  # fmt: skip
@@ -209,6 +211,8 @@ def test_an_interrupted_push_fails_on_one_line_and_keeps_the_checkpoint(annotate
         assert f"the run's last checkpoint is complete in {checkpoint}" in line
         command = f"hf upload me/interrupted {checkpoint}"
         assert f"`{command}`" in line
+        commits = [r for r in hub.requests if r.endswith("/commit/main")]
+        assert commits == ["POST /api/models/me/interrupted/commit/main"] * 6  # the first try and 5 retries failed
         assert "model.safetensors" not in hub.files("me/interrupted")  # nothing half-pushed
         hub.failures.clear()  # the Hub answers again
         assert tree_hash(annotated) == before
