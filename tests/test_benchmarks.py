@@ -1,4 +1,5 @@
-"""Smoke runs of the benchmarks (`--quick`): they finish and write the expected rows."""
+"""Smoke runs of the benchmarks (`--quick`): they finish and write the expected rows. The benchmarks and the console
+scripts they start run as forks of the script server (tests/script_server.py)."""
 
 import importlib.util
 import json

@@ -4,7 +4,7 @@ profile end to end.
 The scheduler / runner tests replace the console scripts by fakes that write what they would write; the
 end-to-end test uses scripted gym-pusht episodes (never skips) and runs the real console scripts: dataset
 tools, lerobot-train (teacher + distill, and LeRobot's diffusion peer), lerobot-eval with N = 1 and N = 4,
-then a resumed rerun.
+then a resumed rerun; the runner and its scripts run as forks of the script server (tests/script_server.py).
 """
 
 import dataclasses

@@ -1,6 +1,6 @@
 """Setting (c) of the comparison grid: in-place datasets, recipes per training seed, the dev/test protocol, the dev
 sweep and its tuning file, pooled paired claims; with fake console scripts, then end to end on the micro profile
-(scripted gym-pusht episodes, the real console scripts)."""
+(scripted gym-pusht episodes, the real console scripts, run as forks of the script server: tests/script_server.py)."""
 
 import dataclasses
 import json

@@ -1,7 +1,8 @@
 """Setting (d), scarce good demos: the scarce_* datasets and their commands per role, the oracle's episodes from
 meta/corruption.json, the grid's run names and its one ceiling per training seed, the headroom H and recovery R
 with their paired intervals, the partial report and its chart; with fake console scripts, then end to end on the
-micro profile (scripted gym-pusht episodes, the real console scripts)."""
+micro profile (scripted gym-pusht episodes, the real console scripts, run as forks of the script server:
+tests/script_server.py)."""
 
 import dataclasses
 import json
