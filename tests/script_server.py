@@ -10,9 +10,9 @@ started with that python (the grid runner takes its scripts from next to `sys.ex
 on PATH (a shell script), runs the scripts through the client; `bin/python-script FILE ...` runs a harness file itself
 in the server, as `python FILE ...` would. The client hands its stdin, stdout, stderr, arguments, environment and
 working folder to the server (one process, one thread, the scripts' modules imported), which forks a supervisor per
-call, which forks the script: it takes the client's file descriptors, environment, folder and argv, calls the console
-script's own entry point (the installed entry point, as the real script does) and exits with its status, which the
-client exits with. A client that dies (a test's timeout kills its process tree) or is terminated takes its script
+call, which forks the script: it takes the client's file descriptors, environment, folder and argv, runs the installed
+console script's file as __main__ (as Python runs it; multiprocessing's spawn and forkserver start from that file) and
+exits with its status, which the client exits with. A client that dies (a test's timeout kills its process tree) or is terminated takes its script
 with it: the supervisor sees the socket close and kills the script's process group and every descendant.
 
 The scripts run LeRobot's code as installed, on the same arguments and environment, only not freshly imported. The
@@ -20,7 +20,7 @@ tests that need a fresh process (plugin discovery at start, the clean start and 
 envs' forkserver, the fake Hub's sitecustomize, the plugin through stock console scripts) start the real scripts:
 tests/test_lerobot_integration.py, test_clean_start.py, test_multiprocess.py, test_hub.py, ...
 
-    python -m tests.script_server SOCKET    # the server: "ready" on stdout once imported; ends when stdin closes
+    python -m tests.script_server SOCKET SCRIPTS_BIN  # "ready" on stdout once imported; ends when stdin closes
 """
 
 import atexit
@@ -97,7 +97,7 @@ sys.exit(code)
 
 
 def _entry(name: str):
-    """The installed console script's entry point (as bin/<name> calls it)."""
+    """The installed console script's entry point (what bin/<name> imports and calls)."""
     (ep,) = entry_points(group="console_scripts", name=name)
     return ep
 
@@ -112,8 +112,9 @@ def _recv_exactly(conn: socket.socket, n: int) -> bytes:
     return data
 
 
-def _run_script(request: dict, fds: list[int], functions: dict) -> None:
-    """In the forked script process: the client's stdio, folder, environment and argv, then its entry point."""
+def _run_script(request: dict, fds: list[int], scripts_bin: Path) -> None:
+    """In the forked script process: the client's stdio, folder, environment and argv, then the script's file (the
+    installed console script of `scripts_bin`, or the python file of `python-script FILE`)."""
     os.setpgid(0, 0)  # a process group of its own, as tests/processes.py starts a script (kill_tree ends it)
     for target, fd in zip((0, 1, 2), fds, strict=True):
         os.dup2(fd, target)
@@ -130,13 +131,13 @@ def _run_script(request: dict, fds: list[int], functions: dict) -> None:
     os.environ.clear()
     os.environ.update(request["env"])
     sys.argv = list(request["argv"][1:] if request["script"] == PYTHON_SCRIPT else request["argv"])
-    sys.path[0] = os.path.dirname(os.path.abspath(sys.argv[0]))  # as `python FILE` sets it (a script: its bin/)
+    # The file runs as __main__, as `python FILE` (a harness) or the installed console script itself would run (so
+    # multiprocessing's spawn and forkserver start their children from that file, not from this module).
+    script = os.path.abspath(sys.argv[0] if request["script"] == PYTHON_SCRIPT else scripts_bin / request["script"])
+    sys.path[0] = os.path.dirname(script)  # as `python FILE` sets it
     code = 0
     try:
-        if request["script"] == PYTHON_SCRIPT:
-            runpy.run_path(sys.argv[0], run_name="__main__")
-        else:
-            code = functions[request["script"]]()
+        runpy.run_path(script, run_name="__main__")
     except SystemExit as exit_:
         code = exit_.code
     except BaseException:  # noqa: BLE001 - shown as the interpreter shows it (sys.excepthook), then status 1
@@ -155,7 +156,7 @@ def _run_script(request: dict, fds: list[int], functions: dict) -> None:
     os._exit(code & 0xFF)
 
 
-def _supervise(conn: socket.socket, functions: dict) -> None:
+def _supervise(conn: socket.socket, scripts_bin: Path) -> None:
     """In a forked supervisor: reads one request, forks its script, kills it if the client goes, returns its
     status to the client."""
     header, fds, _, _ = socket.recv_fds(conn, 8, 3)
@@ -164,7 +165,7 @@ def _supervise(conn: socket.socket, functions: dict) -> None:
     pid = os.fork()
     if pid == 0:
         conn.close()
-        _run_script(request, fds, functions)
+        _run_script(request, fds, scripts_bin)
     for fd in fds:
         os.close(fd)
     pidfd = os.pidfd_open(pid)
@@ -178,12 +179,13 @@ def _supervise(conn: socket.socket, functions: dict) -> None:
         conn.sendall(os.waitstatus_to_exitcode(status).to_bytes(4, "little", signed=True))
 
 
-def serve(path: str) -> None:
+def serve(path: str, scripts_bin: str) -> None:
     """Imports the scripts' modules, then forks a supervisor per connection on the unix socket `path`; writes
     "ready" on its stdout (what the imports print goes to its stderr) and ends when its stdin closes."""
     ready = os.dup(1)
     os.dup2(2, 1)
-    functions = {name: _entry(name).load() for name in SCRIPTS}
+    for name in SCRIPTS:  # the modules of the installed scripts (`scripts_bin`), which the forks then run
+        _entry(name).load()
     for module in PRELOAD:
         with contextlib.suppress(Exception):  # one that fails to import is left to fail in the script, as it would
             importlib.import_module(module)
@@ -208,7 +210,7 @@ def serve(path: str) -> None:
         if os.fork() == 0:
             server.close()
             try:
-                _supervise(conn, functions)
+                _supervise(conn, Path(scripts_bin))
             except BaseException:  # noqa: BLE001
                 traceback.print_exc()
             finally:
@@ -265,7 +267,8 @@ class ScriptServer:
         self._make_environment()
         log = open(self.folder / "server.log", "w")  # noqa: SIM115 - the server's stderr, open while it runs
         env = {**os.environ, **SERVER_ENV}
-        self.proc = subprocess.Popen([str(self.python), "-m", "tests.script_server", self.socket], cwd=REPO_ROOT,
+        command = [str(self.python), "-m", "tests.script_server", self.socket, str(Path(sys.prefix) / "bin")]
+        self.proc = subprocess.Popen(command, cwd=REPO_ROOT,
                                      env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=log,
                                      text=True, start_new_session=True)  # fmt: skip
         log.close()
@@ -292,4 +295,4 @@ class ScriptServer:
 
 
 if __name__ == "__main__":
-    serve(sys.argv[1])
+    serve(sys.argv[1], sys.argv[2])

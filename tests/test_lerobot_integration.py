@@ -1,6 +1,7 @@
 """The plugin through stock LeRobot console scripts: both training stages, resume, eval (hub: test_hub.py; discovery:
-test_clean_start.py). The resume and the evaluation (with LeRobot's async envs) start the installed scripts; the two
-trainings they start from are forks of the script server (tests/script_server.py).
+test_clean_start.py). The resume starts the installed lerobot-train; the two trainings it starts from and the
+evaluation (with LeRobot's async envs, whose workers start fresh) are forks of the script server
+(tests/script_server.py).
 
 Runs on a tiny dataset made on the fly in gym-pusht (no ../shared data needed).
 """
@@ -67,7 +68,7 @@ def train_args(dataset: Path, out: Path, *extra: str) -> list[str]:
 @pytest.fixture(scope="module")
 def trained(annotated, tmp_path_factory, script_server) -> Path:
     """Teacher (4 steps) then distill (4 steps) through lerobot-train, contrastive binary mode: forks of the script
-    server (tests/script_server.py); the resume and the evaluation below start the installed scripts."""
+    server (tests/script_server.py); the resume below starts the installed script."""
     out, scripts = tmp_path_factory.mktemp("runs"), script_server.bin
     log = run("lerobot-train", *train_args(annotated, out / "teacher", "--steps=4", "--save_freq=4",
               "--policy.contrastive.mode=binary", "--policy.push_to_hub=false"), bin_dir=scripts)  # fmt: skip
@@ -115,11 +116,13 @@ def check_eval_info(path: Path, n_episodes: int, seed: int, max_steps: int) -> d
     return metrics
 
 
-def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained, tmp_path):
+def test_lerobot_eval_runs_two_pusht_episodes_with_contrastive_decoding(trained, tmp_path, script_server):
+    """LeRobot's async envs (its default): their forkserver starts a fresh python that imports LeRobot, though the
+    lerobot-eval that starts it is a fork of the script server (tests/script_server.py)."""
     run("lerobot-eval", f"--policy.path={trained / 'distill/checkpoints/last/pretrained_model'}",
         "--env.type=pusht", "--env.obs_type=environment_state_agent_pos", "--eval.n_episodes=2",
         "--eval.batch_size=2", "--policy.device=cpu", "--seed=500", "--env.episode_length=60",
-        "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path}")  # fmt: skip
+        "--policy.decoding.num_candidates=4", f"--output_dir={tmp_path}", bin_dir=script_server.bin)  # fmt: skip
     check_eval_info(tmp_path / "eval_info.json", n_episodes=2, seed=500, max_steps=60)
 
 

@@ -43,6 +43,24 @@ def test_a_served_script_runs_as_its_own_process_would(script_server, tmp_path):
     assert where.stdout.strip() == str(script_server.python)
 
 
+POOL = """
+import multiprocessing
+def square(x):
+    return x * x
+if __name__ == "__main__":
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        print(pool.map(square, [3]))
+"""
+
+
+def test_a_served_script_starts_spawned_workers_from_its_own_file(script_server, tmp_path):
+    """A spawned (or forkserver) worker imports the script as __mp_main__ from its file: in a served script __main__
+    is that file, not the server's module (a served lerobot-eval with async envs: tests/test_lerobot_integration.py)."""
+    (tmp_path / "pool.py").write_text(POOL)
+    proc = run_command([str(script_server.python_script), str(tmp_path / "pool.py")], 120, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0 and proc.stdout == "[9]\n", proc.stderr
+
+
 def _gone(pid: int) -> bool:
     try:
         return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
