@@ -2,7 +2,7 @@
 
 Bad-demonstration sets (ground truth known), all from the 206 real demos:
 
-- ``inplace``: 10 / 20 / 30 / 40 % of the demos corrupted in place (``corrupt_episodes``, OU and held-bias
+- ``inplace``: 10 / 20 / 30 / 40 % of the demos corrupted in place (``corrupt``, OU and held-bias
   noise at their defaults, seeds 0-2);
 - ``twins``: the comparison grid's setting (b): the 206 clean demos plus corrupted copies of a seeded third
   of them (``experiments.datasets.corrupted_subset``), appended, so each copy's clean twin is in the data;
@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 from sklearn.metrics import roc_auc_score  # noqa: E402
 
 from lerobot_contrastive.annotation.annotate import MODES, OLD_DEFAULTS, annotate_dataset, annotate_frames  # noqa: E402
-from lerobot_contrastive.annotation.corruption import corrupt_episodes  # noqa: E402
+from lerobot_contrastive.annotation.corruption import corrupt  # noqa: E402
 from lerobot_contrastive.pusht import GOAL_POSE, block_keypoints  # noqa: E402
 from lerobot_contrastive.annotation.scoring import (  # noqa: E402
     DEFAULT_K,
@@ -104,11 +104,12 @@ def make_sets(episodes) -> list[dict]:
     for kind in NOISE_KINDS:
         for p in FRACTIONS:
             for seed in SEEDS:
-                eps, bad = corrupt_episodes(episodes, p=p, seed=seed, kind=kind)
+                made = corrupt(episodes, p=p, seed=seed, kind=kind)
+                eps, bad = made.episodes, made.corrupted
                 sets.append({"setting": "inplace", "noise": kind, "p": p, "seed": seed, "eps": eps, "bad": bad})
         for seed in SEEDS:
             subset = corrupted_subset(len(episodes), seed)
-            copies, _ = corrupt_episodes([episodes[i] for i in subset], p=1.0, seed=seed, kind=kind)
+            copies = corrupt([episodes[i] for i in subset], p=1.0, seed=seed, kind=kind).episodes
             bad = np.r_[np.zeros(len(episodes), bool), np.ones(len(copies), bool)]
             sets.append({"setting": "twins", "noise": kind, "p": len(copies) / len(bad), "seed": seed,
                          "eps": list(episodes) + copies, "bad": bad})  # fmt: skip
@@ -117,7 +118,8 @@ def make_sets(episodes) -> list[dict]:
             if kind == "truncated":
                 eps, bad = truncate_episodes(episodes, HELDOUT_P, seed)
             else:
-                eps, bad = corrupt_episodes(episodes, p=HELDOUT_P, seed=seed, kind=kind, **kwargs)
+                made = corrupt(episodes, p=HELDOUT_P, seed=seed, kind=kind, **kwargs)
+                eps, bad = made.episodes, made.corrupted
             sets.append({"setting": "heldout", "noise": name, "p": HELDOUT_P, "seed": seed, "eps": eps, "bad": bad})
     for s in sets:
         s["frames"] = episode_frames(s.pop("eps"))

@@ -3,7 +3,7 @@
     PYTHONPATH=$PWD OMP_NUM_THREADS=1 .venv/bin/python benchmarks/label_quality_scarce.py [--quick]
 
 Sets (ground truth known): K in {10, 20, 40, 80} intact and every other demo corrupted in place
-(`corrupt_episodes(keep_intact=K)`), plus K = 155 (a quarter bad) and K = 206 (none bad); bad kinds: OU noise and
+(`corrupt(keep_intact=K)`), plus K = 155 (a quarter bad) and K = 206 (none bad); bad kinds: OU noise and
 held-bias noise at their defaults, and demos truncated at 40-70 % of their length (a kind no noise recipe makes);
 data seeds 1 and 7. For every labelling mode and statistic (`scoring.STATISTICS`, k = 3, lower outliers bad):
 recall and precision of "bad", or the error the statistic raises. Targets: recall >= 0.9 and precision >= 0.9 at
@@ -24,7 +24,7 @@ sys.path.insert(0, str(REPO))
 
 from benchmarks.label_quality import ZARR, episode_frames, metrics, truncate  # noqa: E402
 from lerobot_contrastive.annotation.annotate import MODES, annotate_frames, default_statistic  # noqa: E402
-from lerobot_contrastive.annotation.corruption import corrupt_episodes  # noqa: E402
+from lerobot_contrastive.annotation.corruption import corrupt  # noqa: E402
 from lerobot_contrastive.annotation.scoring import DEFAULT_STATISTIC, STATISTICS  # noqa: E402
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes  # noqa: E402
 from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results  # noqa: E402
@@ -47,7 +47,8 @@ def rows_for(episodes, kind: str, k_intact: int, seed: int, modes, statistics) -
     if kind == "truncated":
         eps, bad = truncated(episodes, k_intact, seed)
     else:
-        eps, bad = corrupt_episodes(episodes, None, seed, kind, keep_intact=k_intact)
+        made = corrupt(episodes, None, seed, kind, keep_intact=k_intact)
+        eps, bad = made.episodes, made.corrupted
     frames = episode_frames(eps)
     rows = []
     for mode in modes:

@@ -12,7 +12,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_contrastive.annotation import annotate as annotate_module
 from lerobot_contrastive.annotation.annotate import OLD_DEFAULTS, annotate_dataset, annotate_frames
-from lerobot_contrastive.annotation.corruption import corrupt_episodes
+from lerobot_contrastive.annotation.corruption import corrupt
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.data.zarr_import import import_zarr, read_zarr_episodes
@@ -81,7 +81,8 @@ def test_interrupted_run_leaves_nothing(small_dataset, tmp_path, monkeypatch):
 
 def test_corrupt_then_annotate_catches_ruined_episode(pusht_zarr):
     episodes = read_zarr_episodes(pusht_zarr, episodes=list(range(12)))
-    ruined, flags = corrupt_episodes(episodes[3:4], p=1.0, seed=0, sigma=80.0)
+    made = corrupt(episodes[3:4], p=1.0, seed=0, sigma=80.0)
+    ruined, flags = made.episodes, made.corrupted
     assert flags.all()
     episodes[3] = ruined[0]
     states = np.concatenate([ep.states for ep in episodes]).astype(np.float64)

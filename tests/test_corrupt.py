@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_contrastive.annotation.corruption import corrupt, corrupt_episodes, departure_px
+from lerobot_contrastive.annotation.corruption import corrupt, departure_px
 from lerobot_contrastive.annotation.noise import ou_noise
 from lerobot_contrastive.pusht import goal_coverage, replay
 from lerobot_contrastive.data.parquet_columns import read_columns
@@ -26,7 +26,8 @@ def episodes():
 
 @pytest.mark.parametrize("kind", ["ou", "bias"])
 def test_corruption_is_resimulated_and_physically_consistent(episodes, kind):
-    new, corrupted = corrupt_episodes(episodes, p=1.0, seed=0, kind=kind)
+    made = corrupt(episodes, p=1.0, seed=0, kind=kind)
+    new, corrupted = made.episodes, made.corrupted
     assert corrupted.all()
     for old, ep in zip(episodes, new, strict=False):
         np.testing.assert_array_equal(ep.states[0], old.states[0])
@@ -61,7 +62,8 @@ def test_departure_tolerance_and_whole_episode_marks(episodes):
 
 def test_whole_episode_noise_draws_are_unchanged(episodes):
     """Without a window the seed gives the same datasets as before windows existed (the grids' data seeds)."""
-    new, corrupted = corrupt_episodes(episodes, p=0.5, seed=7)
+    made = corrupt(episodes, p=0.5, seed=7)
+    new, corrupted = made.episodes, made.corrupted
     rng = np.random.default_rng(7)
     flags = rng.random(len(episodes)) < 0.5
     np.testing.assert_array_equal(corrupted, flags)
@@ -78,32 +80,36 @@ def test_bad_window_or_tolerance_is_an_error(episodes, kwargs, match):
 
 
 def test_noise_is_temporally_correlated(episodes):
-    new, _ = corrupt_episodes(episodes, p=1.0, seed=0, kind="ou")
+    new = corrupt(episodes, p=1.0, seed=0, kind="ou").episodes
     noise = np.concatenate([(n.actions - o.actions)[:, 0] for n, o in zip(new, episodes, strict=False)])
     lag1 = np.corrcoef(noise[:-1], noise[1:])[0, 1]
     assert lag1 > 0.6
 
 
 def test_same_seed_same_corruption_and_p_extremes(episodes):
-    a, ca = corrupt_episodes(episodes, p=0.5, seed=7)
-    b, cb = corrupt_episodes(episodes, p=0.5, seed=7)
-    c, _ = corrupt_episodes(episodes, p=1.0, seed=8)
+    made = corrupt(episodes, p=0.5, seed=7)
+    a, ca = made.episodes, made.corrupted
+    made = corrupt(episodes, p=0.5, seed=7)
+    b, cb = made.episodes, made.corrupted
+    c = corrupt(episodes, p=1.0, seed=8).episodes
     np.testing.assert_array_equal(ca, cb)
     assert all(np.array_equal(x.actions, y.actions) for x, y in zip(a, b, strict=False))
-    d, _ = corrupt_episodes(episodes, p=1.0, seed=7)
+    d = corrupt(episodes, p=1.0, seed=7).episodes
     assert not any(np.array_equal(x.actions, y.actions) for x, y in zip(c, d, strict=False))
-    clean, none = corrupt_episodes(episodes, p=0.0, seed=7)
+    made = corrupt(episodes, p=0.0, seed=7)
+    clean, none = made.episodes, made.corrupted
     assert not none.any() and all(x is y for x, y in zip(clean, episodes, strict=False))
 
 
 def test_keep_intact_keeps_exactly_k_drawn_by_the_seed(episodes):
-    _, a = corrupt_episodes(episodes, p=None, seed=1, keep_intact=2)
-    _, b = corrupt_episodes(episodes, p=None, seed=1, keep_intact=2)
-    draws = {tuple(corrupt_episodes(episodes, p=None, seed=s, keep_intact=2)[1]) for s in range(8)}
+    a = corrupt(episodes, p=None, seed=1, keep_intact=2).corrupted
+    b = corrupt(episodes, p=None, seed=1, keep_intact=2).corrupted
+    draws = {tuple(corrupt(episodes, p=None, seed=s, keep_intact=2).corrupted) for s in range(8)}
     assert (~a).sum() == 2 and np.array_equal(a, b) and len(draws) > 1  # exactly K, by the seed
-    new, none = corrupt_episodes(episodes, p=None, seed=1, keep_intact=len(episodes))
+    made = corrupt(episodes, p=None, seed=1, keep_intact=len(episodes))
+    new, none = made.episodes, made.corrupted
     assert not none.any() and all(x is y for x, y in zip(new, episodes, strict=True))
-    assert corrupt_episodes(episodes, p=None, seed=1, keep_intact=0)[1].all()
+    assert corrupt(episodes, p=None, seed=1, keep_intact=0).corrupted.all()
 
 
 @pytest.mark.parametrize(("p", "keep", "match"), [(0.3, 2, "exactly one of p and keep_intact"),
@@ -111,18 +117,18 @@ def test_keep_intact_keeps_exactly_k_drawn_by_the_seed(episodes):
                                                   (None, 7, r"keep_intact must be in \[0, 6\]")])  # fmt: skip
 def test_keep_intact_and_p_bad_combinations_are_errors(episodes, p, keep, match):
     with pytest.raises(ValueError, match=match):
-        corrupt_episodes(episodes, p=p, seed=0, keep_intact=keep)
+        corrupt(episodes, p=p, seed=0, keep_intact=keep)
 
 
 @pytest.mark.parametrize("p", [-0.1, 1.5])
 def test_p_outside_unit_interval_is_an_error(episodes, p):
     with pytest.raises(ValueError, match="p must be in"):
-        corrupt_episodes(episodes, p=p, seed=0)
+        corrupt(episodes, p=p, seed=0)
 
 
 def test_corrupted_real_demos_score_worse(pusht_zarr):
     eps = read_zarr_episodes(pusht_zarr, episodes=range(8))
-    new, _ = corrupt_episodes(eps, p=1.0, seed=0)
+    new = corrupt(eps, p=1.0, seed=0).episodes
     final = lambda es: np.array([goal_coverage(e.states[-1:, 2:])[0] for e in es])  # noqa: E731
     assert final(new).mean() < final(eps).mean() - 0.1
 

@@ -109,20 +109,3 @@ def corrupt(
         windows.append((start, start + width))
         frames.append(marked)
     return Corruption(out, corrupted, windows, frames)
-
-
-def corrupt_episodes(
-    episodes: Sequence[Episode],
-    p: float | None,
-    seed: int,
-    kind: str = "ou",
-    sigma: float = 20.0,
-    theta: float = 0.15,
-    magnitude: float = 25.0,
-    duration: int = 10,
-    keep_intact: int | None = None,
-    window: int | None = None,
-) -> tuple[list[Episode], np.ndarray]:
-    """(new episodes, corrupted (N,) bool) of `corrupt` with the same arguments."""
-    result = corrupt(episodes, p, seed, kind, sigma, theta, magnitude, duration, keep_intact, window)
-    return result.episodes, result.corrupted

@@ -1,6 +1,6 @@
 """Temporally correlated action noise (paper section 3.4): (n_steps, 2) offsets in px that persist over time.
 
-Numpy only: the policy's sampled negatives draw it in every training process. `corruption.corrupt_episodes` adds it
+Numpy only: the policy's sampled negatives draw it in every training process. `corruption.corrupt` adds it
 to whole demonstrations and re-simulates them in gym-pusht.
 """
 
