@@ -88,7 +88,7 @@ def main() -> None:
     d.add_argument("--kind", nargs="+", choices=list(setting_d.KINDS),
                    help="run only these kinds of corruption (default: both)")  # fmt: skip
     parser.add_argument("--eval_teacher", action="store_true",
-                        help="also evaluate every teacher (N = 1), for student vs teacher")  # fmt: skip
+                        help="also evaluate every teacher (N = 1), for student vs teacher (setting d: of the arms run)")  # fmt: skip
     parser.add_argument("--workers", type=int, default=2, help="command chains run at a time (2 on 2 cores)")
     parser.add_argument("--results_dir", type=Path, help="also write comparison.{json,md,png} here")
     parser.add_argument("--report_only", action="store_true",
@@ -172,11 +172,12 @@ def setting_d_main(parser: argparse.ArgumentParser, args: argparse.Namespace) ->
     """Setting (d): the selected arms, K and kinds of one role's grid, or its report."""
     if args.role is None:
         parser.error("--setting d needs --role dev|test")
-    if args.best_mode or args.eval_teacher or args.sweep:
-        parser.error("--best_mode, --eval_teacher and --sweep do not apply to --setting d")
+    if args.best_mode or args.sweep:
+        parser.error("--best_mode and --sweep do not apply to --setting d")
     given = {key: getattr(args, key) for key in protocol.TUNABLE if getattr(args, key) is not None}
     try:
         runner = role_runner(SettingDRunner, args, given)
+        runner.eval_teacher = args.eval_teacher  # teachers beside their students; reported wherever evaluated
         if args.report_only:
             summary = runner.report()
         else:

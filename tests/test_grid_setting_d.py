@@ -25,6 +25,9 @@ from tests.processes import run_command
 MICRO = PROFILES["micro"]
 EPISODES = 100
 TUNING = protocol.tuning("dev", {}, Path("none.json"))
+# The ceiling, then per kind (2) and K (4): the 3 other baselines at N = 1 and each method at its decodings.
+TOTAL_EVALUATIONS = 1 + 2 * 4 * (3 + sum(len(setting_d.variant("ou", 10, m, TUNING, 0).decodings)
+                                         for m in setting_d.METHODS))  # fmt: skip
 
 
 def _write_dataset(root: Path, corrupted: list[bool] | None = None, good: list[int] | None = None) -> None:
@@ -229,7 +232,7 @@ def test_baseline_sweep_trains_the_ceiling_once_reports_partial_and_resumes(tmp_
     assert len(list((runner.out / "runs").iterdir())) == 7  # only what was asked
     assert [r["run"] for r in summary["rows"]] == ["d_clean_ceiling_s1000_N1"] + [
         f"d_k{k}_{arm}_s1000_N1" for k in (10, 20) for arm in ("vanilla", "good_only", "oracle_good_only")]  # fmt: skip
-    assert summary["partial"] and summary["progress"] == {"done": 7, "total": 1 + 2 * 4 * (4 + 3 * 2)}
+    assert summary["partial"] and summary["progress"] == {"done": 7, "total": TOTAL_EVALUATIONS}
     assert summary["protocol"] == {"role": "dev", "data_seed": 1, "eval_seeds": [200_000, 200_009]}
     labels = summary["labels_vs_ground_truth"]["scarce_ou_k10_annotated"]
     assert labels == {"episodes": 100, "corrupted": 90, "labelled_bad": 90, "bad_precision": pytest.approx(89 / 90),
@@ -240,7 +243,7 @@ def test_baseline_sweep_trains_the_ceiling_once_reports_partial_and_resumes(tmp_
     oracle = next(a for a in heads[20]["arms"] if a["arm"] == "oracle_good_only")
     assert oracle["recovery"]["R"] == pytest.approx(0.05 / 0.35)
     md = (runner.out / "setting_d.md").read_text()
-    assert "role `dev` (PARTIAL: 7 of 81 evaluations)" in md and "| d_clean_ceiling_N1 |" in md
+    assert f"role `dev` (PARTIAL: 7 of {TOTAL_EVALUATIONS} evaluations)" in md and "| d_clean_ceiling_N1 |" in md
     assert "| 10 | oracle_good_only | 1 |" in md
     image = plt_image.imread(runner.out / "setting_d.png")
     assert image.shape[0] > 300 and image.shape[1] > 600 and image.std() > 0.05
@@ -286,9 +289,30 @@ def test_micro_setting_d_oracle_and_ceiling_end_to_end_and_resume(tmp_path, scri
     ceiling = json.loads((tmp_path / "dev" / "runs" / "d_clean_ceiling_s1000" / "train.json").read_text())
     assert ceiling["episodes"] is None and ceiling["dataset"].endswith("/data/clean")
     md = (tmp_path / "dev" / "setting_d.md").read_text()
-    assert "role `dev` (PARTIAL: 2 of 81 evaluations)" in md and "| d_k10_oracle_good_only_N1 |" in md
+    assert f"role `dev` (PARTIAL: 2 of {TOTAL_EVALUATIONS} evaluations)" in md and "| d_k10_oracle_good_only_N1 |" in md
     png = tmp_path / "dev" / "setting_d.png"
     assert (tmp_path / "published" / "setting_d_dev.png").read_bytes() == png.read_bytes()
     again = run_command(cmd, 300)
     assert again.returncode == 0 and "$ " not in again.stdout, again.stderr[-3000:]
     assert json.loads((tmp_path / "dev" / "setting_d.json").read_text())["rows"] == summary["rows"]
+
+
+def test_teachers_are_reported_beside_their_students_without_changing_progress(tmp_path, monkeypatch):
+    """--eval_teacher: each arm's teacher is evaluated (N = 1) after its student; the report pairs student - teacher
+    by episode and seed, and the grid's progress still counts the students only."""
+    runner, fake = _runner(tmp_path, monkeypatch)
+    runner.eval_teacher = True
+    summary = runner.run_grid(["good_only", "binary"], [10], ["ou"])
+    teacher_evals = [c for c in fake.calls if c[0] == "lerobot-eval" and any(a.endswith("_teacher") for a in c)]
+    assert len(teacher_evals) == 2
+    assert summary["progress"] == {"done": 3, "total": TOTAL_EVALUATIONS}  # good-only N1, binary N1 and N4
+    by_base = {t["base"]: t for t in summary["teachers"]}
+    assert set(by_base) == {"d_k10_good_only", "d_k10_binary"}
+    binary = by_base["d_k10_binary"]
+    assert {"student_N1", "student_N4", "student_N1_minus_teacher", "student_N4_minus_teacher"} <= set(binary)
+    assert "student_N4" not in by_base["d_k10_good_only"]
+    expected = binary["student_N4"]["avg_max_reward"] - binary["teacher"]["avg_max_reward"]
+    assert binary["student_N4_minus_teacher"]["diff"] == pytest.approx(expected)
+    md = (runner.out / "setting_d.md").read_text()
+    assert "## Teachers beside their one-step students" in md and "| d_k10_binary |" in md
+    assert all(r["run"] != "d_k10_binary_s1000_teacher" for r in summary["headroom"][0]["arms"])  # not an arm

@@ -1,8 +1,9 @@
 """Tables of a dataset's frames: looked up by frame index, tied to the dataset they were read from, and rebuilt from
 the training dataset when a checkpoint's preprocessor is loaded for training on another.
 
-Two preprocessor steps hold such a table, saved with the preprocessor: `consensus_annotation` (quality by frame,
-annotation/processor_step.py) and `nearest_bad_chunks` (same-state negatives, policy/negatives.py). Frame indices
+Three preprocessor steps hold such a table, saved with the preprocessor: `consensus_annotation` (quality by frame,
+annotation/processor_step.py), `nearest_bad_chunks` (same-state negatives, policy/negatives.py) and
+`good_frame_batches` (the good frames drawn into training batches, policy/good_frames.py). Frame indices
 restart at 0 in every dataset, so a table is only valid for the dataset it was built from: each carries the
 fingerprint of its tensors (`table_fingerprint`).
 

@@ -142,6 +142,12 @@ class ContrastiveConfig:
     # the contrast does not move with the share of bad samples.
     quality_weighted_loss: bool = False
     min_sample_weight: float = 0.1
+    # Least share, in [0, 1), of each training batch (both stages) made of good-labelled frames (quality >= 0.5):
+    # in a batch with fewer, random bad rows are replaced by good frames drawn uniformly from the training dataset
+    # (the `good_frame_batches` processor step, policy/good_frames.py). With 10 good demos of 206 LeRobot's uniform
+    # sampler gives ~5 % good rows; 0.5 gives the good samples half of every batch. 0 = the batches as sampled.
+    # Needs labels (mode=binary|continuous).
+    good_batch_fraction: float = 0.0
 
     # ------------------------------------------------------------------------------------------------- ambient
     # Ambient baseline (Ambient Diffusion Policy): bad-labelled samples enter the denoising loss (and a student's
@@ -394,6 +400,8 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
              f"null (off) or a number in [sigma_min={self.sigma_min}, contrastive.ambient_sigma_min="
              f"{c.ambient_sigma_min}) (needs --policy.contrastive.ambient_sigma_min)"),
             ("contrastive.guidance_weight", c.guidance_weight, c.guidance_weight >= 0, non_negative),
+            ("contrastive.good_batch_fraction", c.good_batch_fraction, 0 <= c.good_batch_fraction < 1,
+             "a number in [0, 1)"),
             ("decoding.score_draws", d.score_draws, d.score_draws >= 1, positive_int),
             ("contrastive.critic_sampled_negatives", c.critic_sampled_negatives, c.critic_sampled_negatives >= 0,
              "an integer >= 0"),
@@ -441,6 +449,9 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         check("policy.contrastive.ambient_sigma_min", c.ambient_sigma_min,
               c.ambient_sigma_min is None or self.uses_labels,
               "null without labels (the ambient baseline reads them: --policy.contrastive.mode=binary|continuous)")  # fmt: skip
+        check("policy.contrastive.good_batch_fraction", c.good_batch_fraction,
+              c.good_batch_fraction == 0 or self.uses_labels,
+              "0 without labels (good frames are the good-labelled ones: --policy.contrastive.mode=binary|continuous)")  # fmt: skip
         # The ambient baseline never trains the "bad" branch below ambient_sigma_min: nothing may query it there.
         queries_amateur = c.guidance_weight > 0 or (self.uses_generator_contrast and c.reference == "amateur")
         check("policy.contrastive.ambient_sigma_min", c.ambient_sigma_min,

@@ -1,6 +1,7 @@
 """Pre/post-processors of the ``contrastive_consistency`` policy.
 
-Input:  rename -> add batch dim -> consensus_annotation (quality by frame index) -> device -> normalise
+Input:  (good_frame_batches: good rows drawn in, `contrastive.good_batch_fraction` > 0) -> rename -> add batch dim
+        -> consensus_annotation (quality by frame index) -> device -> normalise
         (-> nearest_bad_chunks, the same-state negatives of `contrastive.negatives=neighbours`).
 Output: unnormalise -> cpu. The annotation step reads the `quality.*` columns of the training dataset,
 which LeRobot's `make_policy` records on the config as `_runtime_dataset_meta` before the processors are
@@ -16,6 +17,7 @@ from lerobot.processor.factory import make_default_policy_processor_steps, make_
 from lerobot_contrastive.annotation import label_checks
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive.policy.configuration_contrastive_consistency import ContrastiveConsistencyConfig
+from lerobot_contrastive.policy.good_frames import STEP_NAME as GOOD_FRAMES, GoodFrameBatchesStep
 from lerobot_contrastive.policy.negatives import NearestBadChunksStep
 
 
@@ -55,6 +57,8 @@ def dataset_bound_steps(config: ContrastiveConsistencyConfig) -> dict[str, Any]:
     builders = {"consensus_annotation": lambda: make_annotation_step(config)}
     if config.contrastive.negatives == "neighbours":
         builders["nearest_bad_chunks"] = lambda: make_negatives_step(config)
+    if config.contrastive.good_batch_fraction > 0:
+        builders[GOOD_FRAMES] = lambda: GoodFrameBatchesStep.from_dataset(config._runtime_dataset_meta, config)
     return builders
 
 
@@ -69,6 +73,10 @@ def make_contrastive_consistency_pre_post_processors(
     steps = make_default_policy_processor_steps(config, dataset_stats)
     input_steps = [steps.rename_observations, steps.add_batch_dim, make_annotation_step(config), steps.to_device,
                    steps.normalize]  # fmt: skip
+    if config.contrastive.good_batch_fraction > 0:
+        # make_annotation_step has checked that the training dataset is given and labelled; drawn rows go through
+        # every later step as loaded ones do.
+        input_steps.insert(0, GoodFrameBatchesStep.from_dataset(config._runtime_dataset_meta, config))
     if config.contrastive.negatives == "neighbours":
         # make_annotation_step has checked that the training dataset is given and labelled.
         input_steps.append(make_negatives_step(config, steps.normalize))

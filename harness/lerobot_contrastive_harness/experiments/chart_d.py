@@ -41,7 +41,8 @@ def chart(summary: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(kinds), figsize=(6.5 * len(kinds), 4.4), squeeze=False)
     ceiling = by_run(summary["rows"]).get(CEILING_KEY)
     floor = (summary.get("random_floor") or {}).get("avg_max_reward")
-    palette = iter(["tab:blue", "tab:purple", "tab:red", "tab:cyan", "tab:olive", "tab:brown"])
+    palette = iter(["tab:blue", "tab:purple", "tab:red", "tab:cyan", "tab:olive", "tab:brown", "tab:pink",
+                    "darkgoldenrod", "navy", "teal"])  # fmt: skip
     colors = {arm: _STYLE.get(arm, (None, "D"))[0] or next(palette) for arm in ARMS}
     for ax, kind in zip(axes[0], kinds, strict=True):
         for arm, points in found.get(kind, {}).items():

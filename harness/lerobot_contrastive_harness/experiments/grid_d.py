@@ -54,7 +54,8 @@ class SettingDRunner(RoleGridRunner):
                   if name in made and src in made}  # fmt: skip
         summary = self.role_summary("d")
         return {**summary, "k_values": list(setting_d.K_VALUES), "kinds": list(setting_d.KINDS),
-                "labels_vs_ground_truth": labels, "headroom": report_d.headroom(summary["rows"])}  # fmt: skip
+                "labels_vs_ground_truth": labels, "headroom": report_d.headroom(summary["rows"]),
+                "teachers": report_d.teachers_beside_students(summary["rows"])}  # fmt: skip
 
     def report(self) -> dict:
         """Rewrites setting_d.{json,md,png} (role folder, and `report_dirs` as setting_d_<role>.*) from disk."""

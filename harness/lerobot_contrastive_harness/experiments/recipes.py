@@ -18,6 +18,8 @@ _MODE = "--policy.contrastive.mode="
 _BINARY = (f"{_MODE}binary",)
 _NO_CONTRAST = (*_BINARY, "--policy.contrastive.contrast=none")
 EPISODES = ("all", "good", "intact")
+# Good-frame batches (policy/good_frames.py): half of every training batch drawn from the good-labelled frames.
+_BALANCED = "--policy.contrastive.good_batch_fraction=0.5"
 
 
 def _ambient(t: Tuning) -> tuple[str, ...]:
@@ -56,10 +58,12 @@ RECIPES = {
                                 lambda t: (*_BINARY, "--policy.contrastive.negatives=neighbours")),
     "guided": Recipe("binary, guided student (amateur branch)",
                      lambda t: (*_BINARY, f"--policy.contrastive.guidance_weight={t['guidance_weight']}")),
+    "binary_balanced": Recipe("binary, half of each batch good frames", lambda t: (*_BINARY, _BALANCED)),
+    "ambient_balanced": Recipe("ambient, half of each batch good frames", lambda t: (*_ambient(t), _BALANCED)),
     "clean_ceiling": Recipe("vanilla BC on the uncorrupted demos (ceiling)", lambda t: ()),
 }  # fmt: skip
 # Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.
-CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided", "continuous")
+CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided", "continuous", "binary_balanced")
 
 
 def default_n(recipe: str) -> int:

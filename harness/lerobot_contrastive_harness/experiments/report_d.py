@@ -23,6 +23,7 @@ from lerobot_contrastive_harness.experiments.setting_d import (
     GOOD_ONLY,
     K_VALUES,
     KINDS,
+    arm_of,
     default_n,
     prefix,
 )
@@ -90,6 +91,26 @@ def largest_headroom(entries: list[dict], kind: str) -> dict | None:
     return max(found, key=lambda e: e["H"]["diff"]) if found else None
 
 
+def teachers_beside_students(rows: list[dict]) -> list[dict]:
+    """Per evaluated teacher (4 Heun steps, N = 1): its pooled result, its one-step student's at N = 1 and at the
+    arm's default N, and student - teacher paired by episode and training seed (a method that works in the teacher
+    and is lost in distillation shows a negative difference where the teacher beats good-only)."""
+    teachers: dict[str, dict[int, dict]] = {}
+    for r in rows:
+        if r["policy_stage"] == "teacher":
+            teachers.setdefault(r["base"], {})[r["train_seed"]] = r
+    runs, out = by_run(rows), []
+    for base, teacher in teachers.items():
+        arm = arm_of(base)[2]
+        entry = {"base": base, "arm": arm, "teacher": _pooled(teacher)}
+        for n in sorted({1, default_n(arm)}):
+            if (student := runs.get(f"{base}_N{n}")) is not None:
+                entry[f"student_N{n}"] = _pooled(student)
+                entry[f"student_N{n}_minus_teacher"] = pooled.pooled_difference(student, teacher)
+        out.append(entry)
+    return out
+
+
 def _cell(p: dict | None) -> str:
     if p is None:
         return "-"
@@ -142,6 +163,16 @@ def markdown(summary: dict) -> str:
                     f"{'-' if num is None else interval(num['success_diff'], num['success_ci95'], 1, True)} | "
                     f"{'-' if rec is None else _r(rec['R'], rec['R_ci95'])} | "
                     f"{'-' if rec is None else _r(rec['R_success'])} |")  # fmt: skip
+    if teachers := summary.get("teachers", []):
+        lines += ["", "## Teachers beside their one-step students (`--eval_teacher`: 4 Heun steps, N = 1)", "",
+                  "| run | teacher | student, N = 1 | student - teacher (N = 1) [95 % CI] | student, default N | "
+                  "student - teacher (default N) [95 % CI] |", "|---|---|---|---|---|---|"]  # fmt: skip
+        for t in teachers:
+            cells = []
+            for n in (1, default_n(t["arm"])):
+                d = t.get(f"student_N{n}_minus_teacher")
+                cells += [_cell(t.get(f"student_N{n}")), "-" if d is None else interval(d["diff"], d["ci95"], 3, True)]
+            lines.append(f"| {t['base']} | {_cell(t['teacher'])} | {' | '.join(cells)} |")
     runs = by_run(rows)
     if runs:
         lines += ["", "## Every run", "", *report_c.run_table(runs, list(runs), seeds)]

@@ -60,6 +60,12 @@ class RoleGridRunner(GridRunner):
         """Every evaluation of the whole grid (the report is partial until each exists, whatever `only` ran)."""
         return [(v, n, False) for _, v in self._variants for n in v.decodings]
 
+    def rows(self) -> list[dict]:
+        """Rows of every finished student evaluation of the grid, in the grid's order, then of every teacher
+        evaluated (`eval_teacher`: the EDM teacher, N = 1), which the grid does not require."""
+        students = [r for v, n, t in self._expected() if (r := self._row(v, n, t)) is not None]
+        return students + [r for _, v in self._variants if (r := self._row(v, 1, True)) is not None]
+
     def chain(self, v: Variant, after: tuple[str, ...] = ()) -> list[Job]:
         """Training (after the jobs `after`), then evaluation, of variant `v`."""
         return [Job(f"train {v.name}", lambda: self.train(v), after),
@@ -78,14 +84,15 @@ class RoleGridRunner(GridRunner):
         """The summary fields every role grid reports: protocol, seeds, tuned values, progress, datasets, floor and
         the rows of every finished evaluation of the grid."""
         p, rows = self.profile, self.rows()
+        done = sum(r["policy_stage"] != "teacher" for r in rows)  # teachers are not part of the grid
         made = self.data.made()
         floor_path = self.out / "random_floor.json"
         return {
             "setting": setting, "profile": p.name, "profile_settings": results.profile_dict(p),
             "protocol": self.protocol_record, "train_seeds": self.train_seeds, "eval_episodes": p.eval_episodes,
             "tuning": self.tuning.record(), "selection_rule": protocol.SELECTION_RULE,
-            "partial": len(rows) < len(self._expected()),
-            "progress": {"done": len(rows), "total": len(self._expected())},
+            "partial": done < len(self._expected()),
+            "progress": {"done": done, "total": len(self._expected())},
             "data": {name: {"root": str(ref.root), "episodes": ref.num_episodes()} for name, ref in made.items()},
             "random_floor": json.loads(floor_path.read_text()) if floor_path.exists() else None, "rows": rows,
         }  # fmt: skip

@@ -11,7 +11,9 @@ good_only         the consensus-good demos (the annotator's labels);
 oracle_good_only  the truly intact demos (the dataset's meta/corruption.json): good-only without label errors;
 clean_ceiling     all 206 demos before any corruption: one run per training seed (`d_clean_ceiling_s<seed>`),
                   the same for every K and kind;
-ambient, binary, continuous, guided   the uses of the bad demos.
+ambient, binary, continuous, guided   the uses of the bad demos;
+binary_balanced, ambient_balanced     binary and ambient with half of every training batch good frames
+                                      (`--policy.contrastive.good_batch_fraction=0.5`).
 
 The report (`report_d`) reads, per K, the headroom H(K) = ceiling - good-only and each arm's share of it,
 R = (arm - good-only) / H.
@@ -29,7 +31,7 @@ K_VALUES = SCARCE_K
 # Kind of corruption -> (run-name prefix, title); the first is the main one.
 KINDS = {"ou": ("d_", "OU noise"), "bias": ("d_bias_", "held-bias noise")}
 BASELINES = ("vanilla", "good_only", "oracle_good_only", "clean_ceiling")
-METHODS = ("ambient", "binary", "continuous", "guided")
+METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambient_balanced")
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"
