@@ -20,7 +20,7 @@ import torch
 from lerobot_contrastive.annotation.processor_step import ConsensusAnnotationStep
 from lerobot_contrastive_harness.experiments.results import episode_metrics
 from tests.dataset_helpers import relabel_episode
-from tests.conftest import annotated_simulation
+from tests.conftest import REPO_ROOT, annotated_simulation
 from lerobot_contrastive.policy.modeling_contrastive_consistency import ContrastiveConsistencyPolicy
 from tests.policy_helpers import make_batch, make_policy
 from tests.processes import check_run
@@ -142,3 +142,25 @@ def test_a_label_flipped_in_the_dataset_changes_the_loss(annotated, tmp_path):
         torch.manual_seed(0)
         losses.append(policy.forward(batch | transition["complementary_data"])[0])
     assert not torch.allclose(losses[0], losses[1])
+
+
+def test_label_effect_of_a_label_conditioned_teacher(trained, annotated, tmp_path):
+    """benchmarks/label_effect.py on the binary teacher: the two conditions give different chunks from the same
+    noise (a label-conditioned network that ignored its label would give 0), and the report names both classes."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("label_effect", REPO_ROOT / "benchmarks" / "label_effect.py")
+    label_effect = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(label_effect)
+    (name, teacher), _ = label_effect.checkpoints("t", trained)
+    positions, labels = label_effect.frames(annotated, 8, seed=0)
+    assert set(labels.tolist()) == {0, 1}
+    m = label_effect.measure(teacher, "local/sim_annotated", annotated, positions, seed=0)
+    assert m["label_conditioned"] and m["label_effect"].shape == (len(positions),)
+    assert (m["label_effect"] > 0).all() and (m["noise_spread"] > 0).all()
+    report = label_effect.summarise(m, labels)
+    assert report["bad_frames"]["frames"] == int((labels == 0).sum()) and report["good_frames"]["effect_over_spread"] > 0
+    # A mask that hides every step but the first gives that step's RMS.
+    diff = torch.zeros(1, 4, 2)
+    diff[0, 0] = 3.0
+    assert label_effect.rms(diff, torch.tensor([[1.0, 0, 0, 0]]))[0] == pytest.approx(3.0)
