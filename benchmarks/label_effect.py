@@ -18,7 +18,6 @@ A run folder (`runs/<run>`) stands for its teacher and its student. Writes bench
 """
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
