@@ -58,12 +58,19 @@ RECIPES = {
                                 lambda t: (*_BINARY, "--policy.contrastive.negatives=neighbours")),
     "guided": Recipe("binary, guided student (amateur branch)",
                      lambda t: (*_BINARY, f"--policy.contrastive.guidance_weight={t['guidance_weight']}")),
+    "vanilla_balanced": Recipe("vanilla, half of each batch good frames (labels pick frames only)", lambda t: (
+        *_NO_CONTRAST, "--policy.contrastive.label_conditioning=false", _BALANCED)),
+    "ambient_contrast_balanced": Recipe("ambient + contrast (frozen reference), half of each batch good frames",
+                                        lambda t: (*_BINARY, "--policy.contrastive.label_conditioning=false",
+                                                   f"--policy.contrastive.ambient_sigma_min={t['ambient_sigma_min']}",
+                                                   _BALANCED)),
     "binary_balanced": Recipe("binary, half of each batch good frames", lambda t: (*_BINARY, _BALANCED)),
     "ambient_balanced": Recipe("ambient, half of each batch good frames", lambda t: (*_ambient(t), _BALANCED)),
     "clean_ceiling": Recipe("vanilla BC on the uncorrupted demos (ceiling)", lambda t: ()),
 }  # fmt: skip
 # Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.
-CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided", "continuous", "binary_balanced")
+CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided", "continuous", "binary_balanced",
+               "ambient_contrast_balanced")
 
 
 def default_n(recipe: str) -> int:

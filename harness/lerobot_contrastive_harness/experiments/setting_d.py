@@ -13,7 +13,9 @@ clean_ceiling     all 206 demos before any corruption: one run per training seed
                   the same for every K and kind;
 ambient, binary, continuous, guided   the uses of the bad demos;
 binary_balanced, ambient_balanced     binary and ambient with half of every training batch good frames
-                                      (`--policy.contrastive.good_batch_fraction=0.5`).
+                                      (`--policy.contrastive.good_batch_fraction=0.5`);
+vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
+ambient_contrast_balanced             ambient plus the generator's contrast against a frozen reference.
 
 The report (`report_d`) reads, per K, the headroom H(K) = ceiling - good-only and each arm's share of it,
 R = (arm - good-only) / H.
@@ -31,7 +33,8 @@ K_VALUES = SCARCE_K
 # Kind of corruption -> (run-name prefix, title); the first is the main one.
 KINDS = {"ou": ("d_", "OU noise"), "bias": ("d_bias_", "held-bias noise")}
 BASELINES = ("vanilla", "good_only", "oracle_good_only", "clean_ceiling")
-METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambient_balanced")
+METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambient_balanced", "vanilla_balanced",
+           "ambient_contrast_balanced")
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"
