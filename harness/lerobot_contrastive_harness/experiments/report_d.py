@@ -172,6 +172,8 @@ def markdown(summary: dict) -> str:
             for n in (1, default_n(t["arm"])):
                 d = t.get(f"student_N{n}_minus_teacher")
                 cells += [_cell(t.get(f"student_N{n}")), "-" if d is None else interval(d["diff"], d["ci95"], 3, True)]
+            if default_n(t["arm"]) == 1:  # its default is N = 1: one pair of cells
+                cells[2:] = ["(N = 1)", "-"]
             lines.append(f"| {t['base']} | {_cell(t['teacher'])} | {' | '.join(cells)} |")
     runs = by_run(rows)
     if runs:
