@@ -27,11 +27,11 @@ def small_dataset(pusht_zarr, tmp_path_factory) -> Path:
     return root
 
 
-def test_cli_end_to_end(small_dataset, tmp_path):
+def test_cli_end_to_end(small_dataset, tmp_path, script_server):
     out = tmp_path / "annotated"
     proc = subprocess.run(
         [
-            str(CLI),
+            str(script_server.bin / CLI.name),
             "--repo_id=test/pusht6",
             f"--root={small_dataset}",
             "--new_repo_id=test/pusht6_ann",

@@ -16,7 +16,6 @@ from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes
 from tests.processes import run_command
 
-BIN = Path(__file__).resolve().parents[1] / ".venv" / "bin"
 
 
 @pytest.fixture(scope="module")
@@ -133,16 +132,18 @@ def test_corrupted_real_demos_score_worse(pusht_zarr):
     assert final(new).mean() < final(eps).mean() - 0.1
 
 
-def run_cli(name, *args):
+def run_cli(bin_dir: Path, name: str, *args: str) -> None:
+    """Runs console script `name` of `bin_dir` (the script server's, tests/script_server.py); it must succeed."""
     env = dict(os.environ, HF_HUB_OFFLINE="1")
-    proc = run_command([str(BIN / name), *args], 120, env=env)
+    proc = run_command([str(bin_dir / name), *args], 120, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
 
 
 @pytest.mark.slow
-def test_cli_import_then_corrupt_end_to_end(pusht_zarr, tmp_path):
+def test_cli_import_then_corrupt_end_to_end(pusht_zarr, tmp_path, script_server):
     src, dst = tmp_path / "src", tmp_path / "dst"
     run_cli(
+        script_server.bin,
         "lerobot-contrastive-import",
         f"--zarr_path={pusht_zarr}",
         "--repo_id=local/src",
@@ -151,6 +152,7 @@ def test_cli_import_then_corrupt_end_to_end(pusht_zarr, tmp_path):
     )
     assert LeRobotDataset("local/src", root=src).num_episodes == 3
     run_cli(
+        script_server.bin,
         "lerobot-contrastive-corrupt",
         "--repo_id=local/src",
         f"--root={src}",
@@ -168,7 +170,7 @@ def test_cli_import_then_corrupt_end_to_end(pusht_zarr, tmp_path):
     src_ds = LeRobotDataset("local/src", root=src)
     assert not np.allclose(ds[10]["action"].numpy(), src_ds[10]["action"].numpy())
     windowed = tmp_path / "windowed"
-    run_cli("lerobot-contrastive-corrupt", "--repo_id=local/src", f"--root={src}", "--new_repo_id=local/windowed",
+    run_cli(script_server.bin, "lerobot-contrastive-corrupt", "--repo_id=local/src", f"--root={src}", "--new_repo_id=local/windowed",
             f"--new_root={windowed}", "--p=1.0", "--seed=0", "--kind=bias", "--window=20")  # fmt: skip
     report = json.loads((windowed / "meta" / "corruption.json").read_text())
     columns = read_columns(windowed, ["episode_index", "quality.corrupted"])

@@ -254,42 +254,44 @@ def test_a_broken_zarr_names_what_it_cannot_read(tmp_path, broken_file, content,
     assert named in str(info.value) and str(path) in str(info.value)
 
 
-def run_last_line(script: str, *args: str) -> str:
-    """Runs an installed console script that must fail; returns its last non-empty output line."""
+def run_last_line(script: str, *args: str, bin_dir: Path = BIN) -> str:
+    """Runs a console script of `bin_dir` that must fail (the script server's: a fork of a process that imported
+    it, tests/script_server.py); returns its last non-empty output line."""
     env = os.environ | {
         "HF_HUB_OFFLINE": "1",
         "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
     }
-    proc = run_command([str(BIN / script), *args], 120, env=env)
+    proc = run_command([str(bin_dir / script), *args], 120, env=env)
     assert proc.returncode != 0
     return (proc.stdout + proc.stderr).strip().splitlines()[-1]
 
 
 @pytest.mark.slow
-def test_stock_lerobot_train_prints_the_policy_flag_reason_last():
+def test_stock_lerobot_train_prints_the_policy_flag_reason_last(script_server):
     line = run_last_line("lerobot-train", "--policy.type=contrastive_consistency", "--dataset.repo_id=x/y",
-                         "--policy.contrastive.mode=contrast")  # fmt: skip
+                         "--policy.contrastive.mode=contrast", bin_dir=script_server.bin)  # fmt: skip
     assert_names(line, "policy.contrastive.mode=contrast", "off, infonce, binary, continuous")
 
 
 @pytest.mark.slow
-def test_stock_lerobot_eval_prints_an_override_reason_last(tmp_path):
+def test_stock_lerobot_eval_prints_an_override_reason_last(tmp_path, script_server):
     make_config().save_pretrained(tmp_path)
     line = run_last_line("lerobot-eval", f"--policy.path={tmp_path}", "--env.type=pusht",
-                         "--policy.decoding.num_candidates=0")  # fmt: skip
+                         "--policy.decoding.num_candidates=0", bin_dir=script_server.bin)  # fmt: skip
     assert_names(line, "policy.decoding.num_candidates=0", ">= 1")
 
 
 @pytest.mark.slow
-def test_console_scripts_print_the_flag_reason_last():
-    assert_names(run_last_line("lerobot-contrastive-annotate", "--repo_id=a/b", "--rule=upper"),
+def test_console_scripts_print_the_flag_reason_last(script_server):
+    assert_names(run_last_line("lerobot-contrastive-annotate", "--repo_id=a/b", "--rule=upper",
+                               bin_dir=script_server.bin),
                  "rule=upper", "lower_outliers, paper_upper")  # fmt: skip
 
 
 @pytest.mark.slow
-def test_import_of_a_broken_zarr_names_the_file_last(tmp_path):
+def test_import_of_a_broken_zarr_names_the_file_last(tmp_path, script_server):
     path = make_zarr(tmp_path / "pusht.zarr")
     (path / ".zgroup").write_text("{not json")
     line = run_last_line("lerobot-contrastive-import", f"--zarr_path={path}", "--repo_id=a/b",
-                         f"--root={tmp_path / 'out'}")  # fmt: skip
+                         f"--root={tmp_path / 'out'}", bin_dir=script_server.bin)  # fmt: skip
     assert str(path) in line and ".zgroup" in line

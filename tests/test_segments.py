@@ -2,7 +2,6 @@
 per-frame labels on a dataset whose bad demos are good until a noise window."""
 
 import os
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -16,7 +15,6 @@ from lerobot_contrastive.data.simulated import simulate_episodes
 from lerobot_contrastive.data.zarr_import import read_zarr_episodes, write_pusht_dataset
 from tests.processes import run_command
 
-BIN = Path(__file__).resolve().parents[1] / ".venv" / "bin"
 
 
 def test_jerk_is_the_second_difference_within_each_episode():
@@ -103,10 +101,10 @@ def test_annotator_finds_where_the_noise_begins_in_real_demos(pusht_zarr, tmp_pa
 
 
 @pytest.mark.slow
-def test_annotate_cli_segments_flag(tmp_path):
+def test_annotate_cli_segments_flag(tmp_path, script_server):
     made = corrupt(simulate_episodes(6, 50, seed=4), p=None, seed=1, keep_intact=3, sigma=80.0, window=15)
     write_pusht_dataset(made.episodes, "local/win", tmp_path / "win")
-    proc = run_command([str(BIN / "lerobot-contrastive-annotate"), "--repo_id=local/win", f"--root={tmp_path / 'win'}",
+    proc = run_command([str(script_server.bin / "lerobot-contrastive-annotate"), "--repo_id=local/win", f"--root={tmp_path / 'win'}",
                         "--new_repo_id=local/seg", f"--new_root={tmp_path / 'seg'}", "--k=1", "--segments=true",
                         "--segment_margin=3"], 120, env=dict(os.environ, HF_HUB_OFFLINE="1"))  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -114,6 +112,6 @@ def test_annotate_cli_segments_flag(tmp_path):
     table = pd.read_parquet(tmp_path / "seg" / "meta" / "quality" / "episodes.parquet")
     assert (table.loc[table["label"] == 1, "departure_start"] == -1).all()
     assert (table.loc[table["label"] == 0, "departure_start"] >= 0).all()
-    bad = run_command([str(BIN / "lerobot-contrastive-annotate"), "--repo_id=local/win", f"--root={tmp_path / 'win'}",
+    bad = run_command([str(script_server.bin / "lerobot-contrastive-annotate"), "--repo_id=local/win", f"--root={tmp_path / 'win'}",
                        f"--new_root={tmp_path / 'x'}", "--segment_margin=-1"], 120)  # fmt: skip
     assert bad.returncode != 0 and "segment_margin" in bad.stderr and not (tmp_path / "x").exists()
