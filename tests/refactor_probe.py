@@ -119,10 +119,18 @@ def record_chunks(policy, out: dict, case: str, seed: int, counts: tuple[int, ..
     policy.config.decoding.num_candidates = 4
 
 
+# Config fields added after the refactor, with the value that leaves behaviour as before: the saved config.json of
+# the current version drops them at that value, so both versions' files compare (a probe case never sets them).
+NEW_FIELDS = {("contrastive", "good_batch_fraction"): 0.0}
+
+
 def record_saved(folder: Path, out: dict, key: str) -> None:
     for tensor_name, value in load_file(folder / "model.safetensors").items():
         out[f"{key}/tensor/{name(tensor_name)}"] = value
     saved = json.loads((folder / "config.json").read_text())
+    for (section, field), unchanged in NEW_FIELDS.items():
+        if saved.get(section, {}).get(field, unchanged) == unchanged:
+            saved.get(section, {}).pop(field, None)
     if saved.get("teacher_path"):  # each run writes its teachers into a folder of its own
         saved["teacher_path"] = Path(saved["teacher_path"]).name
     out[f"{key}/config.json"] = torch.tensor(list(json.dumps(saved, sort_keys=True).encode()), dtype=torch.uint8)

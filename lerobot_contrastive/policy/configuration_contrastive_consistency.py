@@ -145,7 +145,8 @@ class ContrastiveConfig:
     # Least share, in [0, 1), of each training batch (both stages) made of good-labelled frames (quality >= 0.5):
     # in a batch with fewer, random bad rows are replaced by good frames drawn uniformly from the training dataset
     # (the `good_frame_batches` processor step, policy/good_frames.py). With 10 good demos of 206 LeRobot's uniform
-    # sampler gives ~5 % good rows; 0.5 gives the good samples half of every batch. 0 = the batches as sampled.
+    # sampler gives about one good row in twenty; 0.5 gives the good samples half of every batch. 0 = the batches as
+    # sampled.
     # Needs labels (mode=binary|continuous).
     good_batch_fraction: float = 0.0
 
