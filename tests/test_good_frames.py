@@ -65,8 +65,12 @@ def test_a_mostly_bad_batch_gets_good_frames_exactly_as_the_loader_gives_them(an
     labels = labels_by_index(annotated)
     assert all(labels[i] == 0.0 for i in batch["index"].tolist())  # every loaded row is bad
 
+    not_per_row = torch.arange(7.0)  # longer than the rows replaced, but not a per-row value
     torch.manual_seed(0)
-    out = step(batch_to_transition(batch))
+    transition = batch_to_transition(batch)
+    out = step({**transition, TransitionKey.COMPLEMENTARY_DATA: {
+        **transition[TransitionKey.COMPLEMENTARY_DATA], "timestamp": not_per_row}})  # fmt: skip
+    assert torch.equal(out[TransitionKey.COMPLEMENTARY_DATA]["timestamp"], not_per_row)
     index = out[TransitionKey.COMPLEMENTARY_DATA]["index"]
     good = torch.tensor([labels[i] == 1.0 for i in index.tolist()])
     assert good.sum() == math.ceil(0.6 * 10) and index.shape == batch["index"].shape

@@ -48,13 +48,14 @@ def good_frame_indices(root, quality_feature: str) -> Tensor:
     return torch.sort(index[quality >= GOOD_THRESHOLD]).values
 
 
-def _splice(loaded: Any, drawn: Any, rows: Tensor) -> Any:
-    """`loaded` (a batch's tensor (B, ...) or list of B items) with `rows` replaced by `drawn`'s (len(rows), ...)."""
-    if isinstance(loaded, Tensor) and loaded.ndim > 0 and loaded.shape[0] >= len(rows):
+def _splice(loaded: Any, drawn: Any, rows: Tensor, batch_size: int) -> Any:
+    """`loaded` (a batch's tensor (B, ...) or list of B items) with `rows` replaced by `drawn`'s (len(rows), ...);
+    a value that is not per-row (first dimension other than B) passes unchanged."""
+    if isinstance(loaded, Tensor) and loaded.ndim > 0 and loaded.shape[0] == batch_size:
         out = loaded.clone()
         out[rows.to(loaded.device)] = torch.as_tensor(drawn).to(loaded)
         return out
-    if isinstance(loaded, list | tuple):
+    if isinstance(loaded, list | tuple) and len(loaded) == batch_size:
         out = list(loaded)
         for row, value in zip(rows.tolist(), drawn, strict=True):
             out[row] = value
@@ -132,8 +133,9 @@ class GoodFrameBatchesStep(ProcessorStep):
         out = dict(transition)
         for key in (TransitionKey.OBSERVATION, TransitionKey.COMPLEMENTARY_DATA):
             loaded, new = transition.get(key) or {}, drawn.get(key) or {}
-            out[key] = {k: _splice(v, new[k], rows) if k in new else v for k, v in loaded.items()}
-        out[TransitionKey.ACTION] = _splice(transition[TransitionKey.ACTION], drawn[TransitionKey.ACTION], rows)
+            out[key] = {k: _splice(v, new[k], rows, index.numel()) if k in new else v for k, v in loaded.items()}
+        out[TransitionKey.ACTION] = _splice(transition[TransitionKey.ACTION], drawn[TransitionKey.ACTION], rows,
+                                            index.numel())  # fmt: skip
         return out
 
     def get_config(self) -> dict[str, Any]:
