@@ -218,6 +218,38 @@ def test_headroom_and_recovery_are_paired_by_episode_and_seed():
     assert "| 40 | binary | 4 |" in md and "| n/a |" in md
 
 
+def test_claims_take_the_targets_at_the_largest_headroom_and_the_sign_elsewhere():
+    rows = (_rows("d_clean_ceiling", {1000: 0.8}) + _rows("d_k20_good_only", {1000: 0.5})
+            + _rows("d_k20_ambient_balanced", {1000: 0.7}) + _rows("d_k20_ambient", {1000: 0.45})
+            + _rows("d_k20_binary", {1000: 0.55}, 4) + _rows("d_k20_binary", {1000: 0.9}, 1)
+            + _rows("d_k20_vanilla", {1000: 0.4}) + _rows("d_k40_good_only", {1000: 0.7})
+            + _rows("d_k40_ambient_balanced", {1000: 0.6}))  # fmt: skip
+    entries = report_d.headroom(rows)
+    found = {(c["k"], c["arm"], c["b"]): c for c in report_d.claims(rows, entries)}
+    # K = 20 has the largest headroom (0.3): R >= 50 % is a difference of 0.15, and +0.03 over ambient.
+    best = found[(20, "ambient_balanced", "d_k20_good_only_N1")]
+    assert best["at_largest_headroom"] and best["target"] == pytest.approx(0.15) and best["diff"] == pytest.approx(0.2)
+    assert found[(20, "ambient_balanced", "d_k20_ambient_N1")]["target"] == report_d.BEYOND_AMBIENT
+    assert found[(20, "ambient_balanced", "d_k20_vanilla_N1")]["target"] is None
+    # Judged at its default N (4): the better N = 1 run is not what the claim reads.
+    binary = found[(20, "binary", "d_k20_good_only_N1")]
+    assert binary["a"] == "d_k20_binary_N4" and binary["diff"] == pytest.approx(0.05)
+    assert binary["verdict"] != "met"
+    assert (20, "ambient", "d_k20_ambient_N1") not in found  # never an arm against itself
+    # K = 40: no target, the sign only (good-only above the arm: harm where good demos are plentiful).
+    harm = found[(40, "ambient_balanced", "d_k40_good_only_N1")]
+    assert harm["target"] is None and not harm["at_largest_headroom"] and harm["verdict"] == "no: a is worse"
+    assert not any(c["arm"] in ("vanilla", "good_only", "oracle_good_only") for c in found.values())
+    md = report_d.markdown({"profile": "cpu", "protocol": {"role": "test", "eval_seeds": [300_000, 300_011],
+                                                           "data_seed": 7}, "train_seeds": [1000],
+                            "eval_episodes": 12, "tuning": TUNING.record(), "partial": False,
+                            "progress": {"done": 9, "total": 9}, "rows": rows, "headroom": entries,
+                            "claims": list(found.values()),
+                            "profile_settings": {"teacher_steps": 4, "distill_steps": 2, "batch_size": 8}})  # fmt: skip
+    assert "| OU noise | 20 | d_k20_ambient_balanced_N1 | d_k20_good_only_N1 | +0.15 | +0.200 [" in md
+    assert "| OU noise | 40 | d_k40_ambient_balanced_N1 | d_k40_good_only_N1 | - | -0.100 [" in md
+
+
 def test_baseline_sweep_trains_the_ceiling_once_reports_partial_and_resumes(tmp_path, monkeypatch):
     runner, fake = _runner(tmp_path, monkeypatch, report_dirs=[tmp_path / "published"])
     with pytest.raises(ValueError, match=r"unknown setting-\(d\) arms \['nope'\]"):

@@ -53,8 +53,10 @@ class SettingDRunner(RoleGridRunner):
         labels = {name: label_agreement_in_place(made[name], made[src]) for name, src in SOURCES.items()
                   if name in made and src in made}  # fmt: skip
         summary = self.role_summary("d")
+        entries = report_d.headroom(summary["rows"])
         return {**summary, "k_values": list(setting_d.K_VALUES), "kinds": list(setting_d.KINDS),
-                "labels_vs_ground_truth": labels, "headroom": report_d.headroom(summary["rows"]),
+                "labels_vs_ground_truth": labels, "headroom": entries,
+                "claims": report_d.claims(summary["rows"], entries),
                 "teachers": report_d.teachers_beside_students(summary["rows"])}  # fmt: skip
 
     def report(self) -> dict:

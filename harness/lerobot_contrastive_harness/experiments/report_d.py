@@ -23,6 +23,7 @@ from lerobot_contrastive_harness.experiments.setting_d import (
     GOOD_ONLY,
     K_VALUES,
     KINDS,
+    METHODS,
     arm_of,
     default_n,
     prefix,
@@ -30,6 +31,10 @@ from lerobot_contrastive_harness.experiments.setting_d import (
 from lerobot_contrastive_harness.experiments.variants import DECODING_N
 
 CEILING_KEY = f"{CEILING_NAME}_N1"
+# The numbers to reach at the K of the largest headroom: R >= RECOVERY_TARGET of H over good-only, and
+# BEYOND_AMBIENT over ambient, each with the paired interval above 0; elsewhere (other K) only the sign is read.
+RECOVERY_TARGET = 0.5
+BEYOND_AMBIENT = 0.03
 
 
 def _pooled(by_seed: dict[int, dict]) -> dict:
@@ -89,6 +94,32 @@ def largest_headroom(entries: list[dict], kind: str) -> dict | None:
     """The entry of `kind` with the largest H (None while no H is measured)."""
     found = [e for e in entries if e["kind"] == kind and e["H"] is not None]
     return max(found, key=lambda e: e["H"]["diff"]) if found else None
+
+
+def claims(rows: list[dict], entries: list[dict]) -> list[dict]:
+    """Each method arm at its default N against good-only, ambient and vanilla of its kind and K (pooled paired
+    differences, `pooled.verdict`). At the K of the kind's largest headroom (`largest_headroom`: on the dev role the
+    K to claim at, on the test role the K it ran) the targets are R >= RECOVERY_TARGET (a difference of
+    RECOVERY_TARGET x H over good-only) and +BEYOND_AMBIENT over ambient; at every other K only the sign is read
+    (no harm where good demos are plentiful)."""
+    runs, out = by_run(rows), []
+    for kind in KINDS:
+        chosen = largest_headroom(entries, kind)
+        for e in (e for e in entries if e["kind"] == kind):
+            p, at_chosen = prefix(kind, e["k"]), chosen is not None and e is chosen
+            targets = {GOOD_ONLY: RECOVERY_TARGET * e["H"]["diff"] if at_chosen and e["H"]["diff"] > 0 else None,
+                       "ambient": BEYOND_AMBIENT if at_chosen else None, "vanilla": None}  # fmt: skip
+            for a in e["arms"]:
+                if not a["default_n"] or a["arm"] not in METHODS:
+                    continue
+                for other, target in targets.items():
+                    b = runs.get(key := f"{p}{other}_N1")
+                    if other == a["arm"] or b is None or (d := pooled.pooled_difference(runs[a["run"]], b)) is None:
+                        continue
+                    out.append({"kind": kind, "k": e["k"], "arm": a["arm"], "a": a["run"], "b": key, "target": target,
+                                "at_largest_headroom": at_chosen, **d,
+                                "verdict": pooled.verdict(d["diff"], d["ci95"], target)})  # fmt: skip
+    return out
 
 
 def teachers_beside_students(rows: list[dict]) -> list[dict]:
@@ -163,6 +194,18 @@ def markdown(summary: dict) -> str:
                     f"{'-' if num is None else interval(num['success_diff'], num['success_ci95'], 1, True)} | "
                     f"{'-' if rec is None else _r(rec['R'], rec['R_ci95'])} | "
                     f"{'-' if rec is None else _r(rec['R_success'])} |")  # fmt: skip
+    if found := summary.get("claims", []):
+        lines += ["", "## Claims: each method at its default N against good-only, ambient and vanilla", "",
+                  f"At the K of the largest headroom (per kind) the targets are R >= {100 * RECOVERY_TARGET:.0f} % of H over "
+                  f"good-only and +{BEYOND_AMBIENT:.2f} over ambient, each with the paired 95 % interval above 0; at "
+                  "every other K only the sign is read.", "",
+                  "| kind | K | a | b | target | max_reward a - b [95 % CI] | per-seed mean a - b | "
+                  "success, points [95 % CI] | verdict |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for c in found:
+            per_seed = ", ".join(f"{s}: {d:+.3f}" for s, d in c["per_seed_diff"].items())
+            lines.append(f"| {KINDS[c['kind']][1]} | {c['k']} | {c['a']} | {c['b']} | {report_c.target_text(c['target'])} "
+                         f"| {interval(c['diff'], c['ci95'], 3, True)} | {per_seed} | "
+                         f"{interval(c['success_diff'], c['success_ci95'], 1, True)} | {c['verdict']} |")  # fmt: skip
     if teachers := summary.get("teachers", []):
         lines += ["", "## Teachers beside their one-step students (`--eval_teacher`: 4 Heun steps, N = 1)", "",
                   "| run | teacher | student, N = 1 | student - teacher (N = 1) [95 % CI] | student, default N | "
