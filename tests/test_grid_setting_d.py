@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from lerobot_contrastive_harness.benchmarking import render
 from lerobot_contrastive_harness.experiments import chart_d, protocol, report_d, results, setting_c, setting_d
 from lerobot_contrastive_harness.experiments.datasets import RECIPES, Corrupt, DatasetRef, Datasets, scarce
 from lerobot_contrastive_harness.experiments.grid_d import SettingDRunner
@@ -223,7 +224,8 @@ def test_claims_take_the_targets_at_the_largest_headroom_and_the_sign_elsewhere(
             + _rows("d_k20_ambient_balanced", {1000: 0.7}) + _rows("d_k20_ambient", {1000: 0.45})
             + _rows("d_k20_binary", {1000: 0.55}, 4) + _rows("d_k20_binary", {1000: 0.9}, 1)
             + _rows("d_k20_vanilla", {1000: 0.4}) + _rows("d_k40_good_only", {1000: 0.7})
-            + _rows("d_k40_ambient_balanced", {1000: 0.6}))  # fmt: skip
+            + _rows("d_k40_ambient_balanced", {1000: 0.6}) + _rows("d_bias_k20_good_only", {1000: 0.5})
+            + _rows("d_bias_k20_ambient_balanced", {1000: 0.6}))  # fmt: skip
     entries = report_d.headroom(rows)
     found = {(c["k"], c["arm"], c["b"]): c for c in report_d.claims(rows, entries)}
     # K = 20 has the largest headroom (0.3): R >= 50 % is a difference of 0.15, and +0.03 over ambient.
@@ -240,6 +242,9 @@ def test_claims_take_the_targets_at_the_largest_headroom_and_the_sign_elsewhere(
     harm = found[(40, "ambient_balanced", "d_k40_good_only_N1")]
     assert harm["target"] is None and not harm["at_largest_headroom"] and harm["verdict"] == "no: a is worse"
     assert not any(c["arm"] in ("vanilla", "good_only", "oracle_good_only") for c in found.values())
+    # The second kind at its largest headroom: the same signs, not the headline's numbers.
+    bias = [c for c in report_d.claims(rows, entries) if c["kind"] == "bias"]
+    assert [(c["b"], c["target"], c["at_largest_headroom"]) for c in bias] == [("d_bias_k20_good_only_N1", 0.0, True)]
     md = report_d.markdown({"profile": "cpu", "protocol": {"role": "test", "eval_seeds": [300_000, 300_011],
                                                            "data_seed": 7}, "train_seeds": [1000],
                             "eval_episodes": 12, "tuning": TUNING.record(), "partial": False,
@@ -248,6 +253,18 @@ def test_claims_take_the_targets_at_the_largest_headroom_and_the_sign_elsewhere(
                             "profile_settings": {"teacher_steps": 4, "distill_steps": 2, "batch_size": 8}})  # fmt: skip
     assert "| OU noise | 20 | d_k20_ambient_balanced_N1 | d_k20_good_only_N1 | +0.15 | +0.200 [" in md
     assert "| OU noise | 40 | d_k40_ambient_balanced_N1 | d_k40_good_only_N1 | - | -0.100 [" in md
+    # The docs' summary: the largest headroom's runs per kind, the targeted claims and the no-harm rows elsewhere.
+    text = render.setting_d_headline({"protocol": {"role": "test", "eval_seeds": [300_000, 300_011], "data_seed": 7},
+                                      "train_seeds": [1000], "eval_episodes": 12, "partial": False,
+                                      "progress": {"done": 9, "total": 9}, "headroom": entries,
+                                      "claims": report_d.claims(rows, entries)})  # fmt: skip
+    assert "OU noise, K = 20 (the largest headroom)" in text and "held-bias noise, K = 20" in text
+    assert "| `d_k20_binary_N4` | 0.550 [" in text and "d_k20_binary_N1" not in text  # the default N only
+    assert "| `d_k20_ambient_balanced_N1` | 0.700 [" in text and "| +67 % [" in text  # R = 0.2 / 0.3
+    assert "| OU noise, 20 | `d_k20_ambient_balanced_N1` vs `d_k20_ambient_N1` | +0.03 | +0.250 [" in text
+    assert "| OU noise, 40 | `d_k40_ambient_balanced_N1` vs `d_k40_good_only_N1` | - | -0.100 [" in text
+    assert "vs `d_k20_vanilla_N1`" not in text and "PARTIAL" not in text  # no target: in the full report only
+    assert render.setting_d_headline(None).startswith("Not measured yet")
 
 
 def test_baseline_sweep_trains_the_ceiling_once_reports_partial_and_resumes(tmp_path, monkeypatch):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from lerobot_contrastive_harness.benchmarking.main_job import parse_split
 from lerobot_contrastive_harness.benchmarking.results import markdown_table
-from lerobot_contrastive_harness.experiments import pooled, report_c
+from lerobot_contrastive_harness.experiments import pooled, report_c, report_d
 from lerobot_contrastive_harness.experiments.results import claims, interval, sign_verdict
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -440,6 +440,48 @@ def setting_c_headline(payload: dict | None) -> str:
     return text
 
 
+def setting_d_headline(payload: dict | None) -> str:
+    """The setting-(d) summary: per kind of corruption, at the K of its largest headroom, the ceiling, good-only and
+    each method at its default N pooled over training seeds with its difference to good-only and recovery R; then
+    the claims at that K that carry a target and, at every other K, each method against good-only (no harm)."""
+    if payload is None:
+        return "Not measured yet: the setting-(d) grid of this role has not run.\n"
+    prot, progress = payload["protocol"], payload["progress"]
+    state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
+    text = (f"Role `{prot['role']}`: env seeds {prot['eval_seeds'][0]}..{prot['eval_seeds'][1]} "
+            f"({payload['eval_episodes']} episodes), data seed {prot['data_seed']}, training seeds "
+            f"{', '.join(map(str, payload['train_seeds']))}; avg_max_reward [95 % CI] (pc_success %), pooled over "
+            f"the seeds, differences paired by episode.{state}\n")  # fmt: skip
+    for kind, (_, title) in report_d.KINDS.items():
+        best = report_d.largest_headroom(payload["headroom"], kind)
+        if best is None:
+            continue
+        h = best["H"]
+        rows = [[f"`{best['ceiling_run']}`", _cell_d(best["ceiling"]), f"H = {interval(h['diff'], h['ci95'], 3, True)}",
+                 "100 %"], [f"`{best['good_only_run']}`", _cell_d(best["good_only"]), "reference", "0 %"]]  # fmt: skip
+        for a in (a for a in best["arms"] if a["default_n"]):
+            rec = a["recovery"]
+            num = rec["vs_good_only"] if rec else None
+            rows.append([f"`{a['run']}`", _cell_d(a), "-" if num is None else interval(num["diff"], num["ci95"], 3, True),
+                         "-" if rec is None else report_d.format_r(rec["R"], rec["R_ci95"])])  # fmt: skip
+        text += (f"\n{title}, K = {best['k']} (the largest headroom):\n\n"
+                 + markdown_table(["run", "avg_max_reward (pc_success)", "run - good-only [95 % CI]", "R"], rows))  # fmt: skip
+    found = [c for c in payload.get("claims", []) if c["target"] is not None
+             or (not c["at_largest_headroom"] and c["b"].endswith(f"{report_d.GOOD_ONLY}_N1"))]  # fmt: skip
+    if found:
+        text += "\n" + markdown_table(
+            ["kind, K", "a vs b", "target", "a - b [95 % CI]", "verdict"],
+            [[f"{report_d.KINDS[c['kind']][1]}, {c['k']}", f"`{c['a']}` vs `{c['b']}`", report_c.target_text(c["target"]),
+              interval(c["diff"], c["ci95"], 3, True), c["verdict"]] for c in found])  # fmt: skip
+    return text
+
+
+def _cell_d(p: dict | None) -> str:
+    if p is None:
+        return "-"
+    return f"{interval(p['avg_max_reward'], p['avg_max_reward_ci95'])} ({p['pc_success']:.0f} %)"
+
+
 RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "comparison_headline": comparison_headline,
     "comparison_claims": comparison_claims,
@@ -463,9 +505,11 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "setting_c_claims": setting_c_claims,
     "setting_c_runs": setting_c_runs,
     "setting_c_headline": setting_c_headline,
+    "setting_d_headline": setting_d_headline,
 }
 # Renderers that render a "not measured yet" line where their file does not exist.
-OPTIONAL = {"main_job", "test_suite", "setting_c_sweep", "setting_c_claims", "setting_c_runs", "setting_c_headline"}
+OPTIONAL = {"main_job", "test_suite", "setting_c_sweep", "setting_c_claims", "setting_c_runs", "setting_c_headline",
+            "setting_d_headline"}
 
 
 def _without_note(command: str) -> str:

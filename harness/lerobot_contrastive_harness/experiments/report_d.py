@@ -31,8 +31,10 @@ from lerobot_contrastive_harness.experiments.setting_d import (
 from lerobot_contrastive_harness.experiments.variants import DECODING_N
 
 CEILING_KEY = f"{CEILING_NAME}_N1"
-# The numbers to reach at the K of the largest headroom: R >= RECOVERY_TARGET of H over good-only, and
-# BEYOND_AMBIENT over ambient, each with the paired interval above 0; elsewhere (other K) only the sign is read.
+# The numbers to reach at the K of the largest headroom of the headline kind: R >= RECOVERY_TARGET of H over
+# good-only, and BEYOND_AMBIENT over ambient, each with the paired interval above 0; the other kinds at their
+# largest headroom: the same signs; elsewhere (other K) only the sign is read.
+HEADLINE_KIND = "ou"
 RECOVERY_TARGET = 0.5
 BEYOND_AMBIENT = 0.03
 
@@ -99,16 +101,20 @@ def largest_headroom(entries: list[dict], kind: str) -> dict | None:
 def claims(rows: list[dict], entries: list[dict]) -> list[dict]:
     """Each method arm at its default N against good-only, ambient and vanilla of its kind and K (pooled paired
     differences, `pooled.verdict`). At the K of the kind's largest headroom (`largest_headroom`: on the dev role the
-    K to claim at, on the test role the K it ran) the targets are R >= RECOVERY_TARGET (a difference of
-    RECOVERY_TARGET x H over good-only) and +BEYOND_AMBIENT over ambient; at every other K only the sign is read
-    (no harm where good demos are plentiful)."""
+    K to claim at, on the test role the K it ran) the targets of HEADLINE_KIND are R >= RECOVERY_TARGET (a difference
+    of RECOVERY_TARGET x H over good-only) and +BEYOND_AMBIENT over ambient, and those of the other kinds the same
+    signs (target 0); at every other K only the sign is read (no harm where good demos are plentiful)."""
     runs, out = by_run(rows), []
     for kind in KINDS:
         chosen = largest_headroom(entries, kind)
         for e in (e for e in entries if e["kind"] == kind):
             p, at_chosen = prefix(kind, e["k"]), chosen is not None and e is chosen
-            targets = {GOOD_ONLY: RECOVERY_TARGET * e["H"]["diff"] if at_chosen and e["H"]["diff"] > 0 else None,
-                       "ambient": BEYOND_AMBIENT if at_chosen else None, "vanilla": None}  # fmt: skip
+            targets: dict[str, float | None] = {GOOD_ONLY: None, "ambient": None, "vanilla": None}
+            if at_chosen and kind == HEADLINE_KIND:
+                targets |= {GOOD_ONLY: RECOVERY_TARGET * e["H"]["diff"] if e["H"]["diff"] > 0 else None,
+                            "ambient": BEYOND_AMBIENT}  # fmt: skip
+            elif at_chosen:
+                targets |= {GOOD_ONLY: 0.0, "ambient": 0.0}
             for a in e["arms"]:
                 if not a["default_n"] or a["arm"] not in METHODS:
                     continue
@@ -149,7 +155,8 @@ def _cell(p: dict | None) -> str:
             f"pc {interval(p['pc_success'], p['pc_success_ci95'], 1)} %")  # fmt: skip
 
 
-def _r(value: float | None, ci: list[float] | None = None) -> str:
+def format_r(value: float | None, ci: list[float] | None = None) -> str:
+    """A recovery R as the reports write it: \"+47 % [+31, +63]\", n/a where undefined."""
     if value is None:
         return "n/a"
     return f"{100 * value:+.0f} %" + ("" if ci is None else f" [{100 * ci[0]:+.0f}, {100 * ci[1]:+.0f}]")
@@ -192,13 +199,14 @@ def markdown(summary: dict) -> str:
                     f"| {e['k']} | {a['arm']} | {a['decoding_n']}{'' if a['default_n'] else ' (not default)'} | "
                     f"{_cell(a)} | {'-' if num is None else interval(num['diff'], num['ci95'], 3, True)} | "
                     f"{'-' if num is None else interval(num['success_diff'], num['success_ci95'], 1, True)} | "
-                    f"{'-' if rec is None else _r(rec['R'], rec['R_ci95'])} | "
-                    f"{'-' if rec is None else _r(rec['R_success'])} |")  # fmt: skip
+                    f"{'-' if rec is None else format_r(rec['R'], rec['R_ci95'])} | "
+                    f"{'-' if rec is None else format_r(rec['R_success'])} |")  # fmt: skip
     if found := summary.get("claims", []):
         lines += ["", "## Claims: each method at its default N against good-only, ambient and vanilla", "",
-                  f"At the K of the largest headroom (per kind) the targets are R >= {100 * RECOVERY_TARGET:.0f} % of H over "
-                  f"good-only and +{BEYOND_AMBIENT:.2f} over ambient, each with the paired 95 % interval above 0; at "
-                  "every other K only the sign is read.", "",
+                  f"At the K of the largest headroom the targets are, for {KINDS[HEADLINE_KIND][1]}, R >= "
+                  f"{100 * RECOVERY_TARGET:.0f} % of H over good-only and +{BEYOND_AMBIENT:.2f} over ambient, each with "
+                  "the paired 95 % interval above 0, and for the other kinds the same signs; at every other K only "
+                  "the sign is read.", "",
                   "| kind | K | a | b | target | max_reward a - b [95 % CI] | per-seed mean a - b | "
                   "success, points [95 % CI] | verdict |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
         for c in found:
