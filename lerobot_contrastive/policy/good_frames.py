@@ -130,12 +130,11 @@ class GoodFrameBatchesStep(ProcessorStep):
             return transition
         rows = bad_rows[torch.randperm(bad_rows.numel())[:missing]]
         drawn = self.draw(self.good_index[torch.randint(self.good_index.numel(), (missing,))])
-        out = dict(transition)
+        out, size = dict(transition), index.numel()
         for key in (TransitionKey.OBSERVATION, TransitionKey.COMPLEMENTARY_DATA):
             loaded, new = transition.get(key) or {}, drawn.get(key) or {}
-            out[key] = {k: _splice(v, new[k], rows, index.numel()) if k in new else v for k, v in loaded.items()}
-        out[TransitionKey.ACTION] = _splice(transition[TransitionKey.ACTION], drawn[TransitionKey.ACTION], rows,
-                                            index.numel())  # fmt: skip
+            out[key] = {k: _splice(v, new[k], rows, size) if k in new else v for k, v in loaded.items()}
+        out[TransitionKey.ACTION] = _splice(transition[TransitionKey.ACTION], drawn[TransitionKey.ACTION], rows, size)
         return out
 
     def get_config(self) -> dict[str, Any]:

@@ -372,12 +372,18 @@ def setting_c_sweep(payload: dict | None) -> str:
     )
 
 
+def _partial(payload: dict) -> str:
+    """" **PARTIAL: d of t evaluations.**" for a role report with evaluations missing, else ""."""
+    progress = payload["progress"]
+    return f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
+
+
 def setting_c_claims(payload: dict | None) -> str:
     """The claims of a setting-(c) grid: pooled paired differences over training seeds, targets, verdicts."""
     if payload is None:
         return "Not measured yet: the setting-(c) grid of this role has not run.\n"
-    prot, progress = payload["protocol"], payload["progress"]
-    state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
+    prot = payload["protocol"]
+    state = _partial(payload)
     rows = [[c["claim"], report_c.target_text(c["target"]), interval(c["diff"], c["ci95"], 3, True),
              ", ".join(f"{d:+.3f}" for d in c["per_seed_diff"].values()),
              interval(c["success_diff"], c["success_ci95"], 1, True), c["verdict"]] for c in payload["claims"]]  # fmt: skip
@@ -422,10 +428,10 @@ def setting_c_headline(payload: dict | None) -> str:
     seeds, and the claims that have a target, with their verdicts."""
     if payload is None:
         return "Not measured yet: the setting-(c) test grid has not run.\n"
-    prot, progress = payload["protocol"], payload["progress"]
+    prot = payload["protocol"]
     keys = [report_c.run_key(r) for r in payload["rows"] if r.get("grid") in ("headline", "ceiling") and
             r["policy_stage"] != "teacher"]  # fmt: skip
-    state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
+    state = _partial(payload)
     claims_ = [[c["claim"], report_c.target_text(c["target"]), interval(c["diff"], c["ci95"], 3, True),
                 c["verdict"]] for c in payload["claims"] if c["target"] is not None]  # fmt: skip
     chosen = " nothing was chosen on these seeds." if prot["role"] == "test" else " the values were chosen here."
@@ -446,8 +452,8 @@ def setting_d_headline(payload: dict | None) -> str:
     the claims at that K that carry a target and, at every other K, each method against good-only (no harm)."""
     if payload is None:
         return "Not measured yet: the setting-(d) grid of this role has not run.\n"
-    prot, progress = payload["protocol"], payload["progress"]
-    state = f" **PARTIAL: {progress['done']} of {progress['total']} evaluations.**" if payload["partial"] else ""
+    prot = payload["protocol"]
+    state = _partial(payload)
     text = (f"Role `{prot['role']}`: env seeds {prot['eval_seeds'][0]}..{prot['eval_seeds'][1]} "
             f"({payload['eval_episodes']} episodes), data seed {prot['data_seed']}, training seeds "
             f"{', '.join(map(str, payload['train_seeds']))}; avg_max_reward [95 % CI] (pc_success %), pooled over "
@@ -467,7 +473,7 @@ def setting_d_headline(payload: dict | None) -> str:
         text += (f"\n{title}, K = {best['k']} (the largest headroom):\n\n"
                  + markdown_table(["run", "avg_max_reward (pc_success)", "run - good-only [95 % CI]", "R"], rows))  # fmt: skip
     found = [c for c in payload.get("claims", []) if c["target"] is not None
-             or (not c["at_largest_headroom"] and c["b"].endswith(f"{report_d.GOOD_ONLY}_N1"))]  # fmt: skip
+             or (not c["at_largest_headroom"] and c["vs"] == report_d.GOOD_ONLY)]  # fmt: skip
     if found:
         text += "\n" + markdown_table(
             ["kind, K", "a vs b", "target", "a - b [95 % CI]", "verdict"],

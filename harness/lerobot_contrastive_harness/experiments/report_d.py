@@ -108,7 +108,7 @@ def claims(rows: list[dict], entries: list[dict]) -> list[dict]:
     for kind in KINDS:
         chosen = largest_headroom(entries, kind)
         for e in (e for e in entries if e["kind"] == kind):
-            p, at_chosen = prefix(kind, e["k"]), chosen is not None and e is chosen
+            p, at_chosen = prefix(kind, e["k"]), e is chosen
             targets: dict[str, float | None] = {GOOD_ONLY: None, "ambient": None, "vanilla": None}
             if at_chosen and kind == HEADLINE_KIND:
                 targets |= {GOOD_ONLY: RECOVERY_TARGET * e["H"]["diff"] if e["H"]["diff"] > 0 else None,
@@ -122,7 +122,8 @@ def claims(rows: list[dict], entries: list[dict]) -> list[dict]:
                     b = runs.get(key := f"{p}{other}_N1")
                     if other == a["arm"] or b is None or (d := pooled.pooled_difference(runs[a["run"]], b)) is None:
                         continue
-                    out.append({"kind": kind, "k": e["k"], "arm": a["arm"], "a": a["run"], "b": key, "target": target,
+                    out.append({"kind": kind, "k": e["k"], "arm": a["arm"], "a": a["run"], "vs": other, "b": key,
+                                "target": target,
                                 "at_largest_headroom": at_chosen, **d,
                                 "verdict": pooled.verdict(d["diff"], d["ci95"], target)})  # fmt: skip
     return out
