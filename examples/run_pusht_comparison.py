@@ -22,8 +22,9 @@ line); reports: <output_dir>/<role>/setting_c.{json,md} (and setting_c_<role>.* 
 Setting (d), scarce good demos (`--setting d`, harness/lerobot_contrastive_harness/experiments/setting_d.py): K of
 the demos intact (`--k`, of 10 20 40 80), every other one corrupted in place (`--kind ou|bias`), in the same folder
 per role and with the same tuning file as setting (c); `--only` names arms (vanilla good_only oracle_good_only
-clean_ceiling ambient binary continuous guided). Reports: <output_dir>/<role>/setting_d.{json,md,png} (and
-setting_d_<role>.* in --results_dir), with the headroom H(K) = ceiling - good-only and each arm's R.
+clean_ceiling ambient binary continuous guided ambient_balanced ...: setting_d.ARMS). Reports:
+<output_dir>/<role>/setting_d.{json,md,png} (and setting_d_<role>.* in --results_dir), with the headroom
+H(K) = ceiling - good-only and each arm's R.
 
     python examples/run_pusht_comparison.py --setting d --role dev --kind ou --only vanilla good_only oracle_good_only clean_ceiling
 """

@@ -9,8 +9,10 @@ from lerobot.processor.converters import create_transition
 from lerobot.lerobot_types import TransitionKey
 
 from lerobot_contrastive.data.parquet_columns import read_columns
+from lerobot_contrastive.flags import InvalidFlag
 from lerobot_contrastive.policy.contrast import (
     Head,
+    ambient_sigmas,
     ambient_weight,
     guided_denoiser,
     ordering_accuracy,
@@ -230,6 +232,48 @@ def test_ambient_drops_bad_samples_from_the_imitation_loss_below_the_threshold(s
     assert (never[bad] == 0).sum() >= (4 if stage == "teacher" else 3)
     low = per_sample(ambient_sigma_min=80.0, ambient_sigma_max_low=79.0)  # the low-noise variant keeps them
     assert torch.allclose(low, plain)
+
+
+def test_in_range_ambient_sigmas_redraw_only_the_bad_samples_inside_the_range():
+    config = make_config(mode="binary", contrastive={"ambient_sigma_min": 1.0, "ambient_sigmas": "in_range", **AMBIENT})
+    schedule = make_policy(mode="binary").model.schedule
+    quality = torch.tensor([0.0, 1.0]).repeat(2000)
+    torch.manual_seed(0)
+    sigma = schedule.sample_training_sigmas(4000, config.p_mean, config.p_std)
+    drawn = ambient_sigmas(config, schedule, sigma, quality)
+    bad = quality == 0
+    assert torch.equal(drawn[~bad], sigma[~bad])  # good rows keep their draws
+    assert bool((drawn[bad] >= 1.0).all()) and bool((drawn[bad] <= schedule.sigma_max).all())
+    assert (sigma[bad] < 1.0).float().mean() > 0.6  # masked, most bad draws would have been dropped
+    assert bool((ambient_weight(config, drawn, quality) == 1).all())  # so every row trains
+    masked = make_config(mode="binary", contrastive={"ambient_sigma_min": 1.0, **AMBIENT})
+    assert ambient_sigmas(masked, schedule, sigma, quality) is sigma
+
+
+@pytest.mark.parametrize("stage", ["teacher", "distill"])
+def test_in_range_ambient_trains_every_bad_sample_in_the_denoising_loss(stage):
+    batch = make_batch(8)
+    bad = batch["quality.label"] == 0
+
+    def per_sample(sigmas: str) -> torch.Tensor:
+        policy = make_policy(stage=stage, mode="binary",
+                             contrastive=AMBIENT | {"ambient_sigma_min": 40.0, "ambient_sigmas": sigmas})  # fmt: skip
+        torch.manual_seed(1)
+        return policy.forward(batch, reduction="none")[0]
+
+    masked, in_range = per_sample("masked"), per_sample("in_range")
+    assert (masked[bad] == 0).sum() >= 2  # sigma >= 40 is (almost) never drawn: most bad rows train nothing
+    assert bool((in_range[bad] > 0).all())  # every bad row's denoising level lies in [40, sigma_max]
+
+
+def test_in_range_ambient_sigmas_need_the_range():
+    with pytest.raises(InvalidFlag, match="ambient_sigmas"):
+        make_config(mode="binary", contrastive={"ambient_sigmas": "in_range", **AMBIENT})
+    with pytest.raises(InvalidFlag, match="ambient_sigmas"):
+        make_config(mode="binary", contrastive={"ambient_sigmas": "in_range", "ambient_sigma_min": 1.0,
+                                                "ambient_sigma_max_low": 0.1, **AMBIENT})  # fmt: skip
+    with pytest.raises(InvalidFlag, match="masked"):
+        make_config(mode="binary", contrastive={"ambient_sigmas": "everywhere", "ambient_sigma_min": 1.0, **AMBIENT})
 
 
 def test_label_conditioning_without_contrast_decodes_one_candidate_and_reads_labels():

@@ -32,6 +32,7 @@ CONTRASTIVE_MODES = ("off", "infonce", "binary", "continuous")
 CONTRASTS = ("generator", "critic", "both", "none")
 REFERENCES = ("amateur", "unconditional", "frozen", "ema")
 NEGATIVE_SOURCES = ("batch", "noised", "neighbours")
+AMBIENT_SIGMAS = ("masked", "in_range")
 DECODING_SCORES = ("generator", "critic", "both")
 DEFAULT_NUM_CANDIDATES = 4
 # The LR schedules `DiffuserSchedulerConfig` can build.
@@ -158,6 +159,12 @@ class ContrastiveConfig:
     # and nothing that queries the "bad" branch (guidance, the amateur reference), which it leaves untrained below.
     ambient_sigma_min: float | None = None
     ambient_sigma_max_low: float | None = None
+    # How a bad-labelled sample gets its denoising-loss sigma under ambient training: "masked" draws it as every
+    # sample's (log-normal, p_mean / p_std) and drops the draws outside the range above, so about two in three
+    # bad rows train nothing at ambient_sigma_min = 0.5; "in_range" draws it from that log-normal restricted to
+    # [ambient_sigma_min, sigma_max], so every bad row trains (needs ambient_sigma_min and no ambient_sigma_max_low).
+    # The good rows and a student's CTM times are drawn as before either way.
+    ambient_sigmas: str = "masked"
 
     # ------------------------------------------------------------------------------------------------ guidance
     # Guidance weight w >= 0 of the amateur branch: D = D(x, sigma | good) + w (D(x, sigma | good) - D(x, sigma |
@@ -340,6 +347,7 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
             ("contrastive.reference", c.reference, REFERENCES),
             ("contrastive.negatives", c.negatives, NEGATIVE_SOURCES),
             ("contrastive.negative_noise", c.negative_noise, NOISE_KINDS),
+            ("contrastive.ambient_sigmas", c.ambient_sigmas, AMBIENT_SIGMAS),
             ("decoding.score", d.score, DECODING_SCORES),
             ("ctm_jump", self.ctm_jump, CTM_JUMPS),
             ("scheduler_name", self.scheduler_name, SCHEDULERS),
@@ -450,6 +458,10 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         check("policy.contrastive.ambient_sigma_min", c.ambient_sigma_min,
               c.ambient_sigma_min is None or self.uses_labels,
               "null without labels (the ambient baseline reads them: --policy.contrastive.mode=binary|continuous)")  # fmt: skip
+        check("policy.contrastive.ambient_sigmas", c.ambient_sigmas,
+              c.ambient_sigmas == "masked" or (c.ambient_sigma_min is not None and c.ambient_sigma_max_low is None),
+              "masked unless --policy.contrastive.ambient_sigma_min is set and ambient_sigma_max_low is not (in_range "
+              "draws a bad sample's sigma from [ambient_sigma_min, sigma_max])")  # fmt: skip
         check("policy.contrastive.good_batch_fraction", c.good_batch_fraction,
               c.good_batch_fraction == 0 or self.uses_labels,
               "0 without labels (good frames are the good-labelled ones: --policy.contrastive.mode=binary|continuous)")  # fmt: skip

@@ -97,6 +97,19 @@ def ambient_weight(config: ContrastiveConsistencyConfig, sigma: Tensor, quality:
     return torch.where(quality >= GOOD_THRESHOLD, torch.ones_like(sigma), keep.float())
 
 
+def ambient_sigmas(config: ContrastiveConsistencyConfig, schedule: KarrasSchedule, sigma: Tensor,
+                   quality: Tensor | None) -> Tensor:  # fmt: skip
+    """The denoising loss's sigmas (B,) with, under `ambient_sigmas="in_range"`, each bad-labelled sample's redrawn
+    from the training log-normal restricted to [ambient_sigma_min, sigma_max] (so `ambient_weight` keeps it);
+    `sigma` unchanged otherwise."""
+    c = config.contrastive
+    if c.ambient_sigmas != "in_range" or quality is None:
+        return sigma
+    in_range = schedule.sample_sigmas_in(sigma.shape[0], config.p_mean, config.p_std, c.ambient_sigma_min,
+                                         schedule.sigma_max, sigma.device)  # fmt: skip
+    return torch.where(quality < GOOD_THRESHOLD, in_range, sigma)
+
+
 def training_condition(
     config: ContrastiveConsistencyConfig, quality: Tensor | None, batch_size: int, device, training: bool
 ) -> Tensor:

@@ -39,6 +39,7 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import Con
 from lerobot_contrastive.policy.contrast import (
     Contrast,
     Head,
+    ambient_sigmas,
     ambient_weight,
     fixed_condition,
     guided_denoiser,
@@ -151,7 +152,7 @@ class ContrastiveConsistencyModel(nn.Module):
     def imitation_terms(self, obs: Tensor, x0: Tensor, quality: Tensor | None) -> dict[str, Tensor]:
         """The DSM loss and, in distillation, the CTM loss, (B,) each, averaged over `noise_samples_per_item` noise
         levels per loaded sample (the batch is repeated); the ambient baseline drops a bad sample's levels outside
-        its range.
+        its range (or, `ambient_sigmas="in_range"`, draws its denoising levels inside it).
 
         Distillation trains each of the student's maps that is read (`distilled_maps`) on every sample, whatever
         its label: the teacher's ODE of a condition is defined at every state. CTM: toward the teacher's ODE of the
@@ -168,6 +169,7 @@ class ContrastiveConsistencyModel(nn.Module):
         quality_k = None if quality is None else quality.repeat_interleave(k)
 
         sigma = self.schedule.sample_training_sigmas(b * k, config.p_mean, config.p_std, x0.device)
+        sigma = ambient_sigmas(config, self.schedule, sigma, quality_k)
         x_sigma = noised(x0_k, sigma)
         if config.stage != "distill":
             denoised = self.generator(x_sigma, sigma, sigma, obs_k, cond_k)

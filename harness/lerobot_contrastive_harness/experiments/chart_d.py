@@ -41,9 +41,9 @@ def chart(summary: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, len(kinds), figsize=(6.5 * len(kinds), 4.4), squeeze=False)
     ceiling = by_run(summary["rows"]).get(CEILING_KEY)
     floor = (summary.get("random_floor") or {}).get("avg_max_reward")
-    palette = iter(["tab:blue", "tab:purple", "tab:red", "tab:cyan", "tab:olive", "tab:brown", "tab:pink",
-                    "darkgoldenrod", "navy", "teal"])  # fmt: skip
-    colors = {arm: _STYLE.get(arm, (None, "D"))[0] or next(palette) for arm in ARMS}
+    unstyled = [arm for arm in ARMS if arm not in _STYLE]
+    palette = plt.get_cmap("tab20", max(len(unstyled), 1))  # one distinct colour per arm, however many
+    colors = {arm: _STYLE[arm][0] if arm in _STYLE else palette(unstyled.index(arm)) for arm in ARMS}
     for ax, kind in zip(axes[0], kinds, strict=True):
         for arm, points in found.get(kind, {}).items():
             ks = [k for k, _ in points]

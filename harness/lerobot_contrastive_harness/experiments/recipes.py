@@ -18,8 +18,14 @@ _MODE = "--policy.contrastive.mode="
 _BINARY = (f"{_MODE}binary",)
 _NO_CONTRAST = (*_BINARY, "--policy.contrastive.contrast=none")
 EPISODES = ("all", "good", "intact")
-# Good-frame batches (policy/good_frames.py): half of every training batch drawn from the good-labelled frames.
-_BALANCED = "--policy.contrastive.good_batch_fraction=0.5"
+
+
+def _good_frames(fraction: float) -> str:
+    """Good-frame batches (policy/good_frames.py): `fraction` of every training batch drawn from the good frames."""
+    return f"--policy.contrastive.good_batch_fraction={fraction}"
+
+
+_BALANCED = _good_frames(0.5)
 
 
 def _ambient(t: Tuning) -> tuple[str, ...]:
@@ -66,6 +72,11 @@ RECIPES = {
                                                    _BALANCED)),
     "binary_balanced": Recipe("binary, half of each batch good frames", lambda t: (*_BINARY, _BALANCED)),
     "ambient_balanced": Recipe("ambient, half of each batch good frames", lambda t: (*_ambient(t), _BALANCED)),
+    "ambient_mostly_good": Recipe("ambient, four fifths of each batch good frames",
+                                  lambda t: (*_ambient(t), _good_frames(0.8))),
+    "ambient_in_range_mostly_good": Recipe(
+        "ambient, every bad row's sigma drawn in its range, four fifths of each batch good frames",
+        lambda t: (*_ambient(t), "--policy.contrastive.ambient_sigmas=in_range", _good_frames(0.8))),
     "clean_ceiling": Recipe("vanilla BC on the uncorrupted demos (ceiling)", lambda t: ()),
 }  # fmt: skip
 # Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.

@@ -14,6 +14,9 @@ clean_ceiling     all 206 demos before any corruption: one run per training seed
 ambient, binary, continuous, guided   the uses of the bad demos;
 binary_balanced, ambient_balanced     binary and ambient with half of every training batch good frames
                                       (`--policy.contrastive.good_batch_fraction=0.5`);
+ambient_mostly_good                   ambient with four fifths of every batch good frames (f = 0.8);
+ambient_in_range_mostly_good          the same with every bad row's sigma drawn in [ambient_sigma_min, sigma_max]
+                                      (`--policy.contrastive.ambient_sigmas=in_range`), none dropped;
 vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
 ambient_contrast_balanced             ambient plus the generator's contrast against a frozen reference.
 
@@ -34,7 +37,7 @@ K_VALUES = SCARCE_K
 KINDS = {"ou": ("d_", "OU noise"), "bias": ("d_bias_", "held-bias noise")}
 BASELINES = ("vanilla", "good_only", "oracle_good_only", "clean_ceiling")
 METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambient_balanced", "vanilla_balanced",
-           "ambient_contrast_balanced")
+           "ambient_contrast_balanced", "ambient_mostly_good", "ambient_in_range_mostly_good")
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"
