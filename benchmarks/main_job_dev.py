@@ -5,8 +5,8 @@ Each split `TEACHERxDISTILL` (steps), optionally followed by extra lerobot-train
 1000, as the main job; shared by every split with the same teacher steps and flags) and one student per distillation
 seed, all through `examples/pusht_end_to_end.sh` (the main job's own commands) on the main job's annotated demos.
 Each student is evaluated with each decoding `N:n_action_steps` on 50 episodes of the dev env seeds
-200000..200049, never the main job's 1000..1049. Runs one at a time and resumes: finished trainings and evaluations
-are kept. Writes `<name>.{json,md}` (default `main_job_dev`): every run, and per config the mean over the seeds and
+200000..200049, never the main job's 1000..1049. Runs one at a time, seed by seed (a stopped sweep leaves every
+config at the same seeds, paired), and resumes: finished trainings and evaluations are kept. Writes `<name>.{json,md}` (default `main_job_dev`): every run, and per config the mean over the seeds and
 the difference against the first config (the main job before the choice), pooled over the seeds and paired by
 episode.
 
@@ -134,7 +134,7 @@ def main() -> None:
         if not re.fullmatch(r"\d+:\d+", decoding):
             parser.error(f"{decoding!r}: a decoding is N:n_action_steps, in integers")
     todo = [] if args.report_only else [
-        (split, seed, decoding) for split in args.splits for seed in args.seeds for decoding in args.decodings
+        (split, seed, decoding) for seed in args.seeds for split in args.splits for decoding in args.decodings
         if not (eval_dir(args.output_dir, split, seed, decoding) / "eval_info.json").exists()
     ]  # fmt: skip
     if todo and not (args.data / "pusht_annotated").exists():

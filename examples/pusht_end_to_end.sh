@@ -80,4 +80,5 @@ stage eval "$EVAL/eval_info.json" lerobot-eval --policy.path="$model" --env.type
   --eval.use_async_envs=false --seed="$EVAL_SEED" --env.visualization_width=96 --env.visualization_height=96 \
   --output_dir="$EVAL"
 python -m lerobot_contrastive_harness.benchmarking.main_job "$TIMINGS" "$EVAL/eval_info.json" "$decoding" "$ACTION_STEPS" \
-  "$OUT/main_job.json"
+  "$OUT/main_job.json" mode="$MODE" teacher_steps="$TEACHER_STEPS" distill_steps="$DISTILL_STEPS" seed="$SEED" \
+  teacher_seed="$TEACHER_SEED" eval_seed="$EVAL_SEED" teacher_flags="${TEACHER_FLAGS:-}" distill_flags="${DISTILL_FLAGS:-}"

@@ -12,6 +12,7 @@ import pytest
 
 from lerobot_contrastive.policy.configuration_contrastive_consistency import DecodingConfig
 from tests.processes import check_run
+from lerobot_contrastive_harness.benchmarking import render
 
 REPO = Path(__file__).resolve().parents[1]
 _DEV_SPEC = importlib.util.spec_from_file_location("main_job_dev", REPO / "benchmarks" / "main_job_dev.py")
@@ -199,6 +200,12 @@ def test_main_job_dev_pairs_each_config_with_the_reference_and_chooses_among_com
     text = (tmp_path / "dev.md").read_text()
     assert "(PARTIAL)" in text and "| 10 + 10 (chosen) | 1 | 4 | 0.600, 0.700 | 0.650 |" in text
     assert "| 10 + 10, teacher `--policy.kernel_size=3`, distill `--policy.ema_decay=0.5` | 1 | 4 | 0.200 |" in text
+    # pc_success, pooled over each config's seeds and paired with the chosen config's episodes (success: > 0.95)
+    successes = render.main_job_dev_pc_success(payload)
+    assert "| 15 + 5 | 1 | 4 | 2 / 2 | 100.0 [34.2, 100.0] | +100.0 [+100.0, +100.0] | +0.400 [+0.400, +0.400] |" in (
+        successes)  # fmt: skip
+    assert "| 10 + 10 | 1 | 4 | 0 / 4 | 0.0 [0.0, 49.0] | 0 (chosen) | 0 (chosen) |" in successes
+    assert successes.index("| 15 + 5 |") < successes.index("| 10 + 10 | 1 | 4 |")  # the most successes first
 
 
 def test_main_job_dev_hands_each_recipe_to_the_main_job_and_shares_a_teacher_per_teacher_recipe(tmp_path, monkeypatch):

@@ -2,7 +2,8 @@
 
 `examples/pusht_end_to_end.sh` appends one `<stage> <seconds> <ran|skipped>` line per stage to a timings file and
 calls ``python -m lerobot_contrastive_harness.benchmarking.main_job <timings> <eval_info.json> <N> <n_action_steps>
-<out.json>`` at the end, which writes the JSON (the schema `render.main_job` reads) and prints the one-line result.
+<out.json> [KEY=VALUE ...]`` at the end, which writes the JSON (the schema `render.main_job` reads; the KEY=VALUE
+pairs, e.g. the seeds and steps, as its `recipe`) and prints the one-line result.
 `parse_split` reads the recipes that `benchmarks/main_job_dev.py` compares.
 """
 
@@ -39,10 +40,10 @@ def read_timings(path: Path) -> tuple[dict[str, float], list[str]]:
 
 
 def report(timings: Path, eval_info: Path, candidates: int, action_steps: int, out: Path,
-           command: str = "bash scripts/main.sh") -> dict:  # fmt: skip
-    """Writes `out` (command, commit, machine, date, wall_s, stages, skipped, result) and returns it; `eval_info` is
-    lerobot-eval's eval_info.json of the policy decoded with `candidates` candidate chunks, executing `action_steps`
-    actions of each."""
+           command: str = "bash scripts/main.sh", recipe: dict | None = None) -> dict:  # fmt: skip
+    """Writes `out` (command, commit, machine, date, wall_s, stages, skipped, recipe, result) and returns it;
+    `eval_info` is lerobot-eval's eval_info.json of the policy decoded with `candidates` candidate chunks, executing
+    `action_steps` actions of each; `recipe` what the run was trained with (seeds, steps, flags)."""
     stages, skipped = read_timings(timings)
     overall = json.loads(Path(eval_info).read_text())["overall"]
     payload = machine_info() | {
@@ -50,6 +51,7 @@ def report(timings: Path, eval_info: Path, candidates: int, action_steps: int, o
         "wall_s": round(sum(stages.values()), 1),
         "stages": stages,
         "skipped": skipped,
+        "recipe": recipe or {},
         "result": {"avg_max_reward": overall["avg_max_reward"], "pc_success": overall["pc_success"],
                    "n_episodes": overall["n_episodes"], "num_candidates": candidates, "n_action_steps": action_steps},
     }  # fmt: skip
@@ -57,9 +59,16 @@ def report(timings: Path, eval_info: Path, candidates: int, action_steps: int, o
     return payload
 
 
+def _value(text: str) -> int | str:
+    return int(text) if re.fullmatch(r"-?\d+", text) else text
+
+
 def main(argv: list[str]) -> None:
-    timings, eval_info, candidates, action_steps, out = argv
-    payload = report(Path(timings), Path(eval_info), int(candidates), int(action_steps), Path(out))
+    timings, eval_info, candidates, action_steps, out, *pairs = argv
+    if bad := [p for p in pairs if "=" not in p]:
+        raise ValueError(f"{bad}: the recipe is given as KEY=VALUE pairs")
+    recipe = {key: _value(value) for key, value in (p.split("=", 1) for p in pairs)}
+    payload = report(Path(timings), Path(eval_info), int(candidates), int(action_steps), Path(out), recipe=recipe)
     result = payload["result"]
     print(f"Push-T, {result['n_episodes']} episodes: pc_success {result['pc_success']:.1f} %, "
           f"avg_max_reward {result['avg_max_reward']:.3f} ({payload['wall_s'] / 60:.1f} min; {out})")  # fmt: skip

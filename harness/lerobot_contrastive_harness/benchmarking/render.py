@@ -160,6 +160,27 @@ def main_job(payload: dict | None) -> str:
     )
 
 
+def main_job_runs(payload: dict | None) -> str:
+    """The main job's fresh-clone runs, each with its machine and seeds, and the range they span."""
+    if payload is None:
+        return NOT_MEASURED.format(path="benchmarks/results/main_job_runs.json") + "\n"
+    rows = []
+    for run in payload["runs"]:
+        recipe, result = run.get("recipe", {}), run["result"]
+        rows.append([run["date"][:10], run["commit"][:7], run["machine"], recipe.get("seed", "-"),
+                     recipe.get("teacher_seed", "-"), f"{run['wall_s'] / 60:.1f}",
+                     f"{result['avg_max_reward']:.3f}", f"{result['pc_success']:.0f} %"])  # fmt: skip
+    rewards = [r["result"]["avg_max_reward"] for r in payload["runs"]]
+    minutes = [r["wall_s"] / 60 for r in payload["runs"]]
+    headers = ["date", "commit", "machine", "distillation seed", "teacher seed", "min in all", "avg_max_reward",
+               "pc_success"]  # fmt: skip
+    return (
+        f"{len(rewards)} runs: avg_max_reward **{min(rewards):.3f}-{max(rewards):.3f}** (mean "
+        f"{sum(rewards) / len(rewards):.3f}), {min(minutes):.1f}-{max(minutes):.1f} min in all.\n\n"
+        + markdown_table(headers, rows)
+    )
+
+
 def test_suite(payload: dict | None) -> str:
     """`bash scripts/test.sh`: wall time, counts and the slowest tests."""
     if payload is None:
@@ -333,6 +354,33 @@ def main_job_dev(payload: dict) -> str:
     )
 
 
+def main_job_dev_pc_success(payload: dict) -> str:
+    """pc_success of each config of a `main_job_dev` file, pooled over its distillation seeds (Wilson 95 %), and
+    its paired difference in points from the file's chosen config, avg_max_reward's beside it."""
+    by_config: dict[tuple[str, str], dict[int, dict]] = {}
+    for run in payload["runs"]:
+        by_config.setdefault((run["split"], run["decoding"]), {})[run["seed"]] = run
+    chosen = by_config[payload["chosen"]["split"], payload["chosen"]["decoding"]]
+    rows = []
+    for (split, decoding), by_seed in by_config.items():
+        pooled_runs = pooled.pooled_run(by_seed)
+        successes = sum(sum(r["successes"]) for r in by_seed.values())
+        if by_seed is chosen:
+            versus = ["0 (chosen)", "0 (chosen)"]
+        else:
+            d = pooled.pooled_difference(by_seed, chosen)
+            versus = [interval(d["success_diff"], d["success_ci95"], digits=1, signed=True),
+                      interval(d["diff"], d["ci95"], signed=True)]  # fmt: skip
+        n, action_steps = decoding.split(":")
+        rows.append((pooled_runs["pc_success"], [
+            split_label(split), n, action_steps, f"{successes} / {pooled_runs['n_episodes']}",
+            interval(pooled_runs["pc_success"], pooled_runs["pc_success_ci95"], digits=1), *versus]))  # fmt: skip
+    headers = ["teacher + distill steps (extra flags)", "N", "actions per chunk", "successes / episodes",
+               "pc_success [Wilson 95 %]", "pc_success - chosen, points [paired 95 %]",
+               "avg_max_reward - chosen [paired 95 %]"]  # fmt: skip
+    return markdown_table(headers, [row for _, row in sorted(rows, key=lambda r: -r[0])])
+
+
 def main_job_steps(payload: dict) -> str:
     """Per main-job recipe: its training step's time and the steps it affords in the wall time of 1000 reference
     steps of its stage."""
@@ -495,6 +543,7 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "train_throughput": train_throughput,
     "loader_cpu": loader_cpu,
     "main_job": main_job,
+    "main_job_runs": main_job_runs,
     "test_suite": test_suite,
     "distillation": distillation,
     "checkpoint_size": checkpoint_size,
@@ -506,6 +555,7 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "image_annotation": image_annotation,
     "student_recipe": student_recipe,
     "main_job_dev": main_job_dev,
+    "main_job_dev_pc_success": main_job_dev_pc_success,
     "main_job_steps": main_job_steps,
     "setting_c_sweep": setting_c_sweep,
     "setting_c_claims": setting_c_claims,
@@ -514,8 +564,8 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "setting_d_headline": setting_d_headline,
 }
 # Renderers that render a "not measured yet" line where their file does not exist.
-OPTIONAL = {"main_job", "test_suite", "setting_c_sweep", "setting_c_claims", "setting_c_runs", "setting_c_headline",
-            "setting_d_headline"}
+OPTIONAL = {"main_job", "main_job_runs", "test_suite", "setting_c_sweep", "setting_c_claims", "setting_c_runs",
+            "setting_c_headline", "setting_d_headline"}  # fmt: skip
 
 
 def _without_note(command: str) -> str:
