@@ -75,9 +75,10 @@ def evaluate(out: Path, data: Path, split: str, seeds: list[int], seed: int, dec
                        stderr=subprocess.STDOUT, check=True)  # fmt: skip
 
 
-def summarise(out: Path, splits: list[str], seeds: list[int], decodings: list[str]) -> dict:
+def summarise(out: Path, splits: list[str], seeds: list[int], decodings: list[str], choose: bool = True) -> dict:
     """Every finished run, and per (split, decoding) config its mean over seeds and its pooled paired difference
-    against the first config on the seeds both have."""
+    against the first config on the seeds both have; `choose`: name the best complete config as chosen (a check on
+    other data, e.g. mixed demos, chooses nothing)."""
     runs = []
     for split in splits:
         for decoding in decodings:
@@ -107,7 +108,7 @@ def summarise(out: Path, splits: list[str], seeds: list[int], decodings: list[st
     best = max(complete, key=lambda c: c["avg_max_reward"], default=None)
     return {"dev_env_seeds": [DEV_SEED, DEV_SEED + (runs[0]["n_episodes"] - 1 if runs else 0)],
             "reference": {"split": reference[0], "decoding": reference[1]}, "runs": runs, "configs": configs,
-            "chosen": best and {"split": best["split"], "decoding": best["decoding"]},
+            "chosen": {"split": best["split"], "decoding": best["decoding"]} if best and choose else None,
             "partial": len(runs) < len(splits) * len(seeds) * len(decodings)}  # fmt: skip
 
 
@@ -124,6 +125,8 @@ def main() -> None:
     parser.add_argument("--name", default="main_job_dev", help="the result files' name")
     parser.add_argument("--report_only", action="store_true", help="render the finished evaluations; run nothing")
     parser.add_argument("--note", default="", help="a line on the machine and how the runs were made")
+    parser.add_argument("--check", action="store_true",
+                        help="a check of the configs on other data (--data): report them, choose none")  # fmt: skip
     args = parser.parse_args()
     for split in args.splits:
         try:
@@ -141,7 +144,7 @@ def main() -> None:
         parser.error(f"no annotated demos at {args.data}/pusht_annotated: run `bash scripts/main.sh` first")
     for split, seed, decoding in tqdm(todo, desc="main job dev runs"):
         evaluate(args.output_dir, args.data.resolve(), split, args.seeds, seed, decoding, args.episodes)
-    payload = summarise(args.output_dir, args.splits, args.seeds, args.decodings)
+    payload = summarise(args.output_dir, args.splits, args.seeds, args.decodings, choose=not args.check)
     title = "The main job's split and decoding on dev env seeds (Push-T, CPU)" + (
         " (PARTIAL)" if payload["partial"] else ""
     )

@@ -200,6 +200,9 @@ def test_main_job_dev_pairs_each_config_with_the_reference_and_chooses_among_com
     text = (tmp_path / "dev.md").read_text()
     assert "(PARTIAL)" in text and "| 10 + 10 (chosen) | 1 | 4 | 0.600, 0.700 | 0.650 |" in text
     assert "| 10 + 10, teacher `--policy.kernel_size=3`, distill `--policy.ema_decay=0.5` | 1 | 4 | 0.200 |" in text
+    check_run([*cmd, "--check", "--name", "check"], 120, cwd=REPO)  # a check on other data chooses nothing
+    assert json.loads((tmp_path / "check.json").read_text())["chosen"] is None
+    assert "(chosen)" not in (tmp_path / "check.md").read_text()
     # pc_success, pooled over each config's seeds and paired with the chosen config's episodes (success: > 0.95)
     successes = render.main_job_dev_pc_success(payload)
     assert "| 15 + 5 | 1 | 4 | 2 / 2 | 100.0 [34.2, 100.0] | +100.0 [+100.0, +100.0] | +0.400 [+0.400, +0.400] |" in (
