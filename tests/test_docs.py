@@ -66,7 +66,8 @@ def test_check_exits_1_naming_a_stale_block_and_the_rewrite_fixes_it(tmp_path, c
 
 
 def test_results_not_measured_yet_render_a_line_saying_so(tmp_path):
-    for renderer, name in (("main_job", "main_job"), ("test_suite", "test_suite")):
+    for renderer, name in (("main_job", "main_job"), ("test_suite", "test_suite"), ("test_suite_counts", "test_suite"),
+                           ("main_job_runs", "main_job_runs")):  # fmt: skip
         text = render.render_block(renderer, f"benchmarks/results/{name}.json", tmp_path)
         assert text.startswith("Not measured yet") and f"{name}.json" in text
     with pytest.raises(FileNotFoundError, match="latency.json"):
@@ -80,6 +81,7 @@ def test_the_test_suite_renderer_lists_counts_and_the_slowest_tests():
                "slowest": [{"test": "tests/test_x.py::test_a", "s": 95.4}]}  # fmt: skip
     text = render.test_suite(payload)
     assert "**10.0 min**: 280 passed, 1 failed, 6 skipped" in text and "| `tests/test_x.py::test_a` | 95 |" in text
+    assert render.test_suite_counts(payload) == "**10.0 min**: 280 passed, 1 failed, 6 skipped.\n"
 
 
 def test_train_throughput_renders_whatever_rows_it_has():

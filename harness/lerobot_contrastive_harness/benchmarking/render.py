@@ -181,15 +181,20 @@ def main_job_runs(payload: dict | None) -> str:
     )
 
 
+def test_suite_counts(payload: dict | None) -> str:
+    """`bash scripts/test.sh` in one line: wall time and counts."""
+    if payload is None:
+        return NOT_MEASURED.format(path="benchmarks/results/test_suite.json") + "\n"
+    return (f"**{payload['wall_s'] / 60:.1f} min**: {payload['passed']} passed, {payload['failed']} failed, "
+            f"{payload['skipped']} skipped.\n")  # fmt: skip
+
+
 def test_suite(payload: dict | None) -> str:
     """`bash scripts/test.sh`: wall time, counts and the slowest tests."""
     if payload is None:
-        return NOT_MEASURED.format(path="benchmarks/results/test_suite.json") + "\n"
+        return test_suite_counts(payload)
     slowest = markdown_table(["slowest tests", "s"], [[f"`{t['test']}`", f"{t['s']:.0f}"] for t in payload["slowest"]])
-    return (
-        f"**{payload['wall_s'] / 60:.1f} min**: {payload['passed']} passed, {payload['failed']} failed, "
-        f"{payload['skipped']} skipped.\n\n{slowest}"
-    )
+    return f"{test_suite_counts(payload)}\n{slowest}"
 
 
 def distillation(payload: dict) -> str:
@@ -545,6 +550,7 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "main_job": main_job,
     "main_job_runs": main_job_runs,
     "test_suite": test_suite,
+    "test_suite_counts": test_suite_counts,
     "distillation": distillation,
     "checkpoint_size": checkpoint_size,
     "student_gap": student_gap,
@@ -564,8 +570,8 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "setting_d_headline": setting_d_headline,
 }
 # Renderers that render a "not measured yet" line where their file does not exist.
-OPTIONAL = {"main_job", "main_job_runs", "test_suite", "setting_c_sweep", "setting_c_claims", "setting_c_runs",
-            "setting_c_headline", "setting_d_headline"}  # fmt: skip
+OPTIONAL = {"main_job", "main_job_runs", "test_suite", "test_suite_counts", "setting_c_sweep", "setting_c_claims",
+            "setting_c_runs", "setting_c_headline", "setting_d_headline"}  # fmt: skip
 
 
 def _without_note(command: str) -> str:

@@ -72,6 +72,8 @@ RECIPES = {
                                                    _BALANCED)),
     "binary_balanced": Recipe("binary, half of each batch good frames", lambda t: (*_BINARY, _BALANCED)),
     "ambient_balanced": Recipe("ambient, half of each batch good frames", lambda t: (*_ambient(t), _BALANCED)),
+    "ambient_two_thirds_good": Recipe("ambient, two thirds of each batch good frames",
+                                      lambda t: (*_ambient(t), _good_frames(0.67))),
     "ambient_mostly_good": Recipe("ambient, four fifths of each batch good frames",
                                   lambda t: (*_ambient(t), _good_frames(0.8))),
     "ambient_in_range_mostly_good": Recipe(

@@ -14,6 +14,7 @@ clean_ceiling     all 206 demos before any corruption: one run per training seed
 ambient, binary, continuous, guided   the uses of the bad demos;
 binary_balanced, ambient_balanced     binary and ambient with half of every training batch good frames
                                       (`--policy.contrastive.good_batch_fraction=0.5`);
+ambient_two_thirds_good               ambient with two thirds of every batch good frames (f = 0.67);
 ambient_mostly_good                   ambient with four fifths of every batch good frames (f = 0.8);
 ambient_in_range_mostly_good          the same with every bad row's sigma drawn in [ambient_sigma_min, sigma_max]
                                       (`--policy.contrastive.ambient_sigmas=in_range`), none dropped;
@@ -37,7 +38,8 @@ K_VALUES = SCARCE_K
 KINDS = {"ou": ("d_", "OU noise"), "bias": ("d_bias_", "held-bias noise")}
 BASELINES = ("vanilla", "good_only", "oracle_good_only", "clean_ceiling")
 METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambient_balanced", "vanilla_balanced",
-           "ambient_contrast_balanced", "ambient_mostly_good", "ambient_in_range_mostly_good")
+           "ambient_contrast_balanced", "ambient_two_thirds_good", "ambient_mostly_good",
+           "ambient_in_range_mostly_good")
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"
