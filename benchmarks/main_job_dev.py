@@ -6,9 +6,9 @@ Each split `TEACHERxDISTILL` (steps), optionally followed by extra lerobot-train
 seed, all through `examples/pusht_end_to_end.sh` (the main job's own commands) on the main job's annotated demos.
 Each student is evaluated with each decoding `N:n_action_steps` on 50 episodes of the dev env seeds
 200000..200049, never the main job's 1000..1049. Runs one at a time, seed by seed (a stopped sweep leaves every
-config at the same seeds, paired), and resumes: finished trainings and evaluations are kept. Writes `<name>.{json,md}` (default `main_job_dev`): every run, and per config the mean over the seeds and
-the difference against the first config (the main job before the choice), pooled over the seeds and paired by
-episode.
+config at the same seeds, paired), and resumes: finished trainings and evaluations are kept. Writes
+`<name>.{json,md}` (default `main_job_dev`): every run, and per config the mean over the seeds and the difference
+against the first config (the main job before the choice), pooled over the seeds and paired by episode.
 
     bash scripts/main.sh   # once: the annotated demos under outputs/pusht_end_to_end/data
     .venv/bin/python benchmarks/main_job_dev.py --name main_job_dev_decoding --decodings 4:8 4:4 1:8 1:4 1:2
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_contrastive_harness.benchmarking.main_job import parse_split
+from lerobot_contrastive_harness.benchmarking.main_job import parse_split, runs_by_config
 from lerobot_contrastive_harness.benchmarking.render import main_job_dev
 from lerobot_contrastive_harness.benchmarking.results import write_results
 from lerobot_contrastive_harness.experiments import results
@@ -87,9 +87,7 @@ def summarise(out: Path, splits: list[str], seeds: list[int], decodings: list[st
                 if info.exists():
                     runs.append({"split": split, "decoding": decoding, "seed": seed,
                                  **results.episode_metrics(info, DEV_SEED)})  # fmt: skip
-    by_config: dict[tuple[str, str], dict[int, dict]] = {}
-    for run in runs:
-        by_config.setdefault((run["split"], run["decoding"]), {})[run["seed"]] = run
+    by_config = runs_by_config(runs)
     reference = (splits[0], decodings[0])
     configs = []
     for (split, decoding), by_seed in by_config.items():
@@ -126,7 +124,8 @@ def main() -> None:
     parser.add_argument("--report_only", action="store_true", help="render the finished evaluations; run nothing")
     parser.add_argument("--note", default="", help="a line on the machine and how the runs were made")
     parser.add_argument("--check", action="store_true",
-                        help="a check of the configs on other data (--data): report them, choose none")  # fmt: skip
+                        help="report the configs and choose none (a check on other data, --data, or a study whose "
+                             "best config breaks a constraint such as the main job's wall time)")  # fmt: skip
     args = parser.parse_args()
     for split in args.splits:
         try:

@@ -4,7 +4,7 @@
 calls ``python -m lerobot_contrastive_harness.benchmarking.main_job <timings> <eval_info.json> <N> <n_action_steps>
 <out.json> [KEY=VALUE ...]`` at the end, which writes the JSON (the schema `render.main_job` reads; the KEY=VALUE
 pairs, e.g. the seeds and steps, as its `recipe`) and prints the one-line result.
-`parse_split` reads the recipes that `benchmarks/main_job_dev.py` compares.
+`parse_split` reads the recipes that `benchmarks/main_job_dev.py` compares, `runs_by_config` groups its runs.
 """
 
 import json
@@ -26,6 +26,14 @@ def parse_split(split: str) -> tuple[str, str, list[str], list[str]]:
         stage, flag = item.split(":", 1)
         flags[stage].append(flag)
     return match[1], match[2], flags["teacher"], flags["distill"]
+
+
+def runs_by_config(runs: list[dict]) -> dict[tuple[str, str], dict[int, dict]]:
+    """`main_job_dev` evaluation rows grouped as (split, decoding) -> distillation seed -> row, in row order."""
+    by_config: dict[tuple[str, str], dict[int, dict]] = {}
+    for run in runs:
+        by_config.setdefault((run["split"], run["decoding"]), {})[run["seed"]] = run
+    return by_config
 
 
 def read_timings(path: Path) -> tuple[dict[str, float], list[str]]:

@@ -20,7 +20,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
-from lerobot_contrastive_harness.benchmarking.main_job import parse_split
+from lerobot_contrastive_harness.benchmarking.main_job import parse_split, runs_by_config
 from lerobot_contrastive_harness.benchmarking.results import markdown_table
 from lerobot_contrastive_harness.experiments import pooled, report_c, report_d
 from lerobot_contrastive_harness.experiments.results import claims, interval, sign_verdict
@@ -362,9 +362,7 @@ def main_job_dev(payload: dict) -> str:
 def main_job_dev_pc_success(payload: dict) -> str:
     """pc_success of each config of a `main_job_dev` file, pooled over its distillation seeds (Wilson 95 %), and
     its paired difference in points from the file's chosen config, avg_max_reward's beside it."""
-    by_config: dict[tuple[str, str], dict[int, dict]] = {}
-    for run in payload["runs"]:
-        by_config.setdefault((run["split"], run["decoding"]), {})[run["seed"]] = run
+    by_config = runs_by_config(payload["runs"])
     chosen = by_config[payload["chosen"]["split"], payload["chosen"]["decoding"]]
     rows = []
     for (split, decoding), by_seed in by_config.items():
