@@ -4,8 +4,9 @@
 
 Sets: K of the demos intact and every other one corrupted in place (`corruption.corrupt`, what
 `lerobot-contrastive-corrupt --keep_intact=K --kind=KIND --window=30 --seed=1` writes), held-bias and OU noise at
-their defaults, K = 20 and 40, the noise in one 30-step window per demo (the demo is good before it); and, as a
-check of what segments cost where the noise covers whole demos (setting (d)'s datasets), K = 20 without a window.
+their defaults, K = 20 and 40 (held-bias also K = 10, the scarce regime's chosen K), the noise in one 30-step
+window per demo (the demo is good before it); and, as a check of what segments cost where the noise covers whole
+demos (setting (d)'s datasets), K = 20 without a window.
 Data seed 1 (the dev role's). Each set's demos are labelled three ways: as `lerobot-contrastive-annotate` labels them
 (`annotate_frames` with its defaults), with its `--statistic=mixture`, and by the truth (the segment step alone);
 then per frame: whole-demo labels (every frame of a bad demo bad) and segment labels (`segment_labels`, margin 0
@@ -42,7 +43,7 @@ from lerobot_contrastive_harness.benchmarking.results import markdown_table, wri
 
 SEED = 1
 WINDOW = 30
-SETS = [("bias", 20, WINDOW), ("bias", 40, WINDOW), ("ou", 20, WINDOW), ("ou", 40, WINDOW), ("bias", 20, None),
+SETS = [("bias", 10, WINDOW), ("bias", 20, WINDOW), ("bias", 40, WINDOW), ("ou", 20, WINDOW), ("ou", 40, WINDOW), ("bias", 20, None),
         ("ou", 20, None)]  # fmt: skip
 MARGINS = (0, DEFAULT_MARGIN)
 LABEL_SOURCES = {"default": "annotator defaults", "mixture": "--statistic=mixture", "oracle": "truth"}

@@ -6,10 +6,13 @@
 Data (stock console scripts, dev role: data seed 1): the 206 real demos (`lerobot-contrastive-import`), K of them
 intact and every other one corrupted with held-bias noise in one 30-step window (`lerobot-contrastive-corrupt
 --keep_intact=K --kind=bias --window=30 --seed=1`), labelled twice by `lerobot-contrastive-annotate
---statistic=mixture` (`DEMO_LABEL_FLAGS`): whole-demo labels, and with `--segments=true`. Arms: setting (d)'s `binary` recipe (contrastive binary, batch
-negatives; the cpu profile's EDM teacher of 1000 steps, then a one-step student of 1000 CTM steps) on each labelled
-copy, per training seed; each student evaluated by stock lerobot-eval with N = 1 and N = 4 on the dev env seeds
-(200000..200099). About 14 min of CPU per training stage on two cores. Resumable: a finished dataset, checkpoint or
+--statistic=mixture` (`DEMO_LABEL_FLAGS`): whole-demo labels, and with `--segments=true`. Arms: one setting-(d)
+recipe (`--recipe`; default `ambient_two_thirds_good`, the scarce regime's choice on dev: ambient use of the
+bad-labelled frames, two thirds of each batch good-labelled frames, so the good frames that segments find in a bad
+demo are drawn as good data; the cpu profile's EDM teacher of 1000 steps, then a one-step student of 1000 CTM
+steps) on each labelled
+copy, per training seed; each student evaluated by stock lerobot-eval on the dev env seeds (200000..200099), with
+N = 1 and, for a recipe with a contrast, its default N. About 14 min of CPU per training stage on two cores. Resumable: a finished dataset, checkpoint or
 evaluation is kept; an unfinished training run starts again. `--run` writes
 `benchmarks/results/segment_students.{json,md}` once every evaluation exists.
 """
@@ -29,7 +32,7 @@ sys.path.insert(0, str(REPO))
 from benchmarks.label_quality import ZARR  # noqa: E402
 from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results  # noqa: E402
 from lerobot_contrastive_harness.experiments.protocol import ROLES, TUNABLE, Tuning  # noqa: E402
-from lerobot_contrastive_harness.experiments.recipes import variant  # noqa: E402
+from lerobot_contrastive_harness.experiments.recipes import CONTRASTIVE, DECODING_N, RECIPES, variant  # noqa: E402
 from lerobot_contrastive_harness.experiments.variants import PROFILES, eval_command, run_name, train_command  # noqa: E402
 
 ROLE = ROLES["dev"]
@@ -56,12 +59,12 @@ def data_steps(out: Path, k: int) -> list[tuple[Path, list[str]]]:
     return steps
 
 
-def arm_steps(out: Path, k: int, seed: int) -> list[tuple[str, Path, list[str]]]:
+def arm_steps(out: Path, recipe: str, k: int, seed: int) -> list[tuple[str, Path, list[str]]]:
     """(kind, what it makes, command) of each arm's teacher, student and evaluations."""
     profile, steps = PROFILES["cpu"], []
     for labels in LABELS:
         root = out / "data" / f"window_bias_k{k}_{labels}"
-        arm = variant("binary", f"seg_{labels}_k{k}_s{seed}", "d", DEFAULT_TUNING, seed, root.name)
+        arm = variant(recipe, run_base(recipe, labels, k, seed), "d", DEFAULT_TUNING, seed, root.name)
         run = out / "runs" / arm.name
         teacher = run / "teacher" / "checkpoints" / "last" / "pretrained_model"
         student = run / "distill" / "checkpoints" / "last" / "pretrained_model"
@@ -73,6 +76,11 @@ def arm_steps(out: Path, k: int, seed: int) -> list[tuple[str, Path, list[str]]]
             steps.append(("eval", ev / "eval_info.json", eval_command(str(student), profile, n, str(ev),
                                                                       ROLE.eval_seed)))  # fmt: skip
     return steps
+
+
+def run_base(recipe: str, labels: str, k: int, seed: int) -> str:
+    """The run name of `recipe` on the `labels` copy with `k` intact demos and training seed `seed`."""
+    return f"seg_{recipe}_{labels}_k{k}_s{seed}"
 
 
 def execute(cmd: list[str], made: Path, log: Path, output_dir: Path | None = None) -> None:
@@ -90,24 +98,28 @@ def execute(cmd: list[str], made: Path, log: Path, output_dir: Path | None = Non
             raise SystemExit(f"failed: {shlex.join(cmd)} (see {log})")
 
 
-def report(out: Path, k: int, seeds: list[int]) -> None:
+def report(out: Path, recipe: str, k: int, seeds: list[int]) -> None:
     rows, payload = [], []
     for labels in LABELS:
         for seed in seeds:
-            for n in (1, 4):
-                info = out / "evals" / f"seg_{labels}_k{k}_s{seed}_N{n}" / "eval_info.json"
+            for n in (1, DECODING_N) if recipe in CONTRASTIVE else (1,):
+                info = out / "evals" / run_name(run_base(recipe, labels, k, seed), n) / "eval_info.json"
                 overall = json.loads(info.read_text())["overall"]
                 payload.append({"labels": labels, "seed": seed, "N": n, "avg_max_reward": overall["avg_max_reward"],
                                 "pc_success": overall["pc_success"]})  # fmt: skip
                 rows.append([labels, seed, n, f"{overall['avg_max_reward']:.3f}", f"{overall['pc_success']:.1f}"])
     table = markdown_table(["labels", "training seed", "N", "avg_max_reward", "pc_success"], rows)
-    write_results(REPO / "benchmarks" / "results", "segment_students", {"k": k, "window": WINDOW, "rows": payload},
-                  "Students on segment labels against whole-demo labels (held-bias in a window)", table)  # fmt: skip
+    write_results(REPO / "benchmarks" / "results", "segment_students",
+                  {"recipe": recipe, "k": k, "window": WINDOW, "rows": payload},
+                  f"Students of `{recipe}` on segment labels against whole-demo labels (held-bias in a window)",
+                  table)  # fmt: skip
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--k", type=int, default=20, help="intact demos of the 206")
+    parser.add_argument("--k", type=int, default=10, help="intact demos of the 206")
+    parser.add_argument("--recipe", default="ambient_two_thirds_good", choices=sorted(RECIPES),
+                        help="the setting-(d) recipe both arms train")  # fmt: skip
     parser.add_argument("--seeds", type=int, nargs="+", default=[1000], help="training seeds")
     parser.add_argument("--out", type=Path, default=REPO / "outputs" / "segment_students")
     parser.add_argument("--run", action="store_true", help="run the commands (else print them)")
@@ -115,7 +127,7 @@ def main(argv=None) -> None:
     if not 0 < args.k < 206:
         raise SystemExit(f"--k={args.k}: the intact demos must be between 1 and 205")
     data = data_steps(args.out, args.k)
-    arms = [s for seed in args.seeds for s in arm_steps(args.out, args.k, seed)]
+    arms = [s for seed in args.seeds for s in arm_steps(args.out, args.recipe, args.k, seed)]
     if not args.run:
         print("\n".join(shlex.join(cmd) for _, cmd in data))
         print("\n".join(shlex.join(cmd) for _, _, cmd in arms))
@@ -126,7 +138,7 @@ def main(argv=None) -> None:
     for kind, made, cmd in arms:
         name = made.parent.name if kind == "eval" else f"{made.parents[4].name}_{made.parents[3].name}"
         execute(cmd, made, args.out / "logs" / f"{name}.log", made.parents[3] if kind == "train" else None)
-    report(args.out, args.k, args.seeds)
+    report(args.out, args.recipe, args.k, args.seeds)
     print(f"done in {time.perf_counter() - start:.0f} s: benchmarks/results/segment_students.md")
 
 

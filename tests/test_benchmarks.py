@@ -226,3 +226,29 @@ def test_main_job_dev_hands_each_recipe_to_the_main_job_and_shares_a_teacher_per
         "1140", "--policy.ctm_teacher_steps=1 --policy.ema_decay=0.95", "")  # fmt: skip
     assert (teacher_flags["TEACHER_STEPS"], teacher_flags["TEACHER_FLAGS"]) == (
         "1200", "--policy.noise_samples_per_item=2")  # fmt: skip
+
+
+def test_label_sensitivity_names_each_run_by_its_directory_and_keeps_the_ratio():
+    rows = [{"policy": "outputs/x/runs/d_k10_binary_s1000/distill/checkpoints/last/pretrained_model",
+             "stage": "distill", "median_label_gap": 0.1826, "median_sampling_spread": 0.0873, "ratio": 2.0916},
+            {"policy": "ckpt/elsewhere", "stage": "teacher", "median_label_gap": 0.2, "median_sampling_spread": 0.5,
+             "ratio": 0.4}]  # fmt: skip
+    table = render.label_sensitivity({"rows": rows})
+    assert "| `d_k10_binary_s1000` | distill | 0.183 | 0.087 | 2.09 |" in table
+    assert "| `ckpt/elsewhere` | teacher | 0.200 | 0.500 | 0.40 |" in table
+
+
+def test_segment_students_trains_the_chosen_recipe_on_both_label_copies(capsys):
+    from benchmarks import segment_students
+
+    segment_students.main(["--k", "10"])
+    lines = capsys.readouterr().out.splitlines()
+    assert any("--keep_intact=10" in line and "--window=30" in line for line in lines)
+    trains = [line for line in lines if line.startswith("lerobot-train")]
+    assert len(trains) == 4 and all("--policy.contrastive.good_batch_fraction=0.67" in line for line in trains)
+    assert sum("window_bias_k10_segments" in line for line in trains) == 2
+    assert sum(line.startswith("lerobot-eval") for line in lines) == 2  # no contrast: N = 1 only
+    segment_students.main(["--recipe", "binary"])
+    assert sum(line.startswith("lerobot-eval") for line in capsys.readouterr().out.splitlines()) == 4
+    with pytest.raises(SystemExit, match="--k=206"):
+        segment_students.main(["--k", "206"])

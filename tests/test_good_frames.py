@@ -96,6 +96,17 @@ def test_full_batches_and_inference_pass_unchanged(annotated):
     assert step(inference) is inference
 
 
+def test_a_batch_loaded_without_the_policys_chunks_stops_with_the_reason(annotated):
+    config, preprocessor = built(annotated, fraction=0.6)
+    meta = LeRobotDatasetMetadata(REPO, root=annotated)
+    dataset = LeRobotDataset(REPO, root=annotated)  # no delta timestamps: one action per frame, not a chunk
+    bad = [i for i in range(len(dataset)) if int(dataset.hf_dataset[i]["episode_index"]) == 3][:4]
+    batch = default_collate([dataset[i] for i in bad])
+    assert batch["action"].shape[1:] == (meta.features["action"]["shape"][0],)
+    with pytest.raises(ValueError, match=r"good_frame_batches: a loaded row of shape .* delta timestamps"):
+        preprocessor.steps[0](batch_to_transition(batch))
+
+
 def test_the_saved_step_keeps_its_frames_for_evaluation_and_follows_another_training_dataset(annotated, tmp_path,
                                                                                              caplog):  # fmt: skip
     config, preprocessor = built(annotated)

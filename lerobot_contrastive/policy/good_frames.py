@@ -52,8 +52,13 @@ def _splice(loaded: Any, drawn: Any, rows: Tensor, batch_size: int) -> Any:
     """`loaded` (a batch's tensor (B, ...) or list of B items) with `rows` replaced by `drawn`'s (len(rows), ...);
     a value that is not per-row (first dimension other than B) passes unchanged."""
     if isinstance(loaded, Tensor) and loaded.ndim > 0 and loaded.shape[0] == batch_size:
+        drawn = torch.as_tensor(drawn)
+        if tuple(loaded.shape[1:]) != tuple(drawn.shape[1:]):
+            raise ValueError(f"{STEP_NAME}: a loaded row of shape {tuple(loaded.shape[1:])} cannot take a drawn good "
+                             f"frame of shape {tuple(drawn.shape[1:])}: the batch was not loaded with the policy's "
+                             "delta timestamps (pass a training batch, or drop its 'index' to skip this step)")  # fmt: skip
         out = loaded.clone()
-        out[rows.to(loaded.device)] = torch.as_tensor(drawn).to(loaded)
+        out[rows.to(loaded.device)] = drawn.to(loaded)
         return out
     if isinstance(loaded, list | tuple) and len(loaded) == batch_size:
         out = list(loaded)
