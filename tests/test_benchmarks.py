@@ -228,16 +228,6 @@ def test_main_job_dev_hands_each_recipe_to_the_main_job_and_shares_a_teacher_per
         "1200", "--policy.noise_samples_per_item=2")  # fmt: skip
 
 
-def test_label_sensitivity_names_each_run_by_its_directory_and_keeps_the_ratio():
-    rows = [{"policy": "outputs/x/runs/d_k10_binary_s1000/distill/checkpoints/last/pretrained_model",
-             "stage": "distill", "median_label_gap": 0.1826, "median_sampling_spread": 0.0873, "ratio": 2.0916},
-            {"policy": "ckpt/elsewhere", "stage": "teacher", "median_label_gap": 0.2, "median_sampling_spread": 0.5,
-             "ratio": 0.4}]  # fmt: skip
-    table = render.label_sensitivity({"rows": rows})
-    assert "| `d_k10_binary_s1000` | distill | 0.183 | 0.087 | 2.09 |" in table
-    assert "| `ckpt/elsewhere` | teacher | 0.200 | 0.500 | 0.40 |" in table
-
-
 def test_segment_students_trains_the_chosen_recipe_on_both_label_copies(capsys):
     from benchmarks import segment_students
 

@@ -254,19 +254,6 @@ def student_gap(payload: dict) -> str:
     )
 
 
-def label_sensitivity(payload: dict) -> str:
-    """Per label-conditioned checkpoint: the median RMS gap between its good- and bad-conditioned chunks from the
-    same noise, its own sampling spread, and their ratio (near 0: the label is ignored)."""
-    rows = []
-    for r in payload["rows"]:
-        parts = Path(r["policy"]).parts
-        run = parts[parts.index("runs") + 1] if "runs" in parts else r["policy"]
-        rows.append([f"`{run}`", r["stage"], f"{r['median_label_gap']:.3f}", f"{r['median_sampling_spread']:.3f}",
-                     f"{r['ratio']:.2f}"])  # fmt: skip
-    return markdown_table(["run", "stage", "good - bad chunk (median RMS)", "noise 1 - noise 2 (median RMS)",
-                           "ratio"], rows)  # fmt: skip
-
-
 def contrast_reference(payload: dict) -> str:
     """DSM loss and the own (bad) chunk's f after pushing bad chunks away, per reference and bound."""
     rows = [[r["reference"], r["label_conditioning"], "DSM + push" if r["push"] else "DSM only",
@@ -566,7 +553,6 @@ RENDERERS: dict[str, Callable[[dict | None], str]] = {
     "checkpoint_size": checkpoint_size,
     "student_gap": student_gap,
     "contrast_reference": contrast_reference,
-    "label_sensitivity": label_sensitivity,
     "label_quality": label_quality,
     "label_quality_selection": label_quality_selection,
     "label_quality_k_sweep": label_quality_k_sweep,
