@@ -9,6 +9,7 @@ import pytest
 
 from lerobot_contrastive.annotation.annotate import annotate_dataset
 from lerobot_contrastive.annotation.corruption import corrupt
+from lerobot_contrastive.annotation.label_checks import check_quality_record
 from lerobot_contrastive.annotation.segments import action_jerk, departures, strongest_stretch, surprise
 from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.data.simulated import simulate_episodes
@@ -87,6 +88,7 @@ def test_annotator_writes_a_good_prefix_then_the_departure_per_frame(tmp_path):
         else:
             assert (label[:start] == 1).all() and (label[start:] == 0).all() and start < len(label)
     assert len(np.unique(columns["quality.score"])) > 1  # the scores stay per demonstration
+    check_quality_record(tmp_path / "seg")  # training accepts the record
 
 
 def test_annotator_finds_where_the_noise_begins_in_real_demos(pusht_zarr, tmp_path):
@@ -98,6 +100,10 @@ def test_annotator_finds_where_the_noise_begins_in_real_demos(pusht_zarr, tmp_pa
         assert table.loc[e, "departure_located"]
         assert abs(table.loc[e, "departure_start"] - made.windows[e][0]) <= 1  # where the noise begins
         assert labels[e][: made.windows[e][0] - 1].all() and not labels[e][made.windows[e][1] :].any()
+    # Training accepts the record: a bad demo whose frames are mostly good up to a late departure is still bad by
+    # its frames (one bad frame makes a bad demo), as the record says.
+    assert any(labels[e].mean() >= 0.5 for e in located)
+    check_quality_record(tmp_path / "seg")
 
 
 @pytest.mark.slow

@@ -3,7 +3,7 @@ what is wrong and the fix, raised before any step (`make_annotation_step`, polic
 
 - `check_quality_record`: the annotation's record in `meta/quality/` (`episodes.parquet`, the per-episode table,
   and `good_episodes.json`, the list that good-only training passes as `--dataset.episodes`) must describe this
-  dataset's episodes and agree with its per-frame `quality.label`. Training reads the per-frame `quality.*` columns,
+  dataset's episodes and agree with its per-frame `quality.label` (a demo is good when all its frames are). Training reads the per-frame `quality.*` columns,
   which travel with their frames through LeRobot's dataset tools; the record does not: `lerobot-edit-dataset`
   renumbers the episodes it keeps and writes no `meta/quality/`, so a record copied back after an edit, or from
   another dataset, names other demonstrations.
@@ -34,15 +34,16 @@ def episode_list(episodes) -> str:
     return str(values[:12])[:-1] + (", ...]" if len(values) > 12 else "]")
 
 
-def per_episode(root: Path | str, feature: str) -> pd.Series | None:
-    """The mean of the per-frame `feature` of each episode (indexed by episode index); None without that column."""
+def per_episode(root: Path | str, feature: str, reduce: str = "mean") -> pd.Series | None:
+    """The `reduce` ("mean" or "min") of the per-frame `feature` of each episode (indexed by episode index); None
+    without that column."""
     if not data_files(root):
         return None
     columns = read_columns(root, ["episode_index", feature])
     if feature not in columns or "episode_index" not in columns:
         return None
     values = np.asarray(columns[feature], dtype=np.float64).reshape(len(columns[feature]), -1)[:, 0]
-    return pd.Series(values).groupby(np.asarray(columns["episode_index"]).reshape(-1)).mean()
+    return pd.Series(values).groupby(np.asarray(columns["episode_index"]).reshape(-1)).agg(reduce)
 
 
 def check_quality_record(root: Path | str) -> None:
@@ -56,7 +57,9 @@ def check_quality_record(root: Path | str) -> None:
     if not data_files(root):
         return
     dataset_episodes = set(np.unique(read_columns(root, ["episode_index"])["episode_index"]).tolist())
-    labels = per_episode(root, "quality.label")
+    # A demo is good by its frames when every frame is: segment labels (`--segments`) mark a bad demo's frames good
+    # up to its departure, and the record keeps the demo's own label.
+    labels = per_episode(root, "quality.label", reduce="min")
     good_by_frames = None if labels is None else {int(e) for e, v in labels.items() if v >= GOOD_THRESHOLD}
     fix = (
         f"delete {root / RECORD} (training reads the per-frame quality.* columns, which are this dataset's own"
