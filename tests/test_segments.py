@@ -17,7 +17,6 @@ from lerobot_contrastive.data.zarr_import import read_zarr_episodes, write_pusht
 from tests.processes import run_command
 
 
-
 def test_jerk_is_the_second_difference_within_each_episode():
     actions = np.array([[0, 0], [1, 0], [3, 0], [6, 0], [0, 0], [0, 0], [4, 3]], dtype=float)
     jerk = action_jerk(np.array([0, 0, 0, 0, 1, 1, 1]), actions)
