@@ -18,7 +18,6 @@ evaluation is kept; an unfinished training run starts again. `--run` writes
 """
 
 import argparse
-import json
 import shlex
 import shutil
 import subprocess
@@ -31,8 +30,10 @@ sys.path.insert(0, str(REPO))
 
 from benchmarks.label_quality import ZARR  # noqa: E402
 from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results  # noqa: E402
+from lerobot_contrastive_harness.experiments.pooled import pooled_difference  # noqa: E402
 from lerobot_contrastive_harness.experiments.protocol import ROLES, TUNABLE, Tuning  # noqa: E402
 from lerobot_contrastive_harness.experiments.recipes import CONTRASTIVE, DECODING_N, RECIPES, variant  # noqa: E402
+from lerobot_contrastive_harness.experiments.results import episode_metrics, interval  # noqa: E402
 from lerobot_contrastive_harness.experiments.variants import PROFILES, eval_command, run_name, train_command  # noqa: E402
 
 ROLE = ROLES["dev"]
@@ -98,21 +99,32 @@ def execute(cmd: list[str], made: Path, log: Path, output_dir: Path | None = Non
             raise SystemExit(f"failed: {shlex.join(cmd)} (see {log})")
 
 
-def report(out: Path, recipe: str, k: int, seeds: list[int]) -> None:
-    rows, payload = [], []
-    for labels in LABELS:
-        for seed in seeds:
-            for n in (1, DECODING_N) if recipe in CONTRASTIVE else (1,):
+def report(out: Path, recipe: str, k: int, seeds: list[int], results_dir: Path = REPO / "benchmarks" / "results"
+           ) -> None:  # fmt: skip
+    """Writes `results_dir/segment_students.{json,md}`: each student's avg_max_reward (pc_success), and per N
+    segments - whole, paired by episode and training seed."""
+    rows, payload, diffs, metrics = [], [], [], {}
+    for n in (1, DECODING_N) if recipe in CONTRASTIVE else (1,):
+        for labels in LABELS:
+            for seed in seeds:
                 info = out / "evals" / run_name(run_base(recipe, labels, k, seed), n) / "eval_info.json"
-                overall = json.loads(info.read_text())["overall"]
-                payload.append({"labels": labels, "seed": seed, "N": n, "avg_max_reward": overall["avg_max_reward"],
-                                "pc_success": overall["pc_success"]})  # fmt: skip
-                rows.append([labels, seed, n, f"{overall['avg_max_reward']:.3f}", f"{overall['pc_success']:.1f}"])
+                m = metrics.setdefault((labels, n), {})[seed] = episode_metrics(info, ROLE.eval_seed)
+                payload.append({"labels": labels, "seed": seed, "N": n, "avg_max_reward": m["avg_max_reward"],
+                                "pc_success": m["pc_success"]})  # fmt: skip
+                rows.append([labels, seed, n, f"{m['avg_max_reward']:.3f}", f"{m['pc_success']:.1f}"])
+        d = pooled_difference(metrics[("segments", n)], metrics[("whole", n)])
+        keys = ("train_seeds", "diff", "ci95", "success_diff", "success_ci95", "per_seed_diff")
+        diffs.append({"N": n, **{key: d[key] for key in keys}})
     table = markdown_table(["labels", "training seed", "N", "avg_max_reward", "pc_success"], rows)
-    write_results(REPO / "benchmarks" / "results", "segment_students",
-                  {"recipe": recipe, "k": k, "window": WINDOW, "rows": payload},
-                  f"Students of `{recipe}` on segment labels against whole-demo labels (held-bias in a window)",
-                  table)  # fmt: skip
+    table += "\n" + markdown_table(
+        ["N", "segments - whole, avg_max_reward [95 % CI]", "per training seed", "success, points [95 % CI]"],
+        [[d["N"], interval(d["diff"], d["ci95"], signed=True),
+          ", ".join(f"{seed}: {v:+.3f}" for seed, v in d["per_seed_diff"].items()),
+          interval(d["success_diff"], d["success_ci95"], signed=True, digits=1)] for d in diffs])  # fmt: skip
+    write_results(results_dir, "segment_students",
+                  {"recipe": recipe, "k": k, "window": WINDOW, "rows": payload, "segments_minus_whole": diffs},
+                  f"Students of `{recipe}` on segment labels against whole-demo labels (held-bias in a window, "
+                  f"K = {k}, dev env seeds)", table)  # fmt: skip
 
 
 def main(argv=None) -> None:

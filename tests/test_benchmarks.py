@@ -242,3 +242,21 @@ def test_segment_students_trains_the_chosen_recipe_on_both_label_copies(capsys):
     assert sum(line.startswith("lerobot-eval") for line in capsys.readouterr().out.splitlines()) == 4
     with pytest.raises(SystemExit, match="--k=206"):
         segment_students.main(["--k", "206"])
+
+
+def test_segment_students_pairs_segments_against_whole_labels_by_episode_and_seed(tmp_path):
+    from benchmarks import segment_students
+
+    rewards = {("whole", 1000): [0.5, 0.6, 0.7], ("segments", 1000): [0.6, 0.6, 0.9],
+               ("whole", 1001): [0.4, 0.4, 0.4], ("segments", 1001): [0.4, 0.5, 0.3]}  # fmt: skip
+    for (labels, seed), values in rewards.items():
+        name = segment_students.run_name(segment_students.run_base("ambient", labels, 10, seed), 1)
+        (tmp_path / "evals" / name).mkdir(parents=True)
+        metrics = {"max_rewards": values, "successes": [v > 0.85 for v in values], "video_paths": []}
+        (tmp_path / "evals" / name / "eval_info.json").write_text(json.dumps({"per_task": [{"metrics": metrics}]}))
+    segment_students.report(tmp_path, "ambient", 10, [1000, 1001], results_dir=tmp_path / "results")
+    (diff,) = json.loads((tmp_path / "results" / "segment_students.json").read_text())["segments_minus_whole"]
+    assert diff["N"] == 1 and diff["train_seeds"] == [1000, 1001]
+    assert diff["diff"] == pytest.approx(0.1 / 2) and diff["per_seed_diff"] == pytest.approx({"1000": 0.1, "1001": 0.0})
+    assert diff["success_diff"] == pytest.approx(100 / 6)
+    assert "| 1 | +0.050 [" in (tmp_path / "results" / "segment_students.md").read_text()
