@@ -10,11 +10,10 @@ intact and every other one corrupted with held-bias noise in one 30-step window 
 recipe (`--recipe`; default `ambient_two_thirds_good`, the scarce regime's choice on dev: ambient use of the
 bad-labelled frames, two thirds of each batch good-labelled frames, so the good frames that segments find in a bad
 demo are drawn as good data; the cpu profile's EDM teacher of 1000 steps, then a one-step student of 1000 CTM
-steps) on each labelled
-copy, per training seed; each student evaluated by stock lerobot-eval on the dev env seeds (200000..200099), with
-N = 1 and, for a recipe with a contrast, its default N. About 14 min of CPU per training stage on two cores. Resumable: a finished dataset, checkpoint or
-evaluation is kept; an unfinished training run starts again. `--run` writes
-`benchmarks/results/segment_students.{json,md}` once every evaluation exists.
+steps) on each labelled copy, per training seed; each student evaluated by stock lerobot-eval on the dev env seeds
+(200000..200099), with N = 1 and, for a recipe with a contrast, its default N. About 14 min of CPU per training
+stage on two cores. Resumable: a finished dataset, checkpoint or evaluation is kept; an unfinished training run
+starts again. `--run` writes `benchmarks/results/segment_students.{json,md}` once every evaluation exists.
 """
 
 import argparse
@@ -32,7 +31,7 @@ from benchmarks.label_quality import ZARR  # noqa: E402
 from lerobot_contrastive_harness.benchmarking.results import markdown_table, write_results  # noqa: E402
 from lerobot_contrastive_harness.experiments.pooled import pooled_difference  # noqa: E402
 from lerobot_contrastive_harness.experiments.protocol import ROLES, TUNABLE, Tuning  # noqa: E402
-from lerobot_contrastive_harness.experiments.recipes import CONTRASTIVE, DECODING_N, RECIPES, variant  # noqa: E402
+from lerobot_contrastive_harness.experiments.recipes import RECIPES, decodings, variant  # noqa: E402
 from lerobot_contrastive_harness.experiments.results import episode_metrics, interval  # noqa: E402
 from lerobot_contrastive_harness.experiments.variants import PROFILES, eval_command, run_name, train_command  # noqa: E402
 
@@ -104,7 +103,7 @@ def report(out: Path, recipe: str, k: int, seeds: list[int], results_dir: Path =
     """Writes `results_dir/segment_students.{json,md}`: each student's avg_max_reward (pc_success), and per N
     segments - whole, paired by episode and training seed."""
     rows, payload, diffs, metrics = [], [], [], {}
-    for n in (1, DECODING_N) if recipe in CONTRASTIVE else (1,):
+    for n in decodings(recipe):
         for labels in LABELS:
             for seed in seeds:
                 info = out / "evals" / run_name(run_base(recipe, labels, k, seed), n) / "eval_info.json"

@@ -3,9 +3,9 @@ what is wrong and the fix, raised before any step (`make_annotation_step`, polic
 
 - `check_quality_record`: the annotation's record in `meta/quality/` (`episodes.parquet`, the per-episode table,
   and `good_episodes.json`, the list that good-only training passes as `--dataset.episodes`) must describe this
-  dataset's episodes and agree with its per-frame `quality.label` (a demo is good when all its frames are). Training reads the per-frame `quality.*` columns,
-  which travel with their frames through LeRobot's dataset tools; the record does not: `lerobot-edit-dataset`
-  renumbers the episodes it keeps and writes no `meta/quality/`, so a record copied back after an edit, or from
+  dataset's episodes and agree with its per-frame `quality.label` (a demo is good when all its frames are).
+  Training reads the per-frame `quality.*` columns, which travel with their frames through LeRobot's dataset tools;
+  the record does not: `lerobot-edit-dataset` renumbers the episodes it keeps and writes no `meta/quality/`, so a record copied back after an edit, or from
   another dataset, names other demonstrations.
 - `check_both_classes`: a labelled mode (`contrastive.mode=binary|continuous`) contrasts good with bad
   demonstrations, so it needs at least one of each: good when the quality it reads (`quality.label`, or

@@ -86,6 +86,11 @@ CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided", "contin
                "ambient_contrast_balanced")
 
 
+def decodings(recipe: str) -> tuple[int, ...]:
+    """The N values a recipe's student is evaluated at: 1, and the policy's default N with a contrast."""
+    return (1, DECODING_N) if recipe in CONTRASTIVE else (1,)
+
+
 def default_n(recipe: str) -> int:
     """The N a recipe's student is judged at: the policy's default N with a contrast, else 1."""
     return DECODING_N if recipe in CONTRASTIVE else 1
@@ -101,7 +106,7 @@ def variant(recipe: str, name: str, setting: str, t: Tuning, seed: int, data: st
     flags = r.flags(t)
     modes = [f.removeprefix(_MODE) for f in flags if f.startswith(_MODE)]
     return Variant(name, setting, r.label, mode=modes[-1] if modes else "off", good_only=r.episodes == "good",
-                   decodings=(1, DECODING_N) if recipe in CONTRASTIVE else (1,),
+                   decodings=decodings(recipe),
                    flags=tuple(f for f in flags if not f.startswith(_MODE)), data=data, seed=seed,
                    intact_only=r.episodes == "intact")  # fmt: skip
 
