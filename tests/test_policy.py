@@ -213,6 +213,24 @@ def test_contrastive_mode_on_an_unannotated_dataset_fails_before_training(tmp_pa
     assert not make_annotation_step(config).has_labels()  # off needs no labels
 
 
+def test_segment_labels_with_every_demo_mostly_good_still_have_both_classes(tmp_path):
+    """Segment labels: demo 0 goes bad in its last frame, so the dataset has bad frames to contrast although every
+    demo's mean label is >= 0.5; without that frame every frame is good, and training stops."""
+    import pandas as pd
+
+    from lerobot_contrastive.annotation.label_checks import check_both_classes
+
+    (tmp_path / "data" / "chunk-000").mkdir(parents=True)
+    path = tmp_path / "data" / "chunk-000" / "file-000.parquet"
+    frames = pd.DataFrame({"index": range(8), "episode_index": [0, 0, 0, 0, 1, 1, 2, 2],
+                           "quality.label": [1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0]})  # fmt: skip
+    frames.to_parquet(path)
+    check_both_classes(tmp_path, "quality.label", "binary")
+    frames.assign(**{"quality.label": 1.0}).to_parquet(path)
+    with pytest.raises(ValueError, match=r"all 3 demonstrations .* are good \(3 good, 0 bad"):
+        check_both_classes(tmp_path, "quality.label", "binary")
+
+
 def test_one_class_of_labels_stops_training_with_the_counts_and_the_loss_stays_defined(tmp_path):
     """All demos good: an error before training that counts them by the quality the mode reads (a batch of one class
     still has a finite loss)."""

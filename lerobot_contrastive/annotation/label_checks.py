@@ -35,7 +35,7 @@ def episode_list(episodes) -> str:
 
 
 def per_episode(root: Path | str, feature: str, reduce: str = "mean") -> pd.Series | None:
-    """The `reduce` ("mean" or "min") of the per-frame `feature` of each episode (indexed by episode index); None
+    """The `reduce` ("mean", "min" or "max") of the per-frame `feature` of each episode (indexed by episode index); None
     without that column."""
     if not data_files(root):
         return None
@@ -106,15 +106,17 @@ def check_quality_record(root: Path | str) -> None:
 
 def check_both_classes(root: Path | str, feature: str, mode: str) -> None:
     """A ValueError when every demonstration of the dataset at `root` is on one side of GOOD_THRESHOLD in `feature`
-    (the quality that `contrastive.mode=mode` reads): nothing to contrast."""
-    quality = per_episode(root, feature)
-    if quality is None or len(quality) == 0:
+    (the quality that `contrastive.mode=mode` reads): nothing to contrast. The classes are the frames' (segment
+    labels mark part of a demonstration bad); a demonstration counts as good when every frame of it is."""
+    lowest = per_episode(root, feature, reduce="min")
+    if lowest is None or len(lowest) == 0:
         return
-    good = int((quality >= GOOD_THRESHOLD).sum())
-    bad = len(quality) - good
-    if good and bad:
+    good = int((lowest >= GOOD_THRESHOLD).sum())
+    bad = len(lowest) - good
+    any_good_frame = bool((per_episode(root, feature, reduce="max") >= GOOD_THRESHOLD).any())
+    if any_good_frame and bad:
         return
-    side = "good" if good else "bad"
+    side = "good" if any_good_frame else "bad"
     if feature == "quality.label":
         relabel = (f"with a {'tighter threshold (a smaller' if good else 'looser threshold (a larger'} --k, or another "
                    "--statistic such as --statistic=mean_std, in lerobot-contrastive-annotate)")  # fmt: skip
@@ -122,7 +124,7 @@ def check_both_classes(root: Path | str, feature: str, mode: str) -> None:
         relabel = (f"(lerobot-contrastive-annotate normalises `{feature}` over the demonstrations it scores "
                    "together), or read another --policy.contrastive.score_feature")  # fmt: skip
     raise ValueError(
-        f"`--policy.contrastive.mode={mode}` contrasts good with bad demonstrations, but all {len(quality)} "
+        f"`--policy.contrastive.mode={mode}` contrasts good with bad demonstrations, but all {len(lowest)} "
         f"demonstrations of the dataset at {root} are {side} ({good} good, {bad} bad by `{feature}` >= "
         f"{GOOD_THRESHOLD}): annotate its unannotated source again into a new dataset {relabel}, or train without "
         "labels: `--policy.contrastive.mode=off`" + (" (all good: that is the good-only recipe)." if good else ".")
