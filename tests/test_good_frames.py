@@ -3,6 +3,7 @@ exactly as LeRobot's loader gives it; inference, full batches and unlabelled con
 
 import logging
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -33,10 +34,10 @@ def annotated(tmp_path_factory) -> Path:
     return annotated_simulation(tmp_path_factory.mktemp("data"), 6, 48)
 
 
-def built(root: Path, fraction: float = 0.5, repo_id: str = REPO):
+def built(root: Path, fraction: float = 0.5, repo_id: str = REPO, **contrastive):
     """(config, preprocessor) as lerobot-train builds them for a binary policy with `good_batch_fraction`."""
     meta = LeRobotDatasetMetadata(repo_id, root=root)
-    config = make_config(mode="binary", contrastive={"good_batch_fraction": fraction})
+    config = make_config(mode="binary", contrastive={"good_batch_fraction": fraction, **contrastive})
     config.input_features = {}  # from the dataset, as make_policy does
     make_policy(config, ds_meta=meta)
     preprocessor, postprocessor = make_pre_post_processors(config, dataset_stats=meta.stats)
@@ -84,6 +85,27 @@ def test_a_mostly_bad_batch_gets_good_frames_exactly_as_the_loader_gives_them(an
     # The whole preprocessor labels the drawn rows by their frame index.
     torch.manual_seed(0)
     assert preprocessor(dict(batch))["quality.label"].sum() == math.ceil(0.6 * 10)
+
+
+def test_the_added_good_share_follows_how_scarce_good_frames_are(annotated, tmp_path):
+    root = tmp_path / "scarce"
+    shutil.copytree(annotated, root)
+    for episode in (0, 1, 2, 4):  # one good demo of six left
+        relabel_episode(root, episode, 0.0)
+    shutil.rmtree(root / "meta/quality")  # relabelled by hand: no annotation record describes it
+    labels = labels_by_index(root)
+    share = sum(v == 1.0 for v in labels.values()) / len(labels)
+    assert 0.1 < share < 0.25
+    config, preprocessor = built(root, fraction=0.5, good_batch_adds_good_share=True)
+    step = preprocessor.steps[0]
+    assert step.fraction == pytest.approx(0.5 + share)
+    batch, _ = loaded_batch(root, config, episode=3, size=12)
+    out = step(batch_to_transition(batch))
+    index = out[TransitionKey.COMPLEMENTARY_DATA]["index"].tolist()
+    assert sum(labels[i] == 1.0 for i in index) == math.ceil((0.5 + share) * 12)
+    # With most frames good the share is capped: a few bad rows stay in every batch.
+    _, plentiful = built(annotated, fraction=0.5, good_batch_adds_good_share=True)
+    assert plentiful.steps[0].fraction == pytest.approx(0.95)
 
 
 def test_full_batches_and_inference_pass_unchanged(annotated):
@@ -147,10 +169,12 @@ def test_a_dataset_without_good_frames_stops_with_the_reason(annotated, tmp_path
 @pytest.mark.parametrize(("mode", "fraction", "message"), [
     ("binary", 1.0, "a number in \\[0, 1\\)"),
     ("off", 0.5, "0 without labels"),
+    ("binary", 0.0, "false unless --policy.contrastive.good_batch_fraction > 0"),
 ])  # fmt: skip
 def test_config_rejects_a_fraction_it_cannot_use(mode, fraction, message):
     with pytest.raises(InvalidFlag, match=message):
-        make_config(mode=mode, contrastive={"good_batch_fraction": fraction})
+        make_config(mode=mode, contrastive={"good_batch_fraction": fraction,
+                                            "good_batch_adds_good_share": fraction == 0})  # fmt: skip
 
 
 def test_lerobot_train_draws_good_frames_into_its_batches(annotated, tmp_path, script_server):
@@ -159,6 +183,6 @@ def test_lerobot_train_draws_good_frames_into_its_batches(annotated, tmp_path, s
                                            "--policy.push_to_hub=false", "--policy.contrastive.mode=binary",
                                            "--policy.contrastive.good_batch_fraction=0.9"),
               bin_dir=script_server.bin)  # fmt: skip
-    assert "good_frame_batches: " in log and "good-labelled frames; at least 90 % of each training batch" in log
+    assert re.search(r"good_frame_batches: \d+ good-labelled frames of \d+; at least 90 % of each training batch", log)
     saved = tmp_path / "run/checkpoints/last/pretrained_model/policy_preprocessor.json"
     assert '"registry_name": "good_frame_batches"' in saved.read_text()

@@ -150,6 +150,10 @@ class ContrastiveConfig:
     # sampled.
     # Needs labels (mode=binary|continuous).
     good_batch_fraction: float = 0.0
+    # true: add the training dataset's share p of good-labelled frames to good_batch_fraction, the least good share
+    # of each batch then min(good_batch_fraction + p, 0.95) (policy/good_frames.py): near good_batch_fraction when
+    # good demos are scarce, near good-only filtering when they are plentiful. Needs good_batch_fraction > 0.
+    good_batch_adds_good_share: bool = False
 
     # ------------------------------------------------------------------------------------------------- ambient
     # Ambient baseline (Ambient Diffusion Policy): bad-labelled samples enter the denoising loss (and a student's
@@ -462,6 +466,9 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
               c.ambient_sigmas == "masked" or (c.ambient_sigma_min is not None and c.ambient_sigma_max_low is None),
               "masked unless --policy.contrastive.ambient_sigma_min is set and ambient_sigma_max_low is not (in_range "
               "draws a bad sample's sigma from [ambient_sigma_min, sigma_max])")  # fmt: skip
+        check("policy.contrastive.good_batch_adds_good_share", c.good_batch_adds_good_share,
+              not c.good_batch_adds_good_share or c.good_batch_fraction > 0,
+              "false unless --policy.contrastive.good_batch_fraction > 0 (the share it adds to)")  # fmt: skip
         check("policy.contrastive.good_batch_fraction", c.good_batch_fraction,
               c.good_batch_fraction == 0 or self.uses_labels,
               "0 without labels (good frames are the good-labelled ones: --policy.contrastive.mode=binary|continuous)")  # fmt: skip

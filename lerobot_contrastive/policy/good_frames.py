@@ -9,6 +9,9 @@ uniformly from the dataset's good-labelled frames, read through `LeRobotDataset`
 (so a drawn row is exactly what LeRobot's loader gives for that frame: observation history, action chunk, padding
 masks, task). The dataset's image transforms (`--dataset.image_transforms`) are not applied to drawn rows, and they
 are drawn from every good-labelled frame of the dataset, whatever `--dataset.episodes` selects.
+With `contrastive.good_batch_adds_good_share` the least share grows with the dataset's good-labelled share p
+(`batch_good_share`): f + p, so the bad rows keep about 1 - f of a batch when good demos are scarce and few rows
+when they are plentiful, where good-only filtering is the recipe to beat.
 
 The processor step runs first in the preprocessor (before renaming), so a drawn row goes through every later step
 (labels looked up by its frame index, normalisation, negatives) as a loaded one does. A transition without `index`
@@ -33,6 +36,14 @@ from lerobot_contrastive.annotation.labels import GOOD_THRESHOLD
 from lerobot_contrastive.data.parquet_columns import read_columns
 
 STEP_NAME = "good_frame_batches"
+# The largest least good share `contrastive.good_batch_adds_good_share` gives a batch: a few bad rows stay.
+MAX_ADDED_SHARE = 0.95
+
+
+def batch_good_share(fraction: float, good_frames: int, frames: int, adds_good_share: bool) -> float:
+    """The least share, in [0, 1), of good rows in a training batch: `fraction`, or with `adds_good_share`
+    min(fraction + good_frames / frames, MAX_ADDED_SHARE) (frames: the dataset's, good_frames: its good-labelled)."""
+    return min(fraction + good_frames / frames, MAX_ADDED_SHARE) if adds_good_share else fraction
 
 
 def good_frame_indices(root, quality_feature: str) -> Tensor:
@@ -98,9 +109,12 @@ class GoodFrameBatchesStep(ProcessorStep):
                 f"frames, and the dataset at {meta.root} has none ({config.quality_feature} < {GOOD_THRESHOLD} "
                 "everywhere)."
             )
-        logging.info("%s: %d good-labelled frames; at least %.0f %% of each training batch", STEP_NAME, good.numel(),
-                     100 * config.contrastive.good_batch_fraction)  # fmt: skip
-        return cls(fraction=config.contrastive.good_batch_fraction, repo_id=meta.repo_id, root=str(meta.root),
+        c = config.contrastive
+        fraction = batch_good_share(c.good_batch_fraction, good.numel(), meta.total_frames,
+                                    c.good_batch_adds_good_share)  # fmt: skip
+        logging.info("%s: %d good-labelled frames of %d; at least %.0f %% of each training batch", STEP_NAME,
+                     good.numel(), meta.total_frames, 100 * fraction)  # fmt: skip
+        return cls(fraction=fraction, repo_id=meta.repo_id, root=str(meta.root),
                    delta_timestamps=resolve_delta_timestamps(config, meta), good_index=good)  # fmt: skip
 
     def dataset(self):

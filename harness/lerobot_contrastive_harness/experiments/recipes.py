@@ -79,6 +79,9 @@ RECIPES = {
     "ambient_in_range_mostly_good": Recipe(
         "ambient, every bad row's sigma drawn in its range, four fifths of each batch good frames",
         lambda t: (*_ambient(t), "--policy.contrastive.ambient_sigmas=in_range", _good_frames(0.8))),
+    "ambient_adds_good_share": Recipe(
+        "ambient, half of each batch good frames plus the dataset's good share",
+        lambda t: (*_ambient(t), _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")),
     "clean_ceiling": Recipe("vanilla BC on the uncorrupted demos (ceiling)", lambda t: ()),
 }  # fmt: skip
 # Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.

@@ -18,6 +18,8 @@ ambient_two_thirds_good               ambient with two thirds of every batch goo
 ambient_mostly_good                   ambient with four fifths of every batch good frames (f = 0.8);
 ambient_in_range_mostly_good          the same with every bad row's sigma drawn in [ambient_sigma_min, sigma_max]
                                       (`--policy.contrastive.ambient_sigmas=in_range`), none dropped;
+ambient_adds_good_share               ambient with f = 0.5 + the dataset's good-labelled frame share p
+                                      (`--policy.contrastive.good_batch_adds_good_share=true`);
 vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
 ambient_contrast_balanced             ambient plus the generator's contrast against a frozen reference.
 
@@ -39,7 +41,7 @@ KINDS = {"ou": ("d_", "OU noise"), "bias": ("d_bias_", "held-bias noise")}
 BASELINES = ("vanilla", "good_only", "oracle_good_only", "clean_ceiling")
 METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambient_balanced", "vanilla_balanced",
            "ambient_contrast_balanced", "ambient_two_thirds_good", "ambient_mostly_good",
-           "ambient_in_range_mostly_good")
+           "ambient_in_range_mostly_good", "ambient_adds_good_share")
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"
