@@ -166,15 +166,15 @@ def test_a_dataset_without_good_frames_stops_with_the_reason(annotated, tmp_path
         GoodFrameBatchesStep.from_dataset(meta, config)
 
 
-@pytest.mark.parametrize(("mode", "fraction", "message"), [
-    ("binary", 1.0, "a number in \\[0, 1\\)"),
-    ("off", 0.5, "0 without labels"),
-    ("binary", 0.0, "false unless --policy.contrastive.good_batch_fraction > 0"),
+@pytest.mark.parametrize(("mode", "contrastive", "message"), [
+    ("binary", {"good_batch_fraction": 1.0}, "a number in \\[0, 1\\)"),
+    ("off", {"good_batch_fraction": 0.5}, "0 without labels"),
+    ("binary", {"good_batch_fraction": 0.0, "good_batch_adds_good_share": True},
+     "false unless --policy.contrastive.good_batch_fraction > 0"),
 ])  # fmt: skip
-def test_config_rejects_a_fraction_it_cannot_use(mode, fraction, message):
+def test_config_rejects_a_fraction_it_cannot_use(mode, contrastive, message):
     with pytest.raises(InvalidFlag, match=message):
-        make_config(mode=mode, contrastive={"good_batch_fraction": fraction,
-                                            "good_batch_adds_good_share": fraction == 0})  # fmt: skip
+        make_config(mode=mode, contrastive=contrastive)
 
 
 def test_lerobot_train_draws_good_frames_into_its_batches(annotated, tmp_path, script_server):

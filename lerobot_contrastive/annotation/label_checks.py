@@ -5,11 +5,11 @@ what is wrong and the fix, raised before any step (`make_annotation_step`, polic
   and `good_episodes.json`, the list that good-only training passes as `--dataset.episodes`) must describe this
   dataset's episodes and agree with its per-frame `quality.label` (a demo is good when all its frames are).
   Training reads the per-frame `quality.*` columns, which travel with their frames through LeRobot's dataset tools;
-  the record does not: `lerobot-edit-dataset` renumbers the episodes it keeps and writes no `meta/quality/`, so a record copied back after an edit, or from
-  another dataset, names other demonstrations.
-- `check_both_classes`: a labelled mode (`contrastive.mode=binary|continuous`) contrasts good with bad
-  demonstrations, so it needs at least one of each: good when the quality it reads (`quality.label`, or
-  `contrastive.score_feature` in continuous mode) is >= `labels.GOOD_THRESHOLD`, as the contrast splits them.
+  the record does not: `lerobot-edit-dataset` renumbers the episodes it keeps and writes no `meta/quality/`, so a
+  record copied back after an edit, or from another dataset, names other demonstrations.
+- `check_both_classes`: a labelled mode (`contrastive.mode=binary|continuous`) contrasts good with bad frames, so
+  it needs at least one of each: good when the quality it reads (`quality.label`, or `contrastive.score_feature`
+  in continuous mode) is >= `labels.GOOD_THRESHOLD`, as the contrast splits them.
 """
 
 import json
@@ -34,9 +34,9 @@ def episode_list(episodes) -> str:
     return str(values[:12])[:-1] + (", ...]" if len(values) > 12 else "]")
 
 
-def per_episode(root: Path | str, feature: str, reduce: str = "mean") -> pd.Series | None:
-    """The `reduce` ("mean", "min" or "max") of the per-frame `feature` of each episode (indexed by episode index); None
-    without that column."""
+def per_episode(root: Path | str, feature: str, reduce: str | list[str] = "mean") -> pd.Series | pd.DataFrame | None:
+    """The `reduce` ("mean", "min", "max", or a list of them: a column each) of the per-frame `feature` of each
+    episode (indexed by episode index); None without that column."""
     if not data_files(root):
         return None
     columns = read_columns(root, ["episode_index", feature])
@@ -108,12 +108,12 @@ def check_both_classes(root: Path | str, feature: str, mode: str) -> None:
     """A ValueError when every demonstration of the dataset at `root` is on one side of GOOD_THRESHOLD in `feature`
     (the quality that `contrastive.mode=mode` reads): nothing to contrast. The classes are the frames' (segment
     labels mark part of a demonstration bad); a demonstration counts as good when every frame of it is."""
-    lowest = per_episode(root, feature, reduce="min")
-    if lowest is None or len(lowest) == 0:
+    quality = per_episode(root, feature, reduce=["min", "max"])
+    if quality is None or len(quality) == 0:
         return
-    good = int((lowest >= GOOD_THRESHOLD).sum())
-    bad = len(lowest) - good
-    any_good_frame = bool((per_episode(root, feature, reduce="max") >= GOOD_THRESHOLD).any())
+    good = int((quality["min"] >= GOOD_THRESHOLD).sum())
+    bad = len(quality) - good
+    any_good_frame = bool((quality["max"] >= GOOD_THRESHOLD).any())
     if any_good_frame and bad:
         return
     side = "good" if any_good_frame else "bad"
@@ -124,7 +124,7 @@ def check_both_classes(root: Path | str, feature: str, mode: str) -> None:
         relabel = (f"(lerobot-contrastive-annotate normalises `{feature}` over the demonstrations it scores "
                    "together), or read another --policy.contrastive.score_feature")  # fmt: skip
     raise ValueError(
-        f"`--policy.contrastive.mode={mode}` contrasts good with bad demonstrations, but all {len(lowest)} "
+        f"`--policy.contrastive.mode={mode}` contrasts good with bad demonstrations, but all {len(quality)} "
         f"demonstrations of the dataset at {root} are {side} ({good} good, {bad} bad by `{feature}` >= "
         f"{GOOD_THRESHOLD}): annotate its unannotated source again into a new dataset {relabel}, or train without "
         "labels: `--policy.contrastive.mode=off`" + (" (all good: that is the good-only recipe)." if good else ".")
