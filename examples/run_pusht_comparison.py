@@ -82,6 +82,9 @@ def main() -> None:
     c.add_argument("--sweep", nargs="+", metavar="KEY_THEN_VALUES",
                    help=f"dev only: train and evaluate each candidate VALUE of KEY ({', '.join(protocol.TUNABLE)}) and "
                    f"write the chosen one into the tuning file ({protocol.SELECTION_RULE})")  # fmt: skip
+    c.add_argument("--carry_results", type=Path, metavar="REPORT_JSON",
+                   help="an earlier report of this role's grid (e.g. benchmarks/results/setting_d_dev.json): its "
+                   "evaluations stand in for runs not finished in --output_dir, so new arms pair against them")  # fmt: skip
     c.add_argument("--sweep_seeds", type=int, nargs="+", help="training seeds of a sweep (default: the first)")
     d = parser.add_argument_group("setting d")
     d.add_argument("--k", type=int, nargs="+", choices=setting_d.K_VALUES, metavar="K",
@@ -107,8 +110,8 @@ def main() -> None:
     if args.setting == "d":
         setting_d_main(parser, args)
         return
-    if args.role or args.sweep or args.data_seed is not None or args.tuning:
-        parser.error("--role, --sweep, --data_seed and --tuning belong to --setting c or d")
+    if args.role or args.sweep or args.data_seed is not None or args.tuning or args.carry_results:
+        parser.error("--role, --sweep, --data_seed, --tuning and --carry_results belong to --setting c or d")
     runner = GridRunner(
         PROFILES[args.profile],
         args.output_dir,
@@ -166,6 +169,7 @@ def role_runner(runner_class, args: argparse.Namespace, given: dict):
         eval_seed=args.eval_seed, zarr_path=None if args.simulate else args.zarr_path,
         simulate=tuple(args.simulate) if args.simulate else None,
         report_dirs=(args.results_dir,) if args.results_dir else (), workers=args.workers,
+        carry=args.carry_results,
     )  # fmt: skip
 
 

@@ -313,6 +313,42 @@ def test_baseline_sweep_trains_the_ceiling_once_reports_partial_and_resumes(tmp_
     assert train_calls(fake, "d_bias_k10_vanilla_s1000") and not train_calls(fake, "d_k10_vanilla_s1000")
 
 
+def test_an_earlier_report_stands_in_for_runs_not_on_disk_where_the_recipe_matches(tmp_path, monkeypatch):
+    first, _ = _runner(tmp_path / "first", monkeypatch)
+    earlier = first.run_grid(["clean_ceiling", "good_only", "ambient"], [10], ["ou"])
+    report = first.out / "setting_d.json"
+
+    # Another machine, an empty folder, ambient_sigma_min given otherwise: good-only is carried, ambient is not
+    # (its flags differ), and the new ambient run pairs against the carried good-only episode by episode.
+    second, fake = _runner(tmp_path / "second", monkeypatch, given={"ambient_sigma_min": 2.0}, carry=report)
+    summary = second.run_grid(["ambient"], [10], ["ou"])
+    assert [c for c in fake.calls if c[0] == "lerobot-train"] and not train_calls(fake, "d_k10_good_only_s1000")
+    rows = {r["run"]: r for r in summary["rows"]}
+    old = {r["run"]: r for r in earlier["rows"]}
+    carried = rows["d_k10_good_only_s1000_N1"]
+    assert carried["carried_from"]["file"] == str(report) and carried["max_rewards"] == old[
+        "d_k10_good_only_s1000_N1"]["max_rewards"]  # fmt: skip
+    assert "carried_from" not in rows["d_k10_ambient_s1000_N1"]
+    assert "--policy.contrastive.ambient_sigma_min=2.0" in rows["d_k10_ambient_s1000_N1"]["flags"]
+    assert summary["carried"]["runs"] == ["d_clean_ceiling_s1000_N1", "d_k10_good_only_s1000_N1"]
+    ambient = next(a for a in summary["headroom"][0]["arms"] if a["arm"] == "ambient")
+    assert ambient["recovery"]["vs_good_only"]["n_pairs"] == 10
+    assert summary["labels_vs_ground_truth"] == earlier["labels_vs_ground_truth"]
+    assert "2 of these evaluations are carried from an earlier report" in (second.out / "setting_d.md").read_text()
+    # Carried twice, a row keeps its first source.
+    third, _ = _runner(
+        tmp_path / "third", monkeypatch, given={"ambient_sigma_min": 2.0}, carry=second.out / "setting_d.json"
+    )
+    again = {r["run"]: r for r in third.report()["rows"]}
+    assert again["d_k10_good_only_s1000_N1"]["carried_from"]["file"] == str(report)
+    assert again["d_k10_ambient_s1000_N1"]["carried_from"]["file"] == str(second.out / "setting_d.json")
+
+    with pytest.raises(ValueError, match=r"its protocol .* is not this grid's"):  # other seeds: not comparable
+        _runner(tmp_path / "test", monkeypatch, role="test", carry=report)
+    with pytest.raises(ValueError, match="no such report"):
+        _runner(tmp_path / "x", monkeypatch, carry=tmp_path / "missing.json")
+
+
 @pytest.mark.slow
 def test_micro_setting_d_oracle_and_ceiling_end_to_end_and_resume(tmp_path, script_server):
     """The ceiling and the oracle good-only at K = 10 of 12 scripted episodes, through every console script (the

@@ -55,7 +55,7 @@ class SettingDRunner(RoleGridRunner):
         summary = self.role_summary("d")
         entries = report_d.headroom(summary["rows"])
         return {**summary, "k_values": list(setting_d.K_VALUES), "kinds": list(setting_d.KINDS),
-                "labels_vs_ground_truth": labels, "headroom": entries,
+                "labels_vs_ground_truth": self.labels_here_or_carried(labels), "headroom": entries,
                 "claims": report_d.claims(summary["rows"], entries),
                 "teachers": report_d.teachers_beside_students(summary["rows"])}  # fmt: skip
 

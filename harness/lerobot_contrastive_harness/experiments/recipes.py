@@ -26,11 +26,23 @@ def _good_frames(fraction: float) -> str:
 
 
 _BALANCED = _good_frames(0.5)
+# Fixed ambient_sigma_min values of setting (d)'s ambient_from_<s>_adds_good_share arms, beside the tuned value:
+# 1 and 2 are the best of setting (c)'s dev sweep (benchmarks/results/sweep_ambient_sigma_min.json).
+AMBIENT_SIGMA_MIN_CANDIDATES = (1.0, 2.0)
+
+
+def _ambient_from(sigma_min: float) -> tuple[str, ...]:
+    """Ambient use of the bad demos: they train the denoiser only at noise levels sigma >= `sigma_min`."""
+    return (*_NO_CONTRAST, "--policy.contrastive.label_conditioning=false",
+            f"--policy.contrastive.ambient_sigma_min={sigma_min}")  # fmt: skip
 
 
 def _ambient(t: Tuning) -> tuple[str, ...]:
-    return (*_NO_CONTRAST, "--policy.contrastive.label_conditioning=false",
-            f"--policy.contrastive.ambient_sigma_min={t['ambient_sigma_min']}")  # fmt: skip
+    return _ambient_from(t["ambient_sigma_min"])
+
+
+def _ambient_adds_good_share(sigma_min: float) -> tuple[str, ...]:
+    return (*_ambient_from(sigma_min), _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")
 
 
 @dataclass(frozen=True)
@@ -79,9 +91,11 @@ RECIPES = {
     "ambient_in_range_mostly_good": Recipe(
         "ambient, every bad row's sigma drawn in its range, four fifths of each batch good frames",
         lambda t: (*_ambient(t), "--policy.contrastive.ambient_sigmas=in_range", _good_frames(0.8))),
-    "ambient_adds_good_share": Recipe(
-        "ambient, half of each batch good frames plus the dataset's good share",
-        lambda t: (*_ambient(t), _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")),
+    "ambient_adds_good_share": Recipe("ambient, half of each batch good frames plus the dataset's good share",
+                                      lambda t: _ambient_adds_good_share(t["ambient_sigma_min"])),
+    **{f"ambient_from_{s:g}_adds_good_share": Recipe(
+        f"ambient from sigma {s:g}, half of each batch good frames plus the dataset's good share",
+        lambda t, s=s: _ambient_adds_good_share(s)) for s in AMBIENT_SIGMA_MIN_CANDIDATES},
     "clean_ceiling": Recipe("vanilla BC on the uncorrupted demos (ceiling)", lambda t: ()),
 }  # fmt: skip
 # Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.

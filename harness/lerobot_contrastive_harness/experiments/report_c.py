@@ -110,6 +110,11 @@ def header_lines(summary: dict, setting: str) -> list[str]:
              "differences: paired by env seed and training seed, pooled over the seeds both runs have, paired t.",
              "", "| tuned value | value | source |", "|---|---|---|"]  # fmt: skip
     lines += [f"| {k} | {v['value']} | {v['source']} |" for k, v in summary["tuning"].items()]
+    if moved := summary.get("carried"):
+        lines += ["", f"{len(moved['runs'])} of these evaluations are carried from an earlier report (their runs are "
+                  "not on this machine's disk; same seeds, budget and recipe): "
+                  + "; ".join(f"`{s['file']}` at commit {str(s['commit'])[:7]} ({s['machine']}, {s['date']})"
+                              for s in moved["sources"]) + "."]  # fmt: skip
     for name, labels in summary.get("labels_vs_ground_truth", {}).items():
         lines += ["", f"Consensus labels of `{name}` vs its meta/corruption.json: {labels['labelled_bad']} of "
                   f"{labels['episodes']} demos labelled bad, {labels['corrupted']} corrupted; precision of 'bad' "

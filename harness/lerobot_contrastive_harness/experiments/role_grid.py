@@ -11,21 +11,22 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
-from lerobot_contrastive_harness.experiments import protocol, results
+from lerobot_contrastive_harness.experiments import carried, protocol, results
 from lerobot_contrastive_harness.experiments.recipes import base_name
 from lerobot_contrastive_harness.experiments.runner import GridRunner
 from lerobot_contrastive_harness.experiments.scheduler import Job
-from lerobot_contrastive_harness.experiments.variants import Profile, Variant
+from lerobot_contrastive_harness.experiments.variants import Profile, Variant, run_name
 from lerobot_contrastive_harness.run_info import machine_info
 
 
 class RoleGridRunner(GridRunner):
     """The grid `grid()` of one role (`protocol.ROLES`; `data_seed` / `eval_seed` override its seeds) with tuned
-    values `given` (dev only) or read from `tuning_file`, once per training seed in `train_seeds`."""
+    values `given` (dev only) or read from `tuning_file`, once per training seed in `train_seeds`; `carry`: an
+    earlier report of this grid whose evaluations stand in for the runs not finished on this disk (`carried`)."""
 
     def __init__(self, profile: Profile, output_dir: Path, role: str, train_seeds: list[int],
                  tuning_file: Path, given: dict | None = None, data_seed: int | None = None,
-                 eval_seed: int | None = None, **kwargs):  # fmt: skip
+                 eval_seed: int | None = None, carry: Path | None = None, **kwargs):  # fmt: skip
         r = protocol.ROLES[role]
         data_seed = r.data_seed if data_seed is None else data_seed
         eval_seed = r.eval_seed if eval_seed is None else eval_seed
@@ -41,6 +42,9 @@ class RoleGridRunner(GridRunner):
         self.tuning = protocol.tuning(role, given or {}, self.tuning_file)
         self._variants = self.grid()
         self._only: set[str] | None = None
+        self.carried = None if carry is None else carried.load(carry, {
+            "setting": self._variants[0][1].setting, "protocol": self.protocol_record,
+            "profile_settings": results.profile_dict(profile), "eval_episodes": profile.eval_episodes})  # fmt: skip
 
     def grid(self) -> list[tuple[str, Variant]]:
         """(group, variant) of the whole grid in the runner's priority order."""
@@ -73,7 +77,11 @@ class RoleGridRunner(GridRunner):
 
     # ----------------------------------------------------------------------------------------- report
     def _row(self, variant: Variant, n: int | None, teacher: bool = False) -> dict | None:
+        """The row of a finished evaluation on disk, else the carried one of the same run and recipe, else None."""
         row = super()._row(variant, n, teacher)
+        if row is None and self.carried is not None:
+            return self.carried.row(run_name(variant.name, n, teacher), {
+                "label": variant.label, "mode": variant.mode, "flags": list(variant.flags)})  # fmt: skip
         if row is not None:
             group = next((g for g, v in self._variants if v.name == variant.name), "sweep")
             row.update(base=base_name(variant), train_seed=variant.seed, grid=group,
@@ -87,6 +95,10 @@ class RoleGridRunner(GridRunner):
         done = sum(r["policy_stage"] != "teacher" for r in rows)  # teachers are not part of the grid
         made = self.data.made()
         floor_path = self.out / "random_floor.json"
+        floor = json.loads(floor_path.read_text()) if floor_path.exists() else None
+        moved = [r for r in rows if "carried_from" in r]
+        sources = [src for i, src in enumerate(r["carried_from"] for r in moved)
+                   if src not in [m["carried_from"] for m in moved[:i]]]  # fmt: skip
         return {
             "setting": setting, "profile": p.name, "profile_settings": results.profile_dict(p),
             "protocol": self.protocol_record, "train_seeds": self.train_seeds, "eval_episodes": p.eval_episodes,
@@ -94,8 +106,13 @@ class RoleGridRunner(GridRunner):
             "partial": done < len(self._expected()),
             "progress": {"done": done, "total": len(self._expected())},
             "data": {name: {"root": str(ref.root), "episodes": ref.num_episodes()} for name, ref in made.items()},
-            "random_floor": json.loads(floor_path.read_text()) if floor_path.exists() else None, "rows": rows,
+            "random_floor": floor or (self.carried.random_floor if self.carried else None), "rows": rows,
+            "carried": {"runs": [r["run"] for r in moved], "sources": sources} if moved else None,
         }  # fmt: skip
+
+    def labels_here_or_carried(self, here: dict[str, dict]) -> dict[str, dict]:
+        """Labels against ground truth of the datasets made here (`here`), else as the carried report has them."""
+        return {**(self.carried.labels if self.carried else {}), **here}
 
     def write_reports(self, stem: str, write: Callable[[dict, Path, str], object],
                       chart: Callable[[dict, Path], object]) -> dict:  # fmt: skip

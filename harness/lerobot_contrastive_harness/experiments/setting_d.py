@@ -20,6 +20,8 @@ ambient_in_range_mostly_good          the same with every bad row's sigma drawn 
                                       (`--policy.contrastive.ambient_sigmas=in_range`), none dropped;
 ambient_adds_good_share               ambient with f = 0.5 + the dataset's good-labelled frame share p
                                       (`--policy.contrastive.good_batch_adds_good_share=true`);
+ambient_from_<s>_adds_good_share      the same with ambient_sigma_min fixed at s (1, 2: setting (c)'s best)
+                                      instead of the tuned value;
 vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
 ambient_contrast_balanced             ambient plus the generator's contrast against a frozen reference.
 
@@ -41,7 +43,8 @@ KINDS = {"ou": ("d_", "OU noise"), "bias": ("d_bias_", "held-bias noise")}
 BASELINES = ("vanilla", "good_only", "oracle_good_only", "clean_ceiling")
 METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambient_balanced", "vanilla_balanced",
            "ambient_contrast_balanced", "ambient_two_thirds_good", "ambient_mostly_good",
-           "ambient_in_range_mostly_good", "ambient_adds_good_share")
+           "ambient_in_range_mostly_good", "ambient_adds_good_share",
+           *(f"ambient_from_{s:g}_adds_good_share" for s in recipes.AMBIENT_SIGMA_MIN_CANDIDATES))
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"

@@ -1,0 +1,53 @@
+"""Evaluations of an earlier report of the same grid, carried into this one (`--carry_results`).
+
+A role's grid takes hours and its output folder stays on the machine that ran it; its report
+(`benchmarks/results/setting_<x>_<role>.json`) keeps every row with its per-episode rewards. A later run on another
+machine reads that report, so new arms are paired by episode against baselines it does not retrain. A row is
+carried only where this machine has no finished evaluation of its run and the run's recipe (label, mode, flags) is
+the one the grid would train today; the report names the file, its commit and machine.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+# What must match between the earlier report and this grid for its rows to be comparable.
+MUST_MATCH = ("setting", "protocol", "profile_settings", "eval_episodes")
+RECIPE_KEYS = ("label", "mode", "flags")
+
+
+@dataclass(frozen=True)
+class Carried:
+    """The rows (`run` -> row) of an earlier report, its labels against ground truth, random floor and source."""
+
+    rows: dict[str, dict]
+    labels: dict[str, dict]
+    random_floor: dict | None
+    source: dict
+
+    def row(self, run: str, recipe: dict) -> dict | None:
+        """The carried row of `run` if the earlier report has it with the same `recipe` (`RECIPE_KEYS`), else None;
+        tagged `carried_from` with the report it first came from (a row carried twice keeps its first source)."""
+        row = self.rows.get(run)
+        if row is None or any(row.get(k) != recipe[k] for k in RECIPE_KEYS):
+            return None
+        return {"carried_from": self.source, **row}
+
+
+def load(path: Path, expected: dict) -> Carried:
+    """The report at `path`, checked against this grid's `expected` values of `MUST_MATCH` (a mismatch: ValueError
+    naming the field, since rows of other seeds or budgets are not comparable)."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"--carry_results {path}: no such report")
+    report = json.loads(path.read_text())
+    for key in MUST_MATCH:
+        mine = json.loads(json.dumps(expected[key]))  # as read back from JSON (tuples as lists)
+        if report.get(key) != mine:
+            raise ValueError(f"--carry_results {path}: its {key} {report.get(key)!r} is not this grid's {mine!r}; "
+                             "its rows are not comparable")  # fmt: skip
+    source = {"file": str(path), **{k: report.get(k) for k in ("commit", "date", "machine")}}
+    rows = {r["run"]: r for r in report.get("rows", [])}
+    return Carried(rows, report.get("labels_vs_ground_truth", {}), report.get("random_floor"), source)
