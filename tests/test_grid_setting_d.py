@@ -334,7 +334,8 @@ def test_an_earlier_report_stands_in_for_runs_not_on_disk_where_the_recipe_match
     ambient = next(a for a in summary["headroom"][0]["arms"] if a["arm"] == "ambient")
     assert ambient["recovery"]["vs_good_only"]["n_pairs"] == 10
     assert summary["labels_vs_ground_truth"] == earlier["labels_vs_ground_truth"]
-    assert "2 of these evaluations are carried from an earlier report" in (second.out / "setting_d.md").read_text()
+    md = (second.out / "setting_d.md").read_text()
+    assert "2 of the evaluations below (teachers' included) are carried from an earlier report" in md
     # Carried twice, a row keeps its first source.
     third, _ = _runner(
         tmp_path / "third", monkeypatch, given={"ambient_sigma_min": 2.0}, carry=second.out / "setting_d.json"

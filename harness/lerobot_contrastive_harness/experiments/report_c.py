@@ -111,8 +111,8 @@ def header_lines(summary: dict, setting: str) -> list[str]:
              "", "| tuned value | value | source |", "|---|---|---|"]  # fmt: skip
     lines += [f"| {k} | {v['value']} | {v['source']} |" for k, v in summary["tuning"].items()]
     if moved := summary.get("carried"):
-        lines += ["", f"{len(moved['runs'])} of these evaluations are carried from an earlier report (their runs are "
-                  "not on this machine's disk; same seeds, budget and recipe): "
+        lines += ["", f"{len(moved['runs'])} of the evaluations below (teachers' included) are carried from an "
+                  "earlier report (their runs are not on this machine's disk; same seeds, budget and recipe): "
                   + "; ".join(f"`{s['file']}` at commit {str(s['commit'])[:7]} ({s['machine']}, {s['date']})"
                               for s in moved["sources"]) + "."]  # fmt: skip
     for name, labels in summary.get("labels_vs_ground_truth", {}).items():
