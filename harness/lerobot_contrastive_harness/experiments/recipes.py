@@ -26,9 +26,10 @@ def _good_frames(fraction: float) -> str:
 
 
 _BALANCED = _good_frames(0.5)
-# Fixed ambient_sigma_min values of setting (d)'s ambient_from_<s>_adds_good_share arms, beside the tuned value:
-# 1 and 2 are the best of setting (c)'s dev sweep (benchmarks/results/sweep_ambient_sigma_min.json).
-AMBIENT_SIGMA_MIN_CANDIDATES = (1.0, 2.0)
+# Fixed ambient_sigma_min values of setting (d)'s ambient_from_<s>_adds_good_share arms, beside the tuned value
+# (0.5): 1 and 2 are the best of setting (c)'s dev sweep (benchmarks/results/sweep_ambient_sigma_min.json), 0.25
+# the next value below 0.5.
+AMBIENT_SIGMA_MIN_CANDIDATES = (0.25, 1.0, 2.0)
 
 
 def _ambient_from(sigma_min: float) -> tuple[str, ...]:

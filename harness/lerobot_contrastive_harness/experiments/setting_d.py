@@ -20,8 +20,8 @@ ambient_in_range_mostly_good          the same with every bad row's sigma drawn 
                                       (`--policy.contrastive.ambient_sigmas=in_range`), none dropped;
 ambient_adds_good_share               ambient with f = 0.5 + the dataset's good-labelled frame share p
                                       (`--policy.contrastive.good_batch_adds_good_share=true`);
-ambient_from_<s>_adds_good_share      the same with ambient_sigma_min fixed at s (1, 2: setting (c)'s best)
-                                      instead of the tuned value;
+ambient_from_<s>_adds_good_share      the same with ambient_sigma_min fixed at s (0.25; 1 and 2, setting (c)'s
+                                      best) instead of the tuned value;
 vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
 ambient_contrast_balanced             ambient plus the generator's contrast against a frozen reference.
 
