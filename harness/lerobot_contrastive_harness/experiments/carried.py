@@ -13,9 +13,10 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from lerobot_contrastive_harness.experiments.variants import Variant
+
 # What must match between the earlier report and this grid for its rows to be comparable.
 MUST_MATCH = ("setting", "protocol", "profile_settings", "eval_episodes")
-RECIPE_KEYS = ("label", "mode", "flags")
 
 
 @dataclass(frozen=True)
@@ -27,11 +28,13 @@ class Carried:
     random_floor: dict | None
     source: dict
 
-    def row(self, run: str, recipe: dict) -> dict | None:
-        """The carried row of `run` if the earlier report has it with the same `recipe` (`RECIPE_KEYS`), else None;
-        tagged `carried_from` with the report it first came from (a row carried twice keeps its first source)."""
+    def row(self, run: str, variant: Variant) -> dict | None:
+        """The carried row of evaluation `run` if the earlier report has it with `variant`'s recipe (its label, mode
+        and flags, as the report's rows record them), else None; tagged `carried_from` with the report it first
+        came from (a row carried twice keeps its first source)."""
         row = self.rows.get(run)
-        if row is None or any(row.get(k) != recipe[k] for k in RECIPE_KEYS):
+        recipe = {"label": variant.label, "mode": variant.mode, "flags": list(variant.flags)}
+        if row is None or any(row.get(k) != v for k, v in recipe.items()):
             return None
         return {"carried_from": self.source, **row}
 

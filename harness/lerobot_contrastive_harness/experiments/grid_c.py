@@ -70,7 +70,8 @@ class SettingCRunner(RoleGridRunner):
         peer_info = [self._trained(v) for _, v in self.selected() if v.is_peer
                      and (self.out / "runs" / v.name / "train.json").exists()]  # fmt: skip
         summary = self.role_summary("c")
-        return {**summary, "labels_vs_ground_truth": self.labels_here_or_carried(labels), "peer": peer_info[0]["budget"] if peer_info else None,
+        return {**summary, "labels_vs_ground_truth": self.labels_here_or_carried(labels),
+                "peer": peer_info[0]["budget"] if peer_info else None,
                 "claims": report_c.claims(summary["rows"], self.tuning["best_recipe"])}  # fmt: skip
 
     def report(self) -> dict:

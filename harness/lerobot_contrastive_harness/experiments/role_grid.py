@@ -80,8 +80,7 @@ class RoleGridRunner(GridRunner):
         """The row of a finished evaluation on disk, else the carried one of the same run and recipe, else None."""
         row = super()._row(variant, n, teacher)
         if row is None and self.carried is not None:
-            return self.carried.row(run_name(variant.name, n, teacher), {
-                "label": variant.label, "mode": variant.mode, "flags": list(variant.flags)})  # fmt: skip
+            return self.carried.row(run_name(variant.name, n, teacher), variant)
         if row is not None:
             group = next((g for g, v in self._variants if v.name == variant.name), "sweep")
             row.update(base=base_name(variant), train_seed=variant.seed, grid=group,
@@ -97,8 +96,10 @@ class RoleGridRunner(GridRunner):
         floor_path = self.out / "random_floor.json"
         floor = json.loads(floor_path.read_text()) if floor_path.exists() else None
         moved = [r for r in rows if "carried_from" in r]
-        sources = [src for i, src in enumerate(r["carried_from"] for r in moved)
-                   if src not in [m["carried_from"] for m in moved[:i]]]  # fmt: skip
+        sources = []
+        for r in moved:
+            if r["carried_from"] not in sources:
+                sources.append(r["carried_from"])
         return {
             "setting": setting, "profile": p.name, "profile_settings": results.profile_dict(p),
             "protocol": self.protocol_record, "train_seeds": self.train_seeds, "eval_episodes": p.eval_episodes,
