@@ -122,7 +122,7 @@ def record_chunks(policy, out: dict, case: str, seed: int, counts: tuple[int, ..
 # Config fields added after the refactor, with the value that leaves behaviour as before: the saved config.json of
 # the current version drops them at that value, so both versions' files compare (a probe case never sets them).
 NEW_FIELDS = {("contrastive", "good_batch_fraction"): 0.0, ("contrastive", "ambient_sigmas"): "masked",
-              ("contrastive", "good_batch_adds_good_share"): False}
+              ("contrastive", "good_batch_adds_good_share"): False, ("contrastive", "ambient_guidance"): False}
 
 
 def record_saved(folder: Path, out: dict, key: str) -> None:

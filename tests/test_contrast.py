@@ -12,6 +12,7 @@ from lerobot_contrastive.data.parquet_columns import read_columns
 from lerobot_contrastive.flags import InvalidFlag
 from lerobot_contrastive.policy.contrast import (
     Head,
+    ambient_condition,
     ambient_sigmas,
     ambient_weight,
     guided_denoiser,
@@ -274,6 +275,64 @@ def test_in_range_ambient_sigmas_need_the_range():
                                                 "ambient_sigma_max_low": 0.1, **AMBIENT})  # fmt: skip
     with pytest.raises(InvalidFlag, match="masked"):
         make_config(mode="binary", contrastive={"ambient_sigmas": "everywhere", "ambient_sigma_min": 1.0, **AMBIENT})
+
+
+AMBIENT_GUIDANCE = {"contrast": "none", "ambient_sigma_min": 1.0, "ambient_guidance": True, "guidance_weight": 2.0}
+
+
+@pytest.mark.parametrize("stage", ["teacher", "distill"])
+def test_ambient_guidance_trains_bad_rows_as_good_above_the_threshold_and_as_bad_below(stage):
+    config = make_config(stage=stage, mode="binary", contrastive=AMBIENT_GUIDANCE)
+    sigma = torch.tensor([0.05, 2.0, 0.05, 2.0, 0.05, 2.0])
+    quality = torch.tensor([0.0, 0.0, 1.0, 1.0, 0.0, 0.0])
+    condition = torch.stack([quality, torch.tensor([1.0, 1.0, 1.0, 1.0, 0.0, 0.0])], dim=-1)  # last two dropped
+    trained = ambient_condition(config, condition, sigma, quality)
+    assert trained.tolist() == [[0, 1], [1, 1], [1, 1], [1, 1], [0, 0], [0, 0]]
+    weight = ambient_weight(config, sigma, quality, trained).tolist()
+    # A teacher trains its bad branch below the threshold; dropped (unconditional) rows and a student keep the mask.
+    assert weight == ([1, 1, 1, 1, 0, 1] if stage == "teacher" else [0, 1, 1, 1, 0, 1])
+    plain = make_config(stage=stage, mode="binary", contrastive={**AMBIENT, "ambient_sigma_min": 1.0})
+    assert ambient_condition(plain, condition, sigma, quality) is condition
+    assert ambient_weight(plain, sigma, quality, condition).tolist() == [0, 1, 1, 1, 0, 1]
+
+
+def test_ambient_guidance_in_the_teachers_loss_conditions_each_draw_by_its_noise_level():
+    policy = make_policy(mode="binary", contrastive={**AMBIENT_GUIDANCE, "label_dropout": 0.0})
+    seen = []
+    policy.model.generator.register_forward_hook(lambda m, args, out: seen.append((args[1].clone(), args[4].clone())))
+    batch = make_batch(8)
+    bad = (batch["quality.label"] == 0).repeat_interleave(policy.config.noise_samples_per_item)
+    losses = policy.forward(batch, reduction="none")[0]
+    (sigma, condition), = seen
+    high = sigma >= 1.0
+    assert bool((condition[~bad] == 1).all())  # good rows: the good branch at every level
+    assert bool((condition[bad & high] == 1).all()) and bool((condition[bad & ~high, 0] == 0).all())
+    assert bad.any() and (bad & ~high).any() and bool((losses > 0).all())  # no bad row is dropped
+
+
+def test_ambient_guidance_guides_only_below_the_threshold():
+    policy = make_policy(mode="binary", contrastive=AMBIENT_GUIDANCE)
+    model, obs = policy.model, policy.model.observation(make_batch(2))
+    model.ema.load_state_dict({k: v + 0.05 * torch.randn_like(v) for k, v in model.ema.state_dict().items()})
+    x, sigma = torch.randn(2, 16, 2), torch.tensor([0.3, 3.0])
+    guided = guided_denoiser(policy.config, model.ema, obs, 2.0)(x, sigma)
+    with torch.no_grad():
+        good = model.ema(x, sigma, sigma, obs, torch.ones(2, 2))
+        bad = model.ema(x, sigma, sigma, obs, torch.tensor([[0.0, 1.0]]).expand(2, 2))
+    assert torch.allclose(guided[1], good[1], atol=1e-6)  # sigma >= ambient_sigma_min: the good branch alone
+    assert torch.allclose(guided[0], good[0] + 2.0 * (good[0] - bad[0]), atol=1e-6)
+    assert not torch.allclose(good[0], bad[0])
+
+
+def test_ambient_guidance_needs_its_range_and_a_conditioned_generator():
+    make_config(mode="binary", contrastive=AMBIENT_GUIDANCE)  # valid: guidance queries the bad branch where trained
+    for bad, flag in (({"ambient_sigma_min": None}, "ambient_guidance"),
+                      ({"label_conditioning": False}, "ambient_guidance"),
+                      ({"ambient_sigmas": "in_range"}, "ambient_guidance"),
+                      ({"ambient_sigma_max_low": 0.1}, "ambient_guidance"),
+                      ({"contrast": "generator"}, "null with the amateur branch queried")):  # fmt: skip
+        with pytest.raises(InvalidFlag, match=flag):
+            make_config(mode="binary", contrastive={**AMBIENT_GUIDANCE, **bad})
 
 
 def test_label_conditioning_without_contrast_decodes_one_candidate_and_reads_labels():

@@ -173,7 +173,7 @@ def test_lerobot_train_keeps_the_reason_on_the_last_line(flag_value, allowed):
         (
             {"mode": "binary", "contrastive": {"ambient_sigma_min": 1.0}},  # the generator's contrast: reference amateur
             "contrastive.ambient_sigma_min=1.0",
-            "label_conditioning=false, or reference=frozen",
+            "label_conditioning=false, or with reference=frozen",
         ),
         (
             {"mode": "binary", "contrastive": {"label_conditioning": False, "guidance_weight": 1.0}},

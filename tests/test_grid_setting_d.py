@@ -14,7 +14,7 @@ import pytest
 from scipy import stats
 
 from lerobot_contrastive_harness.benchmarking import render
-from lerobot_contrastive_harness.experiments import chart_d, protocol, report_d, results, setting_c, setting_d
+from lerobot_contrastive_harness.experiments import carried, chart_d, protocol, report_d, results, setting_c, setting_d
 from lerobot_contrastive_harness.experiments.datasets import RECIPES, Corrupt, DatasetRef, Datasets, scarce
 from lerobot_contrastive_harness.experiments.grid_d import SettingDRunner
 from lerobot_contrastive_harness.experiments.variants import PROFILES, variant_sheet
@@ -402,3 +402,16 @@ def test_teachers_are_reported_beside_their_students_without_changing_progress(t
     md = (runner.out / "setting_d.md").read_text()
     assert "## Teachers beside their one-step students" in md and "| d_k10_binary |" in md
     assert all(r["run"] != "d_k10_binary_s1000_teacher" for r in summary["headroom"][0]["arms"])  # not an arm
+
+
+def test_a_profile_field_added_since_the_earlier_report_carries_only_at_its_off_default(tmp_path):
+    grid = {"setting": "d", "protocol": {"role": "dev"}, "eval_episodes": 100,
+            "profile_settings": {"teacher_steps": 1000, "eval_episode_length": None}}  # fmt: skip
+    report = tmp_path / "setting_d_dev.json"
+    older = {**grid, "profile_settings": {"teacher_steps": 1000}, "rows": [{"run": "d_k10_good_only_s1000_N1"}]}
+    report.write_text(json.dumps(older))
+    assert list(carried.load(report, grid).rows) == ["d_k10_good_only_s1000_N1"]
+    with pytest.raises(ValueError, match=r"its profile_settings .* is not this grid's"):  # the field set: other runs
+        carried.load(report, {**grid, "profile_settings": {"teacher_steps": 1000, "eval_episode_length": 50}})
+    with pytest.raises(ValueError, match=r"its profile_settings .* is not this grid's"):
+        carried.load(report, {**grid, "profile_settings": {"teacher_steps": 2000, "eval_episode_length": None}})

@@ -118,6 +118,10 @@ def test_distill_loads_teacher_and_warm_starts_the_student(tmp_path):
          r"guidance: teacher contrastive.guidance_weight=2.0 vs student 0.0; distil with "
          r"--policy.contrastive.guidance_weight=2.0"),
         ({"mode": "binary"}, {"mode": "binary", "guidance_weight": 1.0}, "guidance_weight=0.0 vs student 1.0"),
+        ({"mode": "binary", "guidance_weight": 1.0, "contrast": "none", "ambient_sigma_min": 1.0,
+          "ambient_guidance": True},
+         {"mode": "binary", "guidance_weight": 1.0, "contrast": "none"},
+         r"ambient guidance: teacher contrastive.ambient_guidance=True \(ambient_sigma_min=1.0\) vs student False"),
     ],
 )
 def test_distill_refuses_a_teacher_with_other_quality_conditioning(

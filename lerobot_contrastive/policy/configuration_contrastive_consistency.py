@@ -169,6 +169,13 @@ class ContrastiveConfig:
     # [ambient_sigma_min, sigma_max], so every bad row trains (needs ambient_sigma_min and no ambient_sigma_max_low).
     # The good rows and a student's CTM times are drawn as before either way.
     ambient_sigmas: str = "masked"
+    # true: ambient training with the contrast of guidance (needs ambient_sigma_min, label_conditioning and
+    # ambient_sigmas=masked). A bad-labelled sample trains the "good" branch at sigma >= ambient_sigma_min (its
+    # ambient use) and the "bad" branch below it, and guidance (guidance_weight) acts only below ambient_sigma_min,
+    # where that branch is trained: the bad demos pull the policy at high noise and push it away at low noise. A
+    # student keeps the ambient mask (its bad rows' losses at t >= ambient_sigma_min only). false: a bad sample
+    # trains its own "bad" branch at sigma >= ambient_sigma_min only, and nothing may query that branch.
+    ambient_guidance: bool = False
 
     # ------------------------------------------------------------------------------------------------ guidance
     # Guidance weight w >= 0 of the amateur branch: D = D(x, sigma | good) + w (D(x, sigma | good) - D(x, sigma |
@@ -472,13 +479,22 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
         check("policy.contrastive.good_batch_fraction", c.good_batch_fraction,
               c.good_batch_fraction == 0 or self.uses_labels,
               "0 without labels (good frames are the good-labelled ones: --policy.contrastive.mode=binary|continuous)")  # fmt: skip
+        check("policy.contrastive.ambient_guidance", c.ambient_guidance,
+              not c.ambient_guidance or (c.ambient_sigma_min is not None and self.uses_quality_condition
+                                         and c.ambient_sigmas == "masked" and c.ambient_sigma_max_low is None),
+              "false unless --policy.contrastive.ambient_sigma_min is set with a quality-conditioned generator "
+              "(mode=binary|continuous, label_conditioning=true), ambient_sigmas=masked and no ambient_sigma_max_low "
+              "(it trains the bad branch below ambient_sigma_min)")  # fmt: skip
         # The ambient baseline never trains the "bad" branch below ambient_sigma_min: nothing may query it there.
-        queries_amateur = c.guidance_weight > 0 or (self.uses_generator_contrast and c.reference == "amateur")
+        # With ambient_guidance it trains it only there, and guidance queries it only there.
+        guides = c.guidance_weight > 0 and not c.ambient_guidance
+        queries_amateur = guides or (self.uses_generator_contrast and c.reference == "amateur")
         check("policy.contrastive.ambient_sigma_min", c.ambient_sigma_min,
               c.ambient_sigma_min is None or not (self.uses_quality_condition and queries_amateur),
               "null with the amateur branch queried (--policy.contrastive.guidance_weight > 0 or reference=amateur: "
               "ambient training leaves that branch untrained below ambient_sigma_min); use ambient with "
-              "--policy.contrastive.label_conditioning=false, or reference=frozen and guidance_weight=0")  # fmt: skip
+              "--policy.contrastive.label_conditioning=false, or with reference=frozen and guidance_weight=0, or "
+              "with ambient_guidance=true and contrast=none (guidance only)")  # fmt: skip
         check("policy.contrastive.guidance_weight", c.guidance_weight,
               c.guidance_weight == 0 or self.uses_quality_condition,
               "0 without a quality-conditioned generator (guidance needs --policy.contrastive.mode=binary|continuous "

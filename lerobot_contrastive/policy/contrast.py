@@ -58,7 +58,8 @@ def guided_denoiser(
     config: ContrastiveConsistencyConfig, network: torch.nn.Module, obs: Tensor, weight: float, quality: float = 1.0
 ) -> Denoiser:
     """D(x, sigma) = D(x, sigma | good) + w (D(x, sigma | good) - D(x, sigma | bad)) of the EDM denoiser `network`
-    for observations obs (B, D), "good" = `quality`, "bad" = 0; both branches in one batched pass. w = 0: the plain
+    for observations obs (B, D), "good" = `quality`, "bad" = 0; both branches in one batched pass; under
+    `ambient_guidance` w acts only at sigma < ambient_sigma_min, where the bad branch is trained. w = 0: the plain
     D(x, sigma | quality) (unconditioned when the generator is)."""
     b = obs.shape[0]
     good = fixed_condition(config, quality, b, obs.device)
@@ -66,10 +67,12 @@ def guided_denoiser(
         return lambda x, sigma: network(x, sigma, sigma, obs, good)
     both = torch.cat([good, fixed_condition(config, 0.0, b, obs.device)])
     obs2 = obs.repeat(2, 1)
+    below = config.contrastive.ambient_sigma_min if config.contrastive.ambient_guidance else None
 
     def denoiser(x: Tensor, sigma: Tensor) -> Tensor:
         d_good, d_bad = network(x.repeat(2, 1, 1), sigma.repeat(2), sigma.repeat(2), obs2, both).chunk(2)
-        return d_good + weight * (d_good - d_bad)
+        w = weight if below is None else weight * (sigma < below).to(x.dtype).reshape(-1, 1, 1)
+        return d_good + w * (d_good - d_bad)
 
     return denoiser
 
@@ -85,16 +88,33 @@ def sample_weights(config: ContrastiveConsistencyConfig, quality: Tensor | None)
     return weights / weights.mean()
 
 
-def ambient_weight(config: ContrastiveConsistencyConfig, sigma: Tensor, quality: Tensor | None) -> Tensor | float:
+def ambient_weight(config: ContrastiveConsistencyConfig, sigma: Tensor, quality: Tensor | None,
+                   condition: Tensor | None = None) -> Tensor | float:  # fmt: skip
     """The ambient baseline's per-sample weight at noise level sigma (B,): 0 for a bad-labelled sample (quality
-    < GOOD_THRESHOLD) outside [ambient_sigma_min, inf) and (-inf, ambient_sigma_max_low], else 1; 1.0 when off."""
+    < GOOD_THRESHOLD) outside [ambient_sigma_min, inf) and (-inf, ambient_sigma_max_low], else 1; 1.0 when off.
+    Under `ambient_guidance` a teacher's conditioned bad sample (its `condition` (B, 2) present) trains at every
+    sigma (below ambient_sigma_min its "bad" branch, see `ambient_condition`)."""
     c = config.contrastive
     if c.ambient_sigma_min is None or quality is None:
         return 1.0
     keep = sigma >= c.ambient_sigma_min
+    if c.ambient_guidance and config.stage == "teacher" and condition is not None:
+        keep = keep | (condition[:, 1] > 0)
     if c.ambient_sigma_max_low is not None:
         keep = keep | (sigma <= c.ambient_sigma_max_low)
     return torch.where(quality >= GOOD_THRESHOLD, torch.ones_like(sigma), keep.float())
+
+
+def ambient_condition(config: ContrastiveConsistencyConfig, condition: Tensor, sigma: Tensor,
+                      quality: Tensor | None) -> Tensor:  # fmt: skip
+    """The training condition (B, 2) at noise levels sigma (B,) under `ambient_guidance`: a bad-labelled sample
+    whose condition is present trains the "good" branch at sigma >= ambient_sigma_min (the ambient use of it) and
+    keeps its own below; `condition` unchanged otherwise (and for dropped conditions)."""
+    c = config.contrastive
+    if not c.ambient_guidance or quality is None:
+        return condition
+    as_good = (quality < GOOD_THRESHOLD) & (sigma >= c.ambient_sigma_min) & (condition[:, 1] > 0)
+    return torch.where(as_good[:, None], torch.ones_like(condition), condition)
 
 
 def ambient_sigmas(config: ContrastiveConsistencyConfig, schedule: KarrasSchedule, sigma: Tensor,

@@ -39,6 +39,7 @@ from lerobot_contrastive.policy.configuration_contrastive_consistency import Con
 from lerobot_contrastive.policy.contrast import (
     Contrast,
     Head,
+    ambient_condition,
     ambient_sigmas,
     ambient_weight,
     fixed_condition,
@@ -170,10 +171,12 @@ class ContrastiveConsistencyModel(nn.Module):
 
         sigma = self.schedule.sample_training_sigmas(b * k, config.p_mean, config.p_std, x0.device)
         sigma = ambient_sigmas(config, self.schedule, sigma, quality_k)
+        cond_k = ambient_condition(config, cond_k, sigma, quality_k)
         x_sigma = noised(x0_k, sigma)
         if config.stage != "distill":
             denoised = self.generator(x_sigma, sigma, sigma, obs_k, cond_k)
-            return {"dsm_loss": self._dsm_term(denoised, x0_k, sigma, quality_k).reshape(b, k).mean(1)}
+            dsm = self._dsm_term(denoised, x0_k, sigma, quality_k, cond_k)
+            return {"dsm_loss": dsm.reshape(b, k).mean(1)}
         n, maps = b * k, self.distilled_maps(obs_k)
         m = len(maps)
         times = self.schedule.sample_ctm_triplet(n, config.ctm_jump, device=x0.device)
@@ -221,9 +224,12 @@ class ContrastiveConsistencyModel(nn.Module):
         """The CTM target network G_ema(x, t, s | condition) of observations obs (N, D)."""
         return lambda x, t, s: self.ema(x, t, s, obs, condition)
 
-    def _dsm_term(self, denoised: Tensor, x0: Tensor, sigma: Tensor, quality: Tensor | None) -> Tensor:
-        """The DSM loss of g(x_sigma, sigma, sigma) = `denoised`, (B k,), with the ambient baseline's mask."""
-        return dsm_loss(denoised, x0, sigma, self.huber_c, self.schedule) * ambient_weight(self.config, sigma, quality)
+    def _dsm_term(self, denoised: Tensor, x0: Tensor, sigma: Tensor, quality: Tensor | None,
+                  condition: Tensor | None = None) -> Tensor:  # fmt: skip
+        """The DSM loss of g(x_sigma, sigma, sigma | condition) = `denoised`, (B k,), with the ambient baseline's
+        mask."""
+        weight = ambient_weight(self.config, sigma, quality, condition)
+        return dsm_loss(denoised, x0, sigma, self.huber_c, self.schedule) * weight
 
     def trains_generator_contrast(self) -> bool:
         """True when this stage trains the generator's contrast and, with a "frozen" teacher-stage reference, its

@@ -39,6 +39,14 @@ class Carried:
         return {"carried_from": self.source, **row}
 
 
+def _without_new_defaults(mine, theirs):
+    """`mine` without the keys `theirs` (the earlier report's dict) lacks and `mine` leaves at None: a profile field
+    added since that report, at its "off" default, changes nothing the report measured."""
+    if not isinstance(mine, dict) or not isinstance(theirs, dict):
+        return mine
+    return {k: v for k, v in mine.items() if k in theirs or v is not None}
+
+
 def load(path: Path, expected: dict) -> Carried:
     """The report at `path`, checked against this grid's `expected` values of `MUST_MATCH` (a mismatch: ValueError
     naming the field, since rows of other seeds or budgets are not comparable)."""
@@ -47,7 +55,7 @@ def load(path: Path, expected: dict) -> Carried:
         raise ValueError(f"--carry_results {path}: no such report")
     report = json.loads(path.read_text())
     for key in MUST_MATCH:
-        mine = json.loads(json.dumps(expected[key]))  # as read back from JSON (tuples as lists)
+        mine = _without_new_defaults(json.loads(json.dumps(expected[key])), report.get(key))  # tuples as lists
         if report.get(key) != mine:
             raise ValueError(f"--carry_results {path}: its {key} {report.get(key)!r} is not this grid's {mine!r}; "
                              "its rows are not comparable")  # fmt: skip

@@ -46,6 +46,19 @@ def _ambient_adds_good_share(sigma_min: float) -> tuple[str, ...]:
     return (*_ambient_from(sigma_min), _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")
 
 
+# Guidance weights of setting (d)'s ambient_guided_w<w>_adds_good_share arms (guidance below ambient_sigma_min only).
+AMBIENT_GUIDANCE_WEIGHTS = (1.0, 3.0)
+
+
+def _ambient_guided_adds_good_share(t: Tuning, weight: float) -> tuple[str, ...]:
+    """Ambient with guidance: the bad demos train the good branch at sigma >= sigma_min and the bad branch below,
+    where guidance with `weight` pushes away from it; no label dropout, so the good branch keeps every good row."""
+    return (*_NO_CONTRAST, "--policy.contrastive.label_dropout=0",
+            f"--policy.contrastive.ambient_sigma_min={t['ambient_sigma_min']}",
+            "--policy.contrastive.ambient_guidance=true", f"--policy.contrastive.guidance_weight={weight}",
+            _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Recipe:
     """`flags(tuning)`: the recipe's flags (a `--policy.contrastive.mode=` flag among them sets the Variant's mode);
@@ -97,6 +110,9 @@ RECIPES = {
     **{f"ambient_from_{s:g}_adds_good_share": Recipe(
         f"ambient from sigma {s:g}, half of each batch good frames plus the dataset's good share",
         lambda t, s=s: _ambient_adds_good_share(s)) for s in AMBIENT_SIGMA_MIN_CANDIDATES},
+    **{f"ambient_guided_w{w:g}_adds_good_share": Recipe(
+        f"ambient + guidance (w = {w:g}) below sigma_min, half of each batch good frames plus the dataset's good share",
+        lambda t, w=w: _ambient_guided_adds_good_share(t, w)) for w in AMBIENT_GUIDANCE_WEIGHTS},
     "clean_ceiling": Recipe("vanilla BC on the uncorrupted demos (ceiling)", lambda t: ()),
 }  # fmt: skip
 # Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.

@@ -22,6 +22,9 @@ ambient_adds_good_share               ambient with f = 0.5 + the dataset's good-
                                       (`--policy.contrastive.good_batch_adds_good_share=true`);
 ambient_from_<s>_adds_good_share      the same with ambient_sigma_min fixed at s (0.25; 1 and 2, setting (c)'s
                                       best) instead of the tuned value;
+ambient_guided_w<w>_adds_good_share   the same with label conditioning: the bad demos train the good branch at
+                                      sigma >= ambient_sigma_min and the bad branch below, where guidance of
+                                      weight w (1, 3) pushes away from it (`--policy.contrastive.ambient_guidance`);
 vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
 ambient_contrast_balanced             ambient plus the generator's contrast against a frozen reference.
 
@@ -44,7 +47,8 @@ BASELINES = ("vanilla", "good_only", "oracle_good_only", "clean_ceiling")
 METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambient_balanced", "vanilla_balanced",
            "ambient_contrast_balanced", "ambient_two_thirds_good", "ambient_mostly_good",
            "ambient_in_range_mostly_good", "ambient_adds_good_share",
-           *(f"ambient_from_{s:g}_adds_good_share" for s in recipes.AMBIENT_SIGMA_MIN_CANDIDATES))
+           *(f"ambient_from_{s:g}_adds_good_share" for s in recipes.AMBIENT_SIGMA_MIN_CANDIDATES),
+           *(f"ambient_guided_w{w:g}_adds_good_share" for w in recipes.AMBIENT_GUIDANCE_WEIGHTS))
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"
