@@ -157,6 +157,13 @@ def test_grid_run_names_arms_and_one_ceiling_per_seed():
         assert (d.mode, d.flags, d.decodings, d.good_only, d.label) == (c.mode, c.flags, c.decodings, c.good_only,
                                                                         c.label)  # fmt: skip
     assert "--policy.contrastive.guidance_weight=1.0" in by["d_k80_guided_s1000"].flags
+    guided = by["d_k10_ambient_guided_w3_adds_good_share_s1000"]  # guidance below sigma_min at a fixed weight
+    assert {"--policy.contrastive.ambient_guidance=true", "--policy.contrastive.guidance_weight=3.0",
+            "--policy.contrastive.ambient_sigma_min=0.5"} <= set(guided.flags) and guided.decodings == (1,)  # fmt: skip
+    critic = by["d_k10_ambient_critic_adds_good_share_s1000"]  # ambient's flags but the contrast, decoded at N = 4
+    ambient = by["d_k10_ambient_adds_good_share_s1000"]
+    assert critic.decodings == (1, 4) and set(critic.flags) ^ set(ambient.flags) == {
+        "--policy.contrastive.contrast=critic", "--policy.contrastive.contrast=none"}  # fmt: skip
 
 
 def _rows(run: str, seeds: dict[int, float], n: int = 1) -> list[dict]:

@@ -32,9 +32,10 @@ _BALANCED = _good_frames(0.5)
 AMBIENT_SIGMA_MIN_CANDIDATES = (0.25, 1.0, 2.0)
 
 
-def _ambient_from(sigma_min: float) -> tuple[str, ...]:
-    """Ambient use of the bad demos: they train the denoiser only at noise levels sigma >= `sigma_min`."""
-    return (*_NO_CONTRAST, "--policy.contrastive.label_conditioning=false",
+def _ambient_from(sigma_min: float, contrast: str = "none") -> tuple[str, ...]:
+    """Ambient use of the bad demos: they train the denoiser only at noise levels sigma >= `sigma_min`; `contrast`:
+    none, or critic (a separate MLP whose gradients stop in it, for contrastive decoding)."""
+    return (*_BINARY, f"--policy.contrastive.contrast={contrast}", "--policy.contrastive.label_conditioning=false",
             f"--policy.contrastive.ambient_sigma_min={sigma_min}")  # fmt: skip
 
 
@@ -42,12 +43,13 @@ def _ambient(t: Tuning) -> tuple[str, ...]:
     return _ambient_from(t["ambient_sigma_min"])
 
 
-def _ambient_adds_good_share(sigma_min: float) -> tuple[str, ...]:
-    return (*_ambient_from(sigma_min), _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")
+def _ambient_adds_good_share(sigma_min: float, contrast: str = "none") -> tuple[str, ...]:
+    return (*_ambient_from(sigma_min, contrast), _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")
 
 
-# Guidance weights of setting (d)'s ambient_guided_w<w>_adds_good_share arms (guidance below ambient_sigma_min only).
-AMBIENT_GUIDANCE_WEIGHTS = (1.0, 3.0)
+# Guidance weights of setting (d)'s ambient_guided_w<w>_adds_good_share arms (guidance below ambient_sigma_min only;
+# w = 0: the label-conditioned network and its bad branch without guidance, the control).
+AMBIENT_GUIDANCE_WEIGHTS = (0.0, 1.0, 3.0)
 
 
 def _ambient_guided_adds_good_share(t: Tuning, weight: float) -> tuple[str, ...]:
@@ -110,6 +112,9 @@ RECIPES = {
     **{f"ambient_from_{s:g}_adds_good_share": Recipe(
         f"ambient from sigma {s:g}, half of each batch good frames plus the dataset's good share",
         lambda t, s=s: _ambient_adds_good_share(s)) for s in AMBIENT_SIGMA_MIN_CANDIDATES},
+    "ambient_critic_adds_good_share": Recipe(
+        "ambient, f = 0.5 + the good share, a separate MLP critic (contrast=critic) picks among N chunks",
+        lambda t: _ambient_adds_good_share(t["ambient_sigma_min"], "critic")),
     **{f"ambient_guided_w{w:g}_adds_good_share": Recipe(
         f"ambient + guidance (w = {w:g}) below sigma_min, half of each batch good frames plus the dataset's good share",
         lambda t, w=w: _ambient_guided_adds_good_share(t, w)) for w in AMBIENT_GUIDANCE_WEIGHTS},
@@ -117,7 +122,7 @@ RECIPES = {
 }  # fmt: skip
 # Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.
 CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided", "continuous", "binary_balanced",
-               "ambient_contrast_balanced")
+               "ambient_contrast_balanced", "ambient_critic_adds_good_share")
 
 
 def decodings(recipe: str) -> tuple[int, ...]:

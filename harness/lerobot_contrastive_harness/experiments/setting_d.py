@@ -24,7 +24,9 @@ ambient_from_<s>_adds_good_share      the same with ambient_sigma_min fixed at s
                                       best) instead of the tuned value;
 ambient_guided_w<w>_adds_good_share   the same with label conditioning: the bad demos train the good branch at
                                       sigma >= ambient_sigma_min and the bad branch below, where guidance of
-                                      weight w (1, 3) pushes away from it (`--policy.contrastive.ambient_guidance`);
+                                      weight w (1, 3; 0 the control) pushes away from it (`--policy.contrastive.ambient_guidance`);
+ambient_critic_adds_good_share        ambient_adds_good_share with a separate MLP critic (`contrast=critic`, its
+                                      gradients stop in it) that scores contrastive decoding's N candidates;
 vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
 ambient_contrast_balanced             ambient plus the generator's contrast against a frozen reference.
 
@@ -48,7 +50,8 @@ METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambi
            "ambient_contrast_balanced", "ambient_two_thirds_good", "ambient_mostly_good",
            "ambient_in_range_mostly_good", "ambient_adds_good_share",
            *(f"ambient_from_{s:g}_adds_good_share" for s in recipes.AMBIENT_SIGMA_MIN_CANDIDATES),
-           *(f"ambient_guided_w{w:g}_adds_good_share" for w in recipes.AMBIENT_GUIDANCE_WEIGHTS))
+           *(f"ambient_guided_w{w:g}_adds_good_share" for w in recipes.AMBIENT_GUIDANCE_WEIGHTS),
+           "ambient_critic_adds_good_share")
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"
