@@ -351,6 +351,14 @@ def test_an_earlier_report_stands_in_for_runs_not_on_disk_where_the_recipe_match
     assert again["d_k10_good_only_s1000_N1"]["carried_from"]["file"] == str(report)
     assert again["d_k10_ambient_s1000_N1"]["carried_from"]["file"] == str(second.out / "setting_d.json")
 
+    # Without the value given, a grid on a machine without the dev tuning file takes the carried report's, so its
+    # ambient row is carried too; a value the report took as a default stays a default.
+    fourth, _ = _runner(tmp_path / "fourth", monkeypatch, carry=second.out / "setting_d.json")
+    assert fourth.tuning["ambient_sigma_min"] == 2.0 and fourth.tuning.sources["ambient_sigma_min"] == (
+        f"carried from {second.out / 'setting_d.json'} (given)")  # fmt: skip
+    assert fourth.tuning.sources["guidance_weight"] == "default (not swept)"
+    assert "d_k10_ambient_s1000_N1" in fourth.report()["carried"]["runs"]
+
     with pytest.raises(ValueError, match=r"its protocol .* is not this grid's"):  # other seeds: not comparable
         _runner(tmp_path / "test", monkeypatch, role="test", carry=report)
     with pytest.raises(ValueError, match="no such report"):

@@ -39,6 +39,13 @@ class Carried:
         return {"carried_from": self.source, **row}
 
 
+def tuning_record(path: Path | None) -> dict:
+    """The tuned values (`{key: {"value", "source"}}`) the report at `path` ran with; empty without a report."""
+    if path is None or not Path(path).exists():
+        return {}
+    return json.loads(Path(path).read_text()).get("tuning", {})
+
+
 def _without_new_defaults(mine, theirs):
     """`mine` without the keys `theirs` (the earlier report's dict) lacks and `mine` leaves at None: a profile field
     added since that report, at its "off" default, changes nothing the report measured."""

@@ -92,20 +92,24 @@ def read_tuning_file(path: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {"protocol": None, "choices": {}}
 
 
-def tuning(role: str, given: dict, tuning_file: Path) -> Tuning:
-    """The tuned values of a grid of `role`: dev takes `given` (command line), then the tuning file's choices,
-    then the defaults; test takes the tuning file's choices, else the defaults, and refuses `given` values."""
+def tuning(role: str, given: dict, tuning_file: Path, carried: dict | None = None, carried_from: str = "") -> Tuning:
+    """The tuned values of a grid of `role`: dev takes `given` (command line), then the tuning file's choices, then
+    the values an earlier report of the grid ran with (`carried`: its "tuning" record, read from `carried_from`;
+    where that report's value was not a default), then the defaults; test takes the same but refuses `given`
+    values. So a grid on a machine without the dev tuning file trains the recipes its carried rows were made with."""
     if role == "test" and given:
         raise ValueError(f"a test run reads its tuned values from the dev tuning file ({tuning_file}) only; "
                          f"drop {sorted(given)} or choose them with a dev sweep")  # fmt: skip
     choices = read_tuning_file(tuning_file)["choices"]
     values, sources = {}, {}
     for key, (default, _, _) in TUNABLE.items():
-        chosen = choices.get(key, {})
+        chosen, earlier = choices.get(key, {}), (carried or {}).get(key, {})
         if key in given:
             values[key], sources[key] = given[key], "given"
         elif "value" in chosen:
             values[key], sources[key] = chosen["value"], f"dev sweep ({tuning_file})"
+        elif "value" in earlier and not earlier.get("source", "").startswith("default"):
+            values[key], sources[key] = earlier["value"], f"carried from {carried_from} ({earlier.get('source')})"
         else:
             values[key], sources[key] = default, "default (not swept)"
     return Tuning(values, sources)

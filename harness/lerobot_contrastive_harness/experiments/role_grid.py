@@ -39,7 +39,7 @@ class RoleGridRunner(GridRunner):
         if len(set(train_seeds)) != len(train_seeds) or not train_seeds:
             raise ValueError(f"train_seeds must be distinct and at least one, got {train_seeds}")
         self.role, self.train_seeds = role, list(train_seeds)
-        self.tuning = protocol.tuning(role, given or {}, self.tuning_file)
+        self.tuning = protocol.tuning(role, given or {}, self.tuning_file, carried.tuning_record(carry), str(carry))
         self._variants = self.grid()
         self._only: set[str] | None = None
         self.carried = None if carry is None else carried.load(carry, {
