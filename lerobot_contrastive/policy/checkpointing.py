@@ -295,15 +295,13 @@ def condition_mismatches(teacher: ContrastiveConsistencyConfig, student: Contras
             f"{student.contrastive.guidance_weight}; distil with --policy.contrastive.guidance_weight="
             f"{teacher.contrastive.guidance_weight} (the teacher's), or train the teacher with the weight wanted"
         ]
-    interval = [(c.contrastive.ambient_guidance, c.contrastive.ambient_sigma_min if c.contrastive.ambient_guidance
-                 else None) for c in (teacher, student)]  # fmt: skip
-    if interval[0] != interval[1]:
+    if teacher.guidance_sigma_bound != student.guidance_sigma_bound:
         # Under ambient_guidance the branches mean other data above ambient_sigma_min, and guidance stops there.
-        (t_on, t_min), (s_on, s_min) = interval
         return [
-            f"ambient guidance: teacher contrastive.ambient_guidance={t_on} (ambient_sigma_min={t_min}) vs student "
-            f"{s_on} (ambient_sigma_min={s_min}); distil with the teacher's contrastive.ambient_guidance and "
-            "ambient_sigma_min"
+            f"ambient guidance: teacher contrastive.ambient_guidance={teacher.contrastive.ambient_guidance} "
+            f"(ambient_sigma_min={teacher.guidance_sigma_bound}) vs student {student.contrastive.ambient_guidance} "
+            f"(ambient_sigma_min={student.guidance_sigma_bound}); distil with the teacher's "
+            "contrastive.ambient_guidance and ambient_sigma_min"
         ]
     return []
 

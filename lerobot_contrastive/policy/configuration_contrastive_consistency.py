@@ -510,6 +510,13 @@ class ContrastiveConsistencyConfig(PreTrainedConfig):
                   "--policy.contrastive.reference=amateur|unconditional|frozen (the EMA is the inference network itself)")  # fmt: skip
 
     @property
+    def guidance_sigma_bound(self) -> float | None:
+        """The noise level below which guidance acts: `ambient_sigma_min` under `ambient_guidance` (where the bad
+        branch is trained), None (every level) otherwise."""
+        c = self.contrastive
+        return c.ambient_sigma_min if c.ambient_guidance else None
+
+    @property
     def uses_labels(self) -> bool:
         """True when training reads `quality.*` labels from an annotated dataset."""
         return self.contrastive.mode in ("binary", "continuous")

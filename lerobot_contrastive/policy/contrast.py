@@ -67,7 +67,7 @@ def guided_denoiser(
         return lambda x, sigma: network(x, sigma, sigma, obs, good)
     both = torch.cat([good, fixed_condition(config, 0.0, b, obs.device)])
     obs2 = obs.repeat(2, 1)
-    below = config.contrastive.ambient_sigma_min if config.contrastive.ambient_guidance else None
+    below = config.guidance_sigma_bound
 
     def denoiser(x: Tensor, sigma: Tensor) -> Tensor:
         d_good, d_bad = network(x.repeat(2, 1, 1), sigma.repeat(2), sigma.repeat(2), obs2, both).chunk(2)

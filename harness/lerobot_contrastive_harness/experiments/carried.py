@@ -39,11 +39,12 @@ class Carried:
         return {"carried_from": self.source, **row}
 
 
-def tuning_record(path: Path | None) -> dict:
-    """The tuned values (`{key: {"value", "source"}}`) the report at `path` ran with; empty without a report."""
-    if path is None or not Path(path).exists():
-        return {}
-    return json.loads(Path(path).read_text()).get("tuning", {})
+def read(path: Path) -> dict:
+    """The earlier report at `path` (its "tuning" record: the tuned values it ran with); ValueError if missing."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"--carry_results {path}: no such report")
+    return json.loads(path.read_text())
 
 
 def _without_new_defaults(mine, theirs):
@@ -54,13 +55,12 @@ def _without_new_defaults(mine, theirs):
     return {k: v for k, v in mine.items() if k in theirs or v is not None}
 
 
-def load(path: Path, expected: dict) -> Carried:
-    """The report at `path`, checked against this grid's `expected` values of `MUST_MATCH` (a mismatch: ValueError
-    naming the field, since rows of other seeds or budgets are not comparable)."""
+def load(path: Path, expected: dict, report: dict | None = None) -> Carried:
+    """The report at `path` (`report`: as `read` gave it), checked against this grid's `expected` values of
+    `MUST_MATCH` (a mismatch: ValueError naming the field, since rows of other seeds or budgets are not
+    comparable)."""
     path = Path(path)
-    if not path.exists():
-        raise ValueError(f"--carry_results {path}: no such report")
-    report = json.loads(path.read_text())
+    report = read(path) if report is None else report
     for key in MUST_MATCH:
         mine = _without_new_defaults(json.loads(json.dumps(expected[key])), report.get(key))  # tuples as lists
         if report.get(key) != mine:

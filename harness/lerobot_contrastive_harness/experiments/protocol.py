@@ -92,6 +92,9 @@ def read_tuning_file(path: Path) -> dict:
     return json.loads(path.read_text()) if path.exists() else {"protocol": None, "choices": {}}
 
 
+DEFAULT_SOURCE = "default (not swept)"  # the source of a tuned value no sweep chose
+
+
 def tuning(role: str, given: dict, tuning_file: Path, carried: dict | None = None, carried_from: str = "") -> Tuning:
     """The tuned values of a grid of `role`: dev takes `given` (command line), then the tuning file's choices, then
     the values an earlier report of the grid ran with (`carried`: its "tuning" record, read from `carried_from`;
@@ -108,10 +111,10 @@ def tuning(role: str, given: dict, tuning_file: Path, carried: dict | None = Non
             values[key], sources[key] = given[key], "given"
         elif "value" in chosen:
             values[key], sources[key] = chosen["value"], f"dev sweep ({tuning_file})"
-        elif "value" in earlier and not earlier.get("source", "").startswith("default"):
+        elif "value" in earlier and earlier.get("source") != DEFAULT_SOURCE:
             values[key], sources[key] = earlier["value"], f"carried from {carried_from} ({earlier.get('source')})"
         else:
-            values[key], sources[key] = default, "default (not swept)"
+            values[key], sources[key] = default, DEFAULT_SOURCE
     return Tuning(values, sources)
 
 

@@ -43,8 +43,12 @@ def _ambient(t: Tuning) -> tuple[str, ...]:
     return _ambient_from(t["ambient_sigma_min"])
 
 
+# Good-frame batches of f = 0.5 plus the training dataset's good share.
+_ADDS_GOOD_SHARE = (_BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")
+
+
 def _ambient_adds_good_share(sigma_min: float, contrast: str = "none") -> tuple[str, ...]:
-    return (*_ambient_from(sigma_min, contrast), _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")
+    return (*_ambient_from(sigma_min, contrast), *_ADDS_GOOD_SHARE)
 
 
 # Guidance weights of setting (d)'s ambient_guided_w<w>_adds_good_share arms (guidance below ambient_sigma_min only;
@@ -58,7 +62,7 @@ def _ambient_guided_adds_good_share(t: Tuning, weight: float) -> tuple[str, ...]
     return (*_NO_CONTRAST, "--policy.contrastive.label_dropout=0",
             f"--policy.contrastive.ambient_sigma_min={t['ambient_sigma_min']}",
             "--policy.contrastive.ambient_guidance=true", f"--policy.contrastive.guidance_weight={weight}",
-            _BALANCED, "--policy.contrastive.good_batch_adds_good_share=true")  # fmt: skip
+            *_ADDS_GOOD_SHARE)  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -39,12 +39,13 @@ class RoleGridRunner(GridRunner):
         if len(set(train_seeds)) != len(train_seeds) or not train_seeds:
             raise ValueError(f"train_seeds must be distinct and at least one, got {train_seeds}")
         self.role, self.train_seeds = role, list(train_seeds)
-        self.tuning = protocol.tuning(role, given or {}, self.tuning_file, carried.tuning_record(carry), str(carry))
+        earlier = None if carry is None else carried.read(carry)
+        self.tuning = protocol.tuning(role, given or {}, self.tuning_file, (earlier or {}).get("tuning"), str(carry))
         self._variants = self.grid()
         self._only: set[str] | None = None
         self.carried = None if carry is None else carried.load(carry, {
             "setting": self._variants[0][1].setting, "protocol": self.protocol_record,
-            "profile_settings": results.profile_dict(profile), "eval_episodes": profile.eval_episodes})  # fmt: skip
+            "profile_settings": results.profile_dict(profile), "eval_episodes": profile.eval_episodes}, earlier)  # fmt: skip
 
     def grid(self) -> list[tuple[str, Variant]]:
         """(group, variant) of the whole grid in the runner's priority order."""

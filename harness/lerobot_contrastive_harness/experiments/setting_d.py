@@ -24,7 +24,8 @@ ambient_from_<s>_adds_good_share      the same with ambient_sigma_min fixed at s
                                       best) instead of the tuned value;
 ambient_guided_w<w>_adds_good_share   the same with label conditioning: the bad demos train the good branch at
                                       sigma >= ambient_sigma_min and the bad branch below, where guidance of
-                                      weight w (1, 3; 0 the control) pushes away from it (`--policy.contrastive.ambient_guidance`);
+                                      weight w (1, 3; 0 the control) pushes away from it
+                                      (`--policy.contrastive.ambient_guidance`);
 ambient_critic_adds_good_share        ambient_adds_good_share with a separate MLP critic (`contrast=critic`, its
                                       gradients stop in it) that scores contrastive decoding's N candidates;
 vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
