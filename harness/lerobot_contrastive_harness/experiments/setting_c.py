@@ -30,7 +30,7 @@ GRIDS = {
 # The recipes of setting (c) (`recipes.RECIPES`: label, flags from the tuned values, episodes), in grid order.
 RECIPES = {name: recipes.RECIPES[name] for name in (
     "vanilla", "good_only", "labels", "ambient", "ambient_low", "binary", "binary_noised", "binary_neighbours",
-    "guided", "ambient_adds_good_share", "clean_ceiling")}  # fmt: skip
+    "guided", "ambient_adds_good_share", "ambient_critic_adds_good_share", "clean_ceiling")}  # fmt: skip
 # Recipes trained on another dataset than their grid's: the ceiling learns from the same 206 demos before the
 # corruption, i.e. what any use of the bad demos could at best give back (no label, no noise).
 RECIPE_DATA = {"clean_ceiling": "clean"}
