@@ -251,3 +251,40 @@ def test_pushing_bad_chunks_away_does_not_wreck_the_denoising_loss():
     drifted = train_on_bad_chunks({**ema, "generator_weight": 1.0}, steps)
     # seeded runs: the amateur's push costs ~1.17x the DSM loss, the EMA's ~1.84x
     assert drifted["dsm_loss"] / plain_ema["dsm_loss"] > 1.5 > pushed["dsm_loss"] / plain["dsm_loss"]
+
+
+def _train(policy, batch: dict, steps: int, clip: float) -> list[float]:
+    """`steps` steps of lerobot-train's update (AdamW, lr 1e-3, the norm of every gradient clipped together);
+    the critic loss of each step."""
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(steps):
+        optimizer.zero_grad()
+        loss, logs = policy.forward(batch)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), clip)
+        optimizer.step()
+        losses.append(logs.get("critic_loss"))
+    return losses
+
+
+def test_a_critic_leaves_the_generators_training_as_it_is():
+    """contrast=critic beside the ambient recipe: the generator after training is the one trained without the
+    critic, though the clip acts on every parameter together (6: above the generator's gradient norm, ~4, and
+    below the critic's unscaled one, ~26 at this weight) and the critic is initialised from the same random
+    stream."""
+    ambient = {"ambient_sigma_min": 0.5, "label_conditioning": False}
+    batch = make_batch(8)
+    weights = {}
+    for contrast in ("none", "critic"):
+        policy = make_policy(mode="binary", contrastive=ambient | {"contrast": contrast, "critic_weight": 10.0})
+        torch.manual_seed(1)
+        _train(policy, batch, steps=5, clip=6.0)
+        weights[contrast] = torch.cat([p.detach().flatten() for p in policy.model.generator.parameters()])
+    assert torch.allclose(weights["none"], weights["critic"], rtol=0, atol=1e-6)
+
+
+def test_the_critic_learns_with_its_scaled_gradients():
+    policy = make_policy(mode="binary", contrastive={"contrast": "critic"})
+    losses = _train(policy, make_batch(8), steps=30, clip=10.0)
+    assert losses[-1] < 0.8 * losses[0]

@@ -55,7 +55,8 @@ class ContrastiveConfig:
                     e = the generator's Karras-weighted denoising error of chunk a given s (teacher stage: the EDM
                     denoiser; distill stage: the one-step head g(x_t, t, sigma_min)), e_ref the same error of the
                     `reference`. A proxy of log p_theta(a|s) - log p_ref(a|s), so the gradients shape the POLICY.
-        critic      a separate MLP critic f(s, a) (its gradients stop in the critic; decoding can use it).
+        critic      a separate MLP critic f(s, a) (its gradients stop in the critic, so the generator trains as
+                    without it; decoding can use it).
         both        the two losses summed.
         none        no contrastive loss: the labels only condition the generator (`label_conditioning`), select the
                     ambient samples (`ambient_sigma_min`) or weight the loss (`quality_weighted_loss`).
@@ -99,8 +100,9 @@ class ContrastiveConfig:
     # there. min_sigma None: the schedule's sigma_min.
     min_sigma: float | None = None
     max_sigma: float = 0.5
-    # The separate critic (contrast=critic|both): its loss weight in the total loss (>= 0), the hidden widths of the
-    # MLP f(s, a), and the extra negatives per observation drawn from the generator (0 = only the other chunks of
+    # The separate critic (contrast=critic|both): its loss weight in the total loss (>= 0; 0 leaves it untrained;
+    # under AdamW other values barely change the critic's own steps and set its share in training a shared image
+    # encoder), the hidden widths of the MLP f(s, a), and the extra negatives per observation drawn from the generator (0 = only the other chunks of
     # the batch; each > 0 costs one no-grad generator sampling per training step).
     critic_weight: float = 1.0
     critic_hidden_dims: tuple[int, ...] = (256, 256)

@@ -66,6 +66,20 @@ def frozen_copy(module: nn.Module) -> nn.Module:
     return frozen
 
 
+# Factor on the critic's parameter gradients. lerobot-train clips the norm of every parameter's gradient together
+# (optimizer_grad_clip_norm), and unscaled the critic's gradient dominates it (norm ~15-20 against the generator's
+# ~3-5 with 10 good demos of 206), so the clip would shrink the generator's steps by the critic's gradient: the
+# critic would change how the generator trains. AdamW's step does not depend on a constant scale of a parameter's
+# gradient, so the critic learns as it would unscaled. Its gradient into a shared image encoder is not scaled.
+CRITIC_GRAD_SCALE = 0.01
+
+
+def scale_parameter_gradients(module: nn.Module, factor: float) -> None:
+    """Multiplies the gradient of each of `module`'s parameters by `factor` as autograd computes it."""
+    for parameter in module.parameters():
+        parameter.register_hook(lambda grad: grad * factor)
+
+
 class ContrastiveConsistencyModel(nn.Module):
     """The networks (observation encoder, generator and its EMA, critic, frozen reference or teacher), the training
     loss, the EMA update and the decoding of one chunk. `pretrained_backbone`: load the configured pretrained vision
@@ -82,11 +96,12 @@ class ContrastiveConsistencyModel(nn.Module):
         obs_dim = self.observation_encoder.output_dim
         self.huber_c = config.huber_c or 0.00054 * (config.horizon * self.action_dim) ** 0.5
         self.generator = ConditionalDenoiser(config, obs_dim, self.schedule)
-        self.critic = (
-            Critic(obs_dim, config.horizon * self.action_dim, config.contrastive.critic_hidden_dims)
-            if config.uses_critic
-            else None
-        )
+        self.critic = None
+        if config.uses_critic:
+            # Initialised on a fork of the random stream: the generator's later draws stay as they are.
+            with torch.random.fork_rng(devices=[]):
+                self.critic = Critic(obs_dim, config.horizon * self.action_dim, config.contrastive.critic_hidden_dims)
+            scale_parameter_gradients(self.critic, CRITIC_GRAD_SCALE)
         self.contrast = Contrast(config, self.schedule)
         self.ema = frozen_copy(self.generator)
         # The "frozen" reference of a teacher: a snapshot of the generator after `reference_warmup_steps` (see update).
