@@ -164,10 +164,6 @@ def test_grid_run_names_arms_and_one_ceiling_per_seed():
     ambient = by["d_k10_ambient_adds_good_share_s1000"]
     assert critic.decodings == (1, 4) and set(critic.flags) ^ set(ambient.flags) == {
         "--policy.contrastive.contrast=critic", "--policy.contrastive.contrast=none"}  # fmt: skip
-    critic = by["d_k10_ambient_critic_balanced_s1000"]  # the same critic on f = 0.5 batches
-    ambient = by["d_k10_ambient_balanced_s1000"]
-    assert critic.decodings == (1, 4) and set(critic.flags) ^ set(ambient.flags) == {
-        "--policy.contrastive.contrast=critic", "--policy.contrastive.contrast=none"}  # fmt: skip
 
 
 def _rows(run: str, seeds: dict[int, float], n: int = 1) -> list[dict]:

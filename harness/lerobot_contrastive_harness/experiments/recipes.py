@@ -104,9 +104,6 @@ RECIPES = {
                                                    _BALANCED)),
     "binary_balanced": Recipe("binary, half of each batch good frames", lambda t: (*_BINARY, _BALANCED)),
     "ambient_balanced": Recipe("ambient, half of each batch good frames", lambda t: (*_ambient(t), _BALANCED)),
-    "ambient_critic_balanced": Recipe(
-        "ambient, half of each batch good frames, a separate MLP critic (contrast=critic) picks among N chunks",
-        lambda t: (*_ambient_from(t["ambient_sigma_min"], "critic"), _BALANCED)),
     "ambient_two_thirds_good": Recipe("ambient, two thirds of each batch good frames",
                                       lambda t: (*_ambient(t), _good_frames(0.67))),
     "ambient_mostly_good": Recipe("ambient, four fifths of each batch good frames",
@@ -129,7 +126,7 @@ RECIPES = {
 }  # fmt: skip
 # Recipes with a contrast: their students are also evaluated with contrastive decoding at the default N.
 CONTRASTIVE = ("binary", "binary_noised", "binary_neighbours", "guided", "continuous", "binary_balanced",
-               "ambient_contrast_balanced", "ambient_critic_balanced", "ambient_critic_adds_good_share")
+               "ambient_contrast_balanced", "ambient_critic_adds_good_share")
 
 
 def decodings(recipe: str) -> tuple[int, ...]:

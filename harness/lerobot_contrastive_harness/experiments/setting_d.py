@@ -28,7 +28,6 @@ ambient_guided_w<w>_adds_good_share   the same with label conditioning: the bad 
                                       (`--policy.contrastive.ambient_guidance`);
 ambient_critic_adds_good_share        ambient_adds_good_share with a separate MLP critic (`contrast=critic`, its
                                       gradients stop in it) that scores contrastive decoding's N candidates;
-ambient_critic_balanced               the same critic on ambient_balanced (f = 0.5 at every K);
 vanilla_balanced                      the same batches, labels used for nothing else (the sampling alone);
 ambient_contrast_balanced             ambient plus the generator's contrast against a frozen reference.
 
@@ -53,7 +52,7 @@ METHODS = ("ambient", "binary", "continuous", "guided", "binary_balanced", "ambi
            "ambient_in_range_mostly_good", "ambient_adds_good_share",
            *(f"ambient_from_{s:g}_adds_good_share" for s in recipes.AMBIENT_SIGMA_MIN_CANDIDATES),
            *(f"ambient_guided_w{w:g}_adds_good_share" for w in recipes.AMBIENT_GUIDANCE_WEIGHTS),
-           "ambient_critic_adds_good_share", "ambient_critic_balanced")
+           "ambient_critic_adds_good_share")
 ARMS = (*BASELINES, *METHODS)
 RECIPES = {arm: recipes.RECIPES[arm] for arm in ARMS}
 CEILING = "clean_ceiling"
