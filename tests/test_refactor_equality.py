@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from lerobot_contrastive.policy.model import CRITIC_GRAD_SCALE
 from tests.processes import finish, start
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,6 +44,21 @@ def extract_before(into: Path) -> None:
     archive = subprocess.run([git, "-C", str(REPO), "archive", BEFORE, "lerobot_contrastive"], capture_output=True,
                              check=True).stdout  # fmt: skip
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+
+
+def _same(key: str, old: torch.Tensor, new: torch.Tensor) -> bool:
+    """Equal, but for the critic: its parameter gradients are scaled by CRITIC_GRAD_SCALE since (on purpose,
+    tests/test_losses.py). AdamW's step does not see that scale but through its eps (a gradient below ~1e-6 moves
+    its weight less), so after the first update the critic case is compared within 1e-3 and the critic's gradients
+    within 5 % of their norm."""
+    if "/grad/" in key and "/critic." in key:
+        scaled = CRITIC_GRAD_SCALE * old
+        if "/step0/" in key:
+            return torch.allclose(new, scaled, rtol=1e-5, atol=0)
+        return bool((new - scaled).norm() <= 0.05 * scaled.norm())
+    if key.startswith("teacher_binary_critic/") and "/step0/" not in key:
+        return torch.allclose(new.float(), old.float(), rtol=0, atol=1e-3)
+    return torch.equal(old, new)
 
 
 def test_losses_gradients_and_chunks_are_bitwise_those_before_the_refactor(tmp_path):
@@ -68,7 +84,7 @@ def test_losses_gradients_and_chunks_are_bitwise_those_before_the_refactor(tmp_p
     assert sorted(old) == sorted(new), f"only before: {sorted(set(old) - set(new))[:10]}, only after: " + str(
         sorted(set(new) - set(old))[:10]
     )
-    differ = [key for key in sorted(old) if not torch.equal(old[key], new[key])]
+    differ = [key for key in sorted(old) if not _same(key, old[key], new[key])]
     assert not differ, f"{len(differ)} of {len(old)} tensors differ, e.g. {differ[:10]}"
     cases = {key.split("/")[0] for key in old}
     assert len(cases) == 7 and sum(key.split("/")[2] == "grad" for key in old if "/step" in key) > 100
