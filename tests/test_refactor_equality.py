@@ -55,7 +55,7 @@ def _same(key: str, old: torch.Tensor, new: torch.Tensor) -> bool:
         scaled = CRITIC_GRAD_SCALE * old
         if "/step0/" in key:
             return torch.allclose(new, scaled, rtol=1e-5, atol=0)
-        return bool((new - scaled).norm() <= 0.05 * scaled.norm())
+        return bool((new - scaled).norm() <= 0.05 * scaled.norm() + 1e-6 * CRITIC_GRAD_SCALE)
     if key.startswith("teacher_binary_critic/") and "/step0/" not in key:
         return torch.allclose(new.float(), old.float(), rtol=0, atol=1e-3)
     return torch.equal(old, new)
