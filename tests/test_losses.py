@@ -254,9 +254,9 @@ def test_pushing_bad_chunks_away_does_not_wreck_the_denoising_loss():
 
 
 def _train(policy, batch: dict, steps: int, clip: float) -> list[float]:
-    """`steps` steps of lerobot-train's update (AdamW, lr 1e-3, the norm of every gradient clipped together);
-    the critic loss of each step."""
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+    """`steps` steps of lerobot-train's update (AdamW over `get_optim_params`, lr 1e-3, the norm of every
+    parameter's gradient clipped together); the critic loss of each step."""
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-3)
     losses = []
     for _ in range(steps):
         optimizer.zero_grad()

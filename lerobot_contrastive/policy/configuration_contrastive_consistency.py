@@ -102,8 +102,8 @@ class ContrastiveConfig:
     max_sigma: float = 0.5
     # The separate critic (contrast=critic|both): its loss weight in the total loss (>= 0; 0 leaves it untrained;
     # under AdamW other values barely change the critic's own steps and set its share in training a shared image
-    # encoder), the hidden widths of the MLP f(s, a), and the extra negatives per observation drawn from the generator (0 = only the other chunks of
-    # the batch; each > 0 costs one no-grad generator sampling per training step).
+    # encoder), the hidden widths of the MLP f(s, a), and the extra negatives per observation drawn from the
+    # generator (0 = only the other chunks of the batch; each > 0 costs one no-grad generator sampling per step).
     critic_weight: float = 1.0
     critic_hidden_dims: tuple[int, ...] = (256, 256)
     critic_sampled_negatives: int = 0

@@ -68,7 +68,7 @@ def frozen_copy(module: nn.Module) -> nn.Module:
 
 # Factor on the critic's parameter gradients. lerobot-train clips the norm of every parameter's gradient together
 # (optimizer_grad_clip_norm), and unscaled the critic's gradient dominates it (norm ~15-20 against the generator's
-# ~3-5 with 10 good demos of 206), so the clip would shrink the generator's steps by the critic's gradient: the
+# ~2-5 with 10 good demos of 206), so the clip would shrink the generator's steps by the critic's gradient: the
 # critic would change how the generator trains. AdamW's step does not depend on a constant scale of a parameter's
 # gradient, so the critic learns as it would unscaled. Its gradient into a shared image encoder is not scaled.
 CRITIC_GRAD_SCALE = 0.01
